@@ -1,0 +1,38 @@
+# Everything is set up by these targets on a fresh machine with Python 3.11, git and make.
+PYTHON ?= python3.11
+VENV   ?= .venv
+BIN    := $(VENV)/bin
+OUT    ?= runs/latest
+
+.PHONY: run test check bench results clean
+
+$(BIN)/fleet: pyproject.toml
+	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "error: $(PYTHON) not found; set PYTHON=/path/to/python3.11"; exit 1; }
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e '.[dev]'
+	@touch $@
+
+## run: the main job, a seeded simulated survey written to $(OUT)
+run: $(BIN)/fleet
+	$(BIN)/fleet run configs/single_auv.toml --out $(OUT)
+
+## test: the whole test suite
+test: $(BIN)/fleet
+	$(BIN)/python -m pytest
+
+## check: lint and type-check the packages
+check: $(BIN)/fleet
+	$(BIN)/ruff check fleet vehicle_agent shoreside channel_emulator tests bench scripts
+	$(BIN)/mypy fleet vehicle_agent shoreside channel_emulator
+
+## bench: speed and memory benchmarks, JSON under bench/out
+bench: $(BIN)/fleet
+	$(BIN)/python -m bench.run_all
+
+## results: regenerate docs/results.md
+results: $(BIN)/fleet
+	$(BIN)/python scripts/make_results.py
+
+clean:
+	rm -rf $(VENV) runs .pytest_cache .mypy_cache .ruff_cache

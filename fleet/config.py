@@ -1,0 +1,402 @@
+"""Mission configuration: frozen, keyword-only dataclasses loaded from TOML.
+
+Every section is a dataclass whose fields carry units in their names. :func:`load_config` reads a TOML file,
+applies ``--set key=value`` overrides, rejects unknown keys and validates every value; any problem is one
+:class:`~fleet.errors.ConfigError` whose message names the key, the value and what was expected, for
+example ``coverage.levels must be an integer >= 16, got 4``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import types
+import typing
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from fleet.errors import ConfigError
+
+__all__ = [
+    "Config",
+    "CoverageConfig",
+    "CurrentConfig",
+    "EstimatorConfig",
+    "MissionConfig",
+    "NoiseConfig",
+    "PlannerConfig",
+    "SensorConfig",
+    "VehicleConfig",
+    "load_config",
+    "parse_override",
+    "parse_polygon",
+]
+
+PlannerKind = Literal["adaptive", "zero-error", "worst-case"]
+PassCredit = Literal["per-pass", "per-sample"]
+
+
+def parse_polygon(text: str, *, key: str = "workspace") -> tuple[tuple[float, float], ...]:
+    """Parse a MOOS polygon string ``x1,y1:x2,y2:...`` (metres, x east, y north)."""
+    points: list[tuple[float, float]] = []
+    for chunk in text.strip().strip('"').split(":"):
+        if not chunk.strip():
+            continue
+        parts = chunk.split(",")
+        if len(parts) != 2:
+            raise ConfigError(f"{key} point {chunk!r} must be 'x,y', in {text!r}")
+        try:
+            points.append((float(parts[0]), float(parts[1])))
+        except ValueError as exc:
+            raise ConfigError(f"{key} point {chunk!r} is not numeric, in {text!r}") from exc
+    return tuple(points)
+
+
+@dataclass(frozen=True, kw_only=True)
+class MissionConfig:
+    """What to run: the seed, the planner, and the time limits."""
+
+    name: str = "survey"
+    seed: int = 1
+    planner: PlannerKind = "adaptive"
+    max_duration_s: float = 20000.0
+
+    def problems(self) -> Iterator[tuple[str, Any, str]]:
+        if not self.max_duration_s > 0:
+            yield "max_duration_s", self.max_duration_s, "a duration > 0"
+
+
+@dataclass(frozen=True, kw_only=True)
+class SensorConfig:
+    """The side-scan sonar's lateral range curve P(y): from a CSV, or parametric."""
+
+    model: Literal["csv", "parametric"] = "csv"
+    csv_path: str = "curves/field_lateral_range.csv"
+    nadir_confidence: float = 0.79
+    plateau_confidence: float = 0.995
+    plateau_start_m: float = 2.0
+    plateau_end_m: float = 21.0
+    fade_end_m: float = 30.0
+
+    def problems(self) -> Iterator[tuple[str, Any, str]]:
+        for name in ("nadir_confidence", "plateau_confidence"):
+            v = getattr(self, name)
+            if not 0.5 <= v <= 1.0:
+                yield name, v, "a confidence in [0.5, 1]"
+        if not 0.0 <= self.plateau_start_m < self.plateau_end_m < self.fade_end_m:
+            yield "plateau_end_m", self.plateau_end_m, "0 <= plateau_start_m < plateau_end_m < fade_end_m"
+
+
+@dataclass(frozen=True, kw_only=True)
+class CoverageConfig:
+    """The probabilistic coverage map and its completion criterion."""
+
+    cell_m: float = 1.0
+    levels: int = 64
+    w_th: float = 0.95
+    p2: float = 0.5
+    p1: float = 0.99
+    pass_credit: PassCredit = "per-pass"
+    sample_step_m: float = 0.5
+    tile_cells: int = 32
+
+    def problems(self) -> Iterator[tuple[str, Any, str]]:
+        if not self.cell_m > 0:
+            yield "cell_m", self.cell_m, "a cell size > 0"
+        if not 16 <= self.levels <= 1024:
+            yield "levels", self.levels, "an integer in [16, 1024]"
+        if not 0.5 < self.w_th <= 1.0:
+            yield "w_th", self.w_th, "a confidence in (0.5, 1]"
+        for name in ("p1", "p2"):
+            v = getattr(self, name)
+            if not 0.0 < v <= 1.0:
+                yield name, v, "a probability in (0, 1]"
+        if not self.sample_step_m > 0:
+            yield "sample_step_m", self.sample_step_m, "a step > 0"
+        if not 4 <= self.tile_cells <= 512:
+            yield "tile_cells", self.tile_cells, "an integer in [4, 512]"
+
+
+@dataclass(frozen=True, kw_only=True)
+class NoiseConfig:
+    """Sensor noise of the simulated vehicle, also the estimator's noise model."""
+
+    dvl_sigma_mps: float = 0.02
+    heading_rw_sigma_deg_per_sqrt_s: float = 0.06
+    compass_sigma_deg: float = 1.0
+    gps_sigma_m: float = 1.7
+    depth_sigma_m: float = 0.1
+
+    def problems(self) -> Iterator[tuple[str, Any, str]]:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if not v > 0:
+                yield f.name, v, "a standard deviation > 0"
+
+
+@dataclass(frozen=True, kw_only=True)
+class CurrentConfig:
+    """Ocean current: a Gauss–Markov process around a mean (x east, y north)."""
+
+    mean_east_mps: float = 0.1
+    mean_north_mps: float = 0.05
+    sigma_mps: float = 0.2
+    tau_s: float = 600.0
+
+    def problems(self) -> Iterator[tuple[str, Any, str]]:
+        if self.sigma_mps < 0:
+            yield "sigma_mps", self.sigma_mps, "a standard deviation >= 0"
+        if not self.tau_s > 0:
+            yield "tau_s", self.tau_s, "a correlation time > 0"
+
+
+@dataclass(frozen=True, kw_only=True)
+class EstimatorConfig:
+    """The trajectory smoother and its adaptive sliding window."""
+
+    keyframe_s: float = 1.0
+    window_epsilon_nats: float = 0.02
+    prior_sigma_m: float = 1.0
+    prior_sigma_deg: float = 2.0
+    full_batch: bool = False
+
+    def problems(self) -> Iterator[tuple[str, Any, str]]:
+        if not 0.05 <= self.keyframe_s <= 60:
+            yield "keyframe_s", self.keyframe_s, "a keyframe interval in [0.05, 60] s"
+        if not self.window_epsilon_nats > 0:
+            yield "window_epsilon_nats", self.window_epsilon_nats, "an information threshold > 0"
+        for name in ("prior_sigma_m", "prior_sigma_deg"):
+            if not getattr(self, name) > 0:
+                yield name, getattr(self, name), "a standard deviation > 0"
+
+
+@dataclass(frozen=True, kw_only=True)
+class PlannerConfig:
+    """Boustrophedon survey planning and line-of-sight guidance."""
+
+    track_heading_deg: float = 0.0
+    eta_m: float = 1.0
+    turn_margin_m: float = 15.0
+    surface_every_tracks: int = 1
+    surface_duration_s: float = 20.0
+    gps_fix_interval_s: float = 5.0
+    worst_case_sigma_m: float = 5.0
+    lookahead_m: float = 8.0
+
+    def problems(self) -> Iterator[tuple[str, Any, str]]:
+        if self.eta_m < 0:
+            yield "eta_m", self.eta_m, "a tracking bound >= 0"
+        if not self.turn_margin_m > 0:
+            yield "turn_margin_m", self.turn_margin_m, "a distance > 0"
+        if self.surface_every_tracks < 0:
+            yield "surface_every_tracks", self.surface_every_tracks, "an integer >= 0 (0 = never)"
+        if not self.gps_fix_interval_s > 0:
+            yield "gps_fix_interval_s", self.gps_fix_interval_s, "an interval > 0"
+        if self.surface_duration_s < 0:
+            yield "surface_duration_s", self.surface_duration_s, "a duration >= 0"
+        if self.worst_case_sigma_m < 0:
+            yield "worst_case_sigma_m", self.worst_case_sigma_m, "a standard deviation >= 0"
+        if not self.lookahead_m > 0:
+            yield "lookahead_m", self.lookahead_m, "a distance > 0"
+
+
+@dataclass(frozen=True, kw_only=True)
+class VehicleConfig:
+    """One vehicle: its workspace, start and dynamics (local frame, x east, y north, metres)."""
+
+    workspace: str = "50,-60:250,-60:250,-310:50,-310"
+    start_east_m: float = 40.0
+    start_north_m: float = -40.0
+    start_heading_deg: float = 180.0
+    speed_mps: float = 1.0
+    max_turn_rate_dps: float = 10.0
+    depth_m: float = 5.0
+
+    @property
+    def polygon(self) -> tuple[tuple[float, float], ...]:
+        return parse_polygon(self.workspace)
+
+    def problems(self) -> Iterator[tuple[str, Any, str]]:
+        try:
+            pts = self.polygon
+        except ConfigError as exc:
+            yield "workspace", self.workspace, str(exc)
+            return
+        if len(pts) < 3:
+            yield "workspace", self.workspace, "a polygon of at least 3 points"
+        elif not _is_convex(pts):
+            yield "workspace", self.workspace, "a convex polygon"
+        if not 0 < self.speed_mps <= 5:
+            yield "speed_mps", self.speed_mps, "a speed in (0, 5] m/s"
+        if not self.max_turn_rate_dps > 0:
+            yield "max_turn_rate_dps", self.max_turn_rate_dps, "a turn rate > 0"
+        if self.depth_m < 0:
+            yield "depth_m", self.depth_m, "a depth >= 0"
+
+
+def _is_convex(pts: tuple[tuple[float, float], ...]) -> bool:
+    sign = 0.0
+    n = len(pts)
+    for i in range(n):
+        (x0, y0), (x1, y1), (x2, y2) = pts[i], pts[(i + 1) % n], pts[(i + 2) % n]
+        cross = (x1 - x0) * (y2 - y1) - (y1 - y0) * (x2 - x1)
+        if abs(cross) < 1e-9:
+            continue
+        if sign == 0.0:
+            sign = math.copysign(1.0, cross)
+        elif math.copysign(1.0, cross) != sign:
+            return False
+    return sign != 0.0
+
+
+@dataclass(frozen=True, kw_only=True)
+class Config:
+    """A whole mission: every section, and where the file was read from (for relative paths)."""
+
+    mission: MissionConfig = field(default_factory=MissionConfig)
+    sensor: SensorConfig = field(default_factory=SensorConfig)
+    coverage: CoverageConfig = field(default_factory=CoverageConfig)
+    noise: NoiseConfig = field(default_factory=NoiseConfig)
+    current: CurrentConfig = field(default_factory=CurrentConfig)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    vehicles: Mapping[str, VehicleConfig] = field(default_factory=lambda: {"auv1": VehicleConfig()})
+    base_dir: str = "."
+
+    def problems(self) -> Iterator[tuple[str, Any, str]]:
+        if not self.vehicles:
+            yield "vehicles", {}, "at least one vehicle"
+
+    def resolve(self, relative: str) -> Path:
+        """A path from the config, relative to the config file's folder."""
+        p = Path(relative)
+        return p if p.is_absolute() else Path(self.base_dir) / p
+
+    def replace(self, **sections: Any) -> Config:
+        return dataclasses.replace(self, **sections)
+
+
+# ---------------------------------------------------------------------------------------------- loading
+
+
+def _describe(tp: Any) -> str:
+    origin = typing.get_origin(tp)
+    if origin is Literal:
+        return "one of " + ", ".join(repr(a) for a in typing.get_args(tp))
+    if tp is float:
+        return "a number"
+    if tp is int:
+        return "an integer"
+    if tp is bool:
+        return "true or false"
+    if tp is str:
+        return "a string"
+    return getattr(tp, "__name__", str(tp))
+
+
+def _convert(tp: Any, value: Any, key: str) -> Any:
+    origin = typing.get_origin(tp)
+    if dataclasses.is_dataclass(tp) and isinstance(tp, type):
+        if not isinstance(value, dict):
+            raise ConfigError(f"{key} must be a table, got {value!r}")
+        return _build(tp, value, key)
+    if origin in (Mapping, dict) or origin is typing.get_origin(Mapping[str, int]):
+        _, vt = typing.get_args(tp)
+        if not isinstance(value, dict):
+            raise ConfigError(f"{key} must be a table, got {value!r}")
+        return {str(k): _convert(vt, v, f"{key}.{k}") for k, v in value.items()}
+    if origin is Literal:
+        if value not in typing.get_args(tp):
+            raise ConfigError(f"{key} must be {_describe(tp)}, got {value!r}")
+        return value
+    if origin in (typing.Union, types.UnionType):
+        for arg in typing.get_args(tp):
+            try:
+                return _convert(arg, value, key)
+            except ConfigError:
+                continue
+        raise ConfigError(f"{key} must be {' or '.join(_describe(a) for a in typing.get_args(tp))}, got {value!r}")
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key} must be true or false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{key} must be an integer, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{key} must be a number, got {value!r}")
+        if not math.isfinite(float(value)):
+            raise ConfigError(f"{key} must be a finite number, got {value!r}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key} must be a string, got {value!r}")
+        return value
+    raise ConfigError(f"{key}: unsupported type {tp!r}")  # pragma: no cover - programming error
+
+
+def _build(cls: type, data: dict[str, Any], prefix: str) -> Any:
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls) if f.init}
+    kwargs: dict[str, Any] = {}
+    for key, value in data.items():
+        path = f"{prefix}.{key}" if prefix else key
+        if key not in names or key == "base_dir":
+            known = ", ".join(sorted(n for n in names if n != "base_dir"))
+            raise ConfigError(f"{path} is not a known key (known keys here: {known})")
+        kwargs[key] = _convert(hints[key], value, path)
+    obj = cls(**kwargs)
+    for name, value, expected in obj.problems():
+        path = f"{prefix}.{name}" if prefix else name
+        raise ConfigError(f"{path} must be {expected}, got {value!r}")
+    return obj
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """Parse ``section.key=value``; the value is read as TOML, or else kept as a string."""
+    if "=" not in text:
+        raise ConfigError(f"override {text!r} must look like section.key=value")
+    key, raw = text.split("=", 1)
+    key = key.strip()
+    if not key or any(not part for part in key.split(".")):
+        raise ConfigError(f"override {text!r} has an empty key")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return key.split("."), value
+
+
+def _apply_override(data: dict[str, Any], path: list[str], value: Any) -> None:
+    node = data
+    for part in path[:-1]:
+        child = node.setdefault(part, {})
+        if not isinstance(child, dict):
+            raise ConfigError(f"{'.'.join(path)}: {part} is not a table")
+        node = child
+    node[path[-1]] = value
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> Config:
+    """Load and validate a config file (or the defaults when ``path`` is None)."""
+    data: dict[str, Any] = {}
+    base = Path(".")
+    if path is not None:
+        p = Path(path)
+        try:
+            data = tomllib.loads(p.read_text())
+        except FileNotFoundError as exc:
+            raise ConfigError(f"config file {str(p)!r} does not exist") from exc
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"config file {str(p)!r} is not valid TOML: {exc}") from exc
+        base = p.parent
+    for item in overrides or []:
+        keys, value = parse_override(item)
+        _apply_override(data, keys, value)
+    cfg: Config = _build(Config, data, "")
+    return dataclasses.replace(cfg, base_dir=str(base))

@@ -1,0 +1,47 @@
+"""The project's one exception tree.
+
+Foreign errors (tomllib, gtsam, msgpack, zenoh, pymavlink) are translated at the boundary with
+``raise ... from exc`` so that callers only ever catch these::
+
+    FleetError
+    ├── ConfigError          a config file or override is invalid (message names key, value, expectation)
+    ├── InputError           a log, CSV or other input file cannot be used at all
+    ├── RejectedInput        one reading or packet was rejected at a boundary (counted, not fatal)
+    │   └── NonFiniteReading a sensor reading held NaN or infinity
+    └── EstimatorError       the smoother could not produce an estimate
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "ConfigError",
+    "EstimatorError",
+    "FleetError",
+    "InputError",
+    "NonFiniteReading",
+    "RejectedInput",
+]
+
+
+class FleetError(Exception):
+    """Base of every error this project raises on purpose."""
+
+
+class ConfigError(FleetError):
+    """A configuration value is missing, unknown or out of range."""
+
+
+class InputError(FleetError):
+    """An input file (alog, CSV, sensor curve) cannot be used."""
+
+
+class RejectedInput(FleetError):
+    """A single reading or packet was rejected at a boundary."""
+
+
+class NonFiniteReading(RejectedInput):
+    """A sensor reading contained NaN or infinity."""
+
+
+class EstimatorError(FleetError):
+    """The trajectory estimator failed."""

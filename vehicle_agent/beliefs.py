@@ -1,0 +1,85 @@
+"""Plain values passed between the estimator, the coverage engine and the planner.
+
+Frames: the local frame is 2-D with x east and y north (metres). A pose's ``yaw_rad`` is GTSAM's Pose2
+theta: counter-clockwise from east. A compass heading is clockwise from north; convert with
+:func:`yaw_from_heading` / :func:`heading_from_yaw`. Odometry is in the body frame of the earlier pose
+(x forward, y left), as GTSAM's ``BetweenFactorPose2`` expects.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+__all__ = [
+    "Odometry",
+    "PoseBelief",
+    "PositionFix",
+    "heading_from_yaw",
+    "wrap_angle",
+    "yaw_from_heading",
+]
+
+
+def wrap_angle(a: float) -> float:
+    """Wrap an angle to [-pi, pi)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def yaw_from_heading(heading_rad: float) -> float:
+    """Compass heading (clockwise from north) to yaw (counter-clockwise from east)."""
+    return wrap_angle(math.pi / 2.0 - heading_rad)
+
+
+def heading_from_yaw(yaw_rad: float) -> float:
+    """Yaw (counter-clockwise from east) to compass heading (clockwise from north), in [0, 2 pi)."""
+    return (math.pi / 2.0 - yaw_rad) % (2.0 * math.pi)
+
+
+@dataclass(frozen=True, slots=True)
+class Odometry:
+    """Change in pose from one keyframe to the next, in the body frame of the earlier one.
+
+    Attributes:
+        t_s: time of the later keyframe (s).
+        dx_m, dy_m: translation, body frame (x forward, y left).
+        dtheta_rad: change of yaw.
+        cov: (3, 3) covariance over (dx, dy, dtheta), GTSAM Pose2 tangent order.
+    """
+
+    t_s: float
+    dx_m: float
+    dy_m: float
+    dtheta_rad: float
+    cov: npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class PositionFix:
+    """A GPS position fix in the local frame, isotropic standard deviation ``sigma_m`` per axis."""
+
+    t_s: float
+    east_m: float
+    north_m: float
+    sigma_m: float
+
+
+@dataclass(frozen=True, slots=True)
+class PoseBelief:
+    """Gaussian belief of one pose, as the coverage engine consumes it.
+
+    Attributes:
+        t_s: time (s).
+        east_m, north_m: mean position, local frame.
+        yaw_rad: mean yaw, counter-clockwise from east.
+        cov_en_m2: (2, 2) position covariance in the local (east, north) frame.
+    """
+
+    t_s: float
+    east_m: float
+    north_m: float
+    yaw_rad: float
+    cov_en_m2: npt.NDArray[np.float64]
