@@ -1,0 +1,80 @@
+"""PNG pictures of coverage maps and tracks (matplotlib, off-screen)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+import numpy.typing as npt
+
+from vehicle_agent.workspace import Workspace
+
+__all__ = ["save_map_png", "save_tracks_png"]
+
+
+def save_map_png(
+    grid: npt.NDArray[np.floating],
+    workspace: Workspace,
+    path: str | Path,
+    *,
+    title: str,
+    label: str,
+    vmin: float = 0.5,
+    vmax: float = 1.0,
+    track: npt.NDArray[np.float64] | None = None,
+) -> None:
+    """Draw an (nx, ny) grid over the workspace box, east to the right, north up."""
+    e0, e1, n0, n1 = workspace.bounds_m
+    masked = np.ma.masked_where(~workspace.mask, grid)
+    fig, ax = plt.subplots(figsize=(5.5, 6.0), dpi=110)
+    im = ax.imshow(masked.T, origin="lower", extent=(e0, e1, n0, n1), vmin=vmin, vmax=vmax, cmap="viridis")
+    if track is not None and len(track):
+        ax.plot(track[:, 0], track[:, 1], color="white", lw=0.6, alpha=0.8)
+    poly = np.array(workspace.polygon + (workspace.polygon[0],))
+    ax.plot(poly[:, 0], poly[:, 1], color="black", lw=1.0)
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    ax.set_title(title, fontsize=9)
+    ax.set_aspect("equal")
+    fig.colorbar(im, ax=ax, label=label, shrink=0.8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def save_tracks_png(
+    workspace: Workspace,
+    path: str | Path,
+    *,
+    true_track: npt.NDArray[np.float64],
+    estimated_track: npt.NDArray[np.float64],
+    planned: Sequence[tuple[float, float, float, float]],
+    gps_fixes: npt.NDArray[np.float64] | None = None,
+    title: str = "",
+) -> None:
+    """True (blue), estimated (red) and planned (magenta dashed) tracks over the workspace."""
+    fig, ax = plt.subplots(figsize=(6.0, 6.5), dpi=110)
+    poly = np.array(workspace.polygon + (workspace.polygon[0],))
+    ax.fill(poly[:, 0], poly[:, 1], color="#f5e9a8", zorder=0)
+    ax.plot(poly[:, 0], poly[:, 1], color="black", lw=1.0)
+    for i, (e0, n0, e1, n1) in enumerate(planned):
+        ax.plot([e0, e1], [n0, n1], "--", color="magenta", lw=0.9, label="planned" if i == 0 else None)
+    if len(true_track):
+        ax.plot(true_track[:, 0], true_track[:, 1], color="tab:blue", lw=0.9, label="true")
+    if len(estimated_track):
+        ax.plot(estimated_track[:, 0], estimated_track[:, 1], color="tab:red", lw=0.9, label="estimated")
+    if gps_fixes is not None and len(gps_fixes):
+        ax.plot(gps_fixes[:, 0], gps_fixes[:, 1], "k+", ms=5, label="GPS fix")
+    ax.set_aspect("equal")
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    ax.set_title(title, fontsize=9)
+    ax.legend(loc="best", fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
