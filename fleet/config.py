@@ -126,7 +126,6 @@ class NoiseConfig:
 
     dvl_sigma_mps: float = 0.02
     heading_rw_sigma_deg_per_sqrt_s: float = 0.06
-    compass_sigma_deg: float = 1.0
     gps_sigma_m: float = 1.7
     depth_sigma_m: float = 0.1
 

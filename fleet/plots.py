@@ -35,7 +35,7 @@ def save_map_png(
     im = ax.imshow(masked.T, origin="lower", extent=(e0, e1, n0, n1), vmin=vmin, vmax=vmax, cmap="viridis")
     if track is not None and len(track):
         ax.plot(track[:, 0], track[:, 1], color="white", lw=0.6, alpha=0.8)
-    poly = np.array(workspace.polygon + (workspace.polygon[0],))
+    poly = np.array((*workspace.polygon, workspace.polygon[0]))
     ax.plot(poly[:, 0], poly[:, 1], color="black", lw=1.0)
     ax.set_xlabel("east (m)")
     ax.set_ylabel("north (m)")
@@ -59,7 +59,7 @@ def save_tracks_png(
 ) -> None:
     """True (blue), estimated (red) and planned (magenta dashed) tracks over the workspace."""
     fig, ax = plt.subplots(figsize=(6.0, 6.5), dpi=110)
-    poly = np.array(workspace.polygon + (workspace.polygon[0],))
+    poly = np.array((*workspace.polygon, workspace.polygon[0]))
     ax.fill(poly[:, 0], poly[:, 1], color="#f5e9a8", zorder=0)
     ax.plot(poly[:, 0], poly[:, 1], color="black", lw=1.0)
     for i, (e0, n0, e1, n1) in enumerate(planned):

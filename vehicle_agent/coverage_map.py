@@ -88,7 +88,7 @@ class CoverageMap:
         self.levels = model.levels
         self.tile = cfg.tile_cells
         nx, ny = workspace.shape
-        pad = int(math.ceil(margin_m / cfg.cell_m))
+        pad = math.ceil(margin_m / cfg.cell_m)
         self._lo = (workspace.ix0 - pad, workspace.iy0 - pad)
         self._hi = (workspace.ix0 + nx + pad, workspace.iy0 + ny + pad)
         self._tiles: dict[tuple[int, int], npt.NDArray[np.uint16]] = {}

@@ -76,7 +76,7 @@ class SingleReadingModel:
         self.sigma_min_m = sigma_min_m
         self.sigma_ratio = sigma_ratio
         self._log_ratio = math.log(sigma_ratio)
-        self._n_sigma = int(math.ceil(math.log(sigma_max_m / sigma_min_m) / self._log_ratio)) + 1
+        self._n_sigma = math.ceil(math.log(sigma_max_m / sigma_min_m) / self._log_ratio) + 1
         self._intervals = [curve.symmetric_intervals(float(w)) for w in levels.w]
         self._slices: dict[int, tuple[float, F32Array]] = {}
         # Beyond the lowest level's level set no reading can raise any level.
@@ -89,7 +89,7 @@ class SingleReadingModel:
         """Lemma 1, exactly: (n, K) array of P(W̆ >= w_k) for cross-track means ``mu_y_m`` (n,)."""
         mu = np.atleast_1d(np.asarray(mu_y_m, dtype=np.float64))
         out = np.zeros((mu.size, self.levels.count))
-        if sigma_y_m <= 0.0:
+        if sigma_y_m <= 1e-9:
             return self.deterministic(mu)
         for k, intervals in enumerate(self._intervals):
             acc = np.zeros(mu.size)
@@ -118,7 +118,7 @@ class SingleReadingModel:
         sigma = self.sigma_min_m * self.sigma_ratio**j
         step = 2.0 ** math.floor(math.log2(sigma / 8.0))
         step = min(max(step, 1.0 / 256.0), 0.25)
-        n = int(math.ceil(self.reach_m(sigma) / step)) + 2
+        n = math.ceil(self.reach_m(sigma) / step) + 2
         mu = np.arange(n) * step
         table = self.exact(mu, sigma).astype(np.float32)
         table[-1] = 0.0  # beyond reach
@@ -130,12 +130,12 @@ class SingleReadingModel:
         if sigma_y_m < self.sigma_min_m:
             return self._deterministic_table()
         x = math.log(sigma_y_m / self.sigma_min_m) / self._log_ratio
-        j = min(int(math.floor(x)), self._n_sigma - 2)
+        j = min(math.floor(x), self._n_sigma - 2)
         s = min(max(x - j, 0.0), 1.0)
         step0, t0 = self._slice(j)
         step1, t1 = self._slice(j + 1)
         if step1 != step0:  # slice j+1 is on a coarser grid: resample slice j onto it
-            ratio = int(round(step1 / step0))
+            ratio = round(step1 / step0)
             t0 = t0[::ratio]
         n = min(t0.shape[0], t1.shape[0])
         blended = (1.0 - s) * t0[:n] + s * t1[:n]
@@ -145,7 +145,7 @@ class SingleReadingModel:
         hit = self._slices.get(-1)
         if hit is None:
             step = 1.0 / 256.0
-            n = int(math.ceil(self.reach_m(0.0) / step)) + 2
+            n = math.ceil(self.reach_m(0.0) / step) + 2
             hit = (step, self.deterministic(np.arange(n) * step).astype(np.float32))
             self._slices[-1] = hit
         return hit
@@ -158,7 +158,7 @@ class SingleReadingModel:
     def threshold_prob(self, mu_y_m: npt.ArrayLike, sigma_y_m: float) -> FloatArray:
         """P(W̆ >= w_th) only, exactly, for the planner."""
         mu = np.atleast_1d(np.asarray(mu_y_m, dtype=np.float64))
-        if sigma_y_m <= 0.0:
+        if sigma_y_m <= 1e-9:
             return (self.curve(mu) >= self.levels.w[self.levels.th_index] - 1e-12).astype(np.float64)
         acc = np.zeros(mu.size)
         for a, b in self._intervals[self.levels.th_index]:

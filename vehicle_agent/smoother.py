@@ -197,7 +197,9 @@ class TrajectorySmoother:
         k = self.num_keyframes
         delta = gtsam.Pose2(odo.dx_m, odo.dy_m, odo.dtheta_rad)
         try:
-            factor = gtsam.BetweenFactorPose2(_key(k - 1), _key(k), delta, gtsam.noiseModel.Gaussian.Covariance(q))
+            factor = gtsam.BetweenFactorPose2(
+                _key(k - 1), _key(k), delta, gtsam.noiseModel.Gaussian.Covariance(q)
+            )
             pose = self._poses[-1].compose(delta)
             self._graph.add(factor)
             self._values.insert(_key(k), pose)
@@ -241,7 +243,7 @@ class TrajectorySmoother:
         Args:
             max_window_start: upper bound on the new window start (the cooperative estimator passes its
                 oldest contact point). A bound below the current start cannot bring states back and leaves
-                the start where it is.
+                the start where it is. Ignored with ``cfg.full_batch`` (the start stays 0).
 
         Returns:
             The update, with beliefs of keyframes ``window_start_before .. n - 1``; None when no fix is
@@ -266,7 +268,9 @@ class TrajectorySmoother:
             covs_after = np.array([marginals.marginalCovariance(key) for key in keys])
             poses = [result.atPose2(key) for key in keys]
         except _GTSAM_ERRORS as exc:
-            raise EstimatorError(f"window solve over keyframes {start_before}..{n - 1} failed: {exc}") from exc
+            raise EstimatorError(
+                f"window solve over keyframes {start_before}..{n - 1} failed: {exc}"
+            ) from exc
         if not np.all(np.isfinite(covs_after)) or not all(
             math.isfinite(p.x()) and math.isfinite(p.y()) and math.isfinite(p.theta()) for p in poses
         ):
@@ -299,7 +303,11 @@ class TrajectorySmoother:
                 self._marginalize_before(t_sw)
         _log.debug(
             "global update over keyframes %s..%s: window start %s -> %s, max gain %.3g nats",
-            start_before, n - 1, start_before, t_sw, float(gain.max()),
+            start_before,
+            n - 1,
+            start_before,
+            t_sw,
+            float(gain.max()),
         )
         return GlobalUpdate(
             window_start_before=start_before, window_start=t_sw, beliefs=beliefs, information_gain_nats=gain
@@ -364,7 +372,9 @@ class TrajectorySmoother:
         cov_en = r @ self._covs[i][:2, :2] @ r.T
         cov_en = 0.5 * (cov_en + cov_en.T)
         cov_en.flags.writeable = False
-        return PoseBelief(t_s=self._times[i], east_m=pose.x(), north_m=pose.y(), yaw_rad=yaw, cov_en_m2=cov_en)
+        return PoseBelief(
+            t_s=self._times[i], east_m=pose.x(), north_m=pose.y(), yaw_rad=yaw, cov_en_m2=cov_en
+        )
 
     def cov_pose(self, k: int) -> npt.NDArray[np.float64]:
         """(3, 3) marginal covariance of keyframe ``k``, Pose2 tangent order (x, y, theta), body frame.

@@ -107,7 +107,7 @@ def beam_line_cells(
     Points are laid along the line every quarter cell out to ``reach_m`` each side; each distinct cell hit is
     one reading, with the cross-track range of the cell's centre.
     """
-    n_side = int(math.ceil(reach_m / (0.25 * cell_m)))
+    n_side = math.ceil(reach_m / (0.25 * cell_m))
     s = np.arange(-n_side, n_side + 1) * (0.25 * cell_m)
     ne, nn = -math.sin(yaw_rad), math.cos(yaw_rad)
     ix = np.floor((east_m + s * ne) / cell_m).astype(np.int64)

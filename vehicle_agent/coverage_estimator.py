@@ -1,0 +1,101 @@
+"""Sliding-window coverage estimation (paper, Algorithm 2) over the smoother and the coverage map.
+
+Between global updates only the newest segment updates the map, with the newest pose's belief
+(Algorithm 1). On a global update (a GPS fix now; ranges in the fleet) the smoother re-estimates its window
+and picks the new window start t_sw; the map is restored to its snapshot at the old t_sw and recomputed
+forward with the new means and marginal covariances, a snapshot is taken when the replay passes the new
+t_sw, and the smoother marginalises everything older. Because the smoother decides t_sw before the map is
+replayed, one replay both refreshes the map and stores the state at the new window start.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+from vehicle_agent.beliefs import Odometry, PoseBelief, PositionFix
+from vehicle_agent.coverage_map import CoverageMap, MapSnapshot
+from vehicle_agent.smoother import TrajectorySmoother
+
+__all__ = ["CoverageEstimator", "UpdateStats"]
+
+_log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, slots=True)
+class UpdateStats:
+    """What one global update did: the window before and after, and the poses replayed into the map."""
+
+    window_start_before: int
+    window_start: int
+    replayed_segments: int
+    keyframes: int
+
+
+class CoverageEstimator:
+    """Couples a :class:`TrajectorySmoother` with a :class:`CoverageMap`.
+
+    Owned by one thread (the vehicle agent's estimator loop).
+    """
+
+    def __init__(self, smoother: TrajectorySmoother, coverage: CoverageMap) -> None:
+        self.smoother = smoother
+        self.coverage = coverage
+        # Per keyframe k: was the sonar recording over the segment (k-1, k); did a pass end after k.
+        self._recorded: list[bool] = [False]
+        self._pass_end: list[bool] = [False]
+        self._snap: MapSnapshot = coverage.snapshot()
+        self._snap_k = 0
+        self.updates: list[UpdateStats] = []
+
+    @property
+    def newest(self) -> int:
+        return self.smoother.num_keyframes - 1
+
+    def belief(self, k: int | None = None) -> PoseBelief:
+        return self.smoother.belief(self.newest if k is None else k)
+
+    def add_keyframe(self, odo: Odometry, *, recording: bool) -> int:
+        """Append a keyframe; if the sonar recorded over the interval, update the map from it (Algorithm 1)."""
+        prev = self.newest
+        k = self.smoother.add_odometry(odo)
+        ended = self._recorded[-1] and not recording
+        if ended:
+            self.coverage.end_pass()
+            self._pass_end[-1] = True
+        self._recorded.append(recording)
+        self._pass_end.append(False)
+        if recording:
+            self.coverage.record_segment(self.smoother.belief(prev), self.smoother.belief(k))
+        return k
+
+    def add_position_fix(self, fix: PositionFix) -> None:
+        self.smoother.add_position_fix(self.newest, fix)
+
+    def global_update(self, *, max_window_start: int | None = None) -> UpdateStats | None:
+        """Re-estimate, recompute coverage from the window start, move the window (Algorithm 2)."""
+        upd = self.smoother.optimize(max_window_start=max_window_start)
+        if upd is None:
+            return None
+        old, new = upd.window_start_before, upd.window_start
+        if old != self._snap_k:  # pragma: no cover - invariant
+            raise RuntimeError(f"map snapshot at keyframe {self._snap_k} but window started at {old}")
+        beliefs = upd.beliefs
+        self.coverage.restore(self._snap)
+        replayed = 0
+        snap = self._snap if new == old else None
+        for j in range(old + 1, old + len(beliefs)):
+            if self._recorded[j]:
+                self.coverage.record_segment(beliefs[j - 1 - old], beliefs[j - old])
+                replayed += 1
+            if self._pass_end[j]:
+                self.coverage.end_pass()
+            if j == new:
+                snap = self.coverage.snapshot()
+        if snap is None:  # pragma: no cover - new start is always within the replayed range
+            raise RuntimeError(f"window start {new} outside the replayed keyframes {old}..{old + len(beliefs) - 1}")
+        self._snap, self._snap_k = snap, new
+        stats = UpdateStats(old, new, replayed, len(beliefs))
+        self.updates.append(stats)
+        _log.debug("global update: window %d -> %d, %d segments replayed", old, new, replayed)
+        return stats
