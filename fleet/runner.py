@@ -89,8 +89,11 @@ class VehicleRun:
         cmap = CoverageMap(self.model, ws, cfg.coverage)
         self.estimator = CoverageEstimator(smoother, cmap)
         self.truth = TruthCoverage(self.model.curve, ws, cfg.coverage.w_th)
-        self.planner = make_planner(cfg.mission.planner, cfg=cfg, vehicle=v, model=self.model, workspace=ws)
-        self.guidance = SurveyGuidance(self.planner, cfg.planner, v)
+        self.planner = make_planner(
+            cfg.mission.planner, workspace=ws, model=self.model, planner_cfg=cfg.planner, vehicle_cfg=v,
+            coverage_cfg=cfg.coverage, noise_cfg=cfg.noise, estimator_cfg=cfg.estimator,
+        )
+        self.guidance = SurveyGuidance(self.planner, cmap, planner_cfg=cfg.planner, vehicle_cfg=v)
         self._prev_truth = self.sim.truth
         self.est_track.append((v.start_east_m, v.start_north_m))
 
@@ -105,7 +108,7 @@ class VehicleRun:
         dt = self.cfg.estimator.keyframe_s
         est = self.estimator
         belief = est.belief()
-        out = self.guidance.step(self.t_s, belief, est.coverage)
+        out = self.guidance.step(self.t_s, belief, pose_cov=est.smoother.cov_pose(est.newest))
         if out.phase == "done" or self.t_s >= self.cfg.mission.max_duration_s:
             self.done = True
             return
@@ -155,7 +158,8 @@ class VehicleRun:
             "gps_fixes": self.gps_fixes,
             "final_cov_trace_m2": float(np.trace(b.cov_en_m2)),
             "final_position_error_m": err,
-            "tracks": self.planner.legs_flown if hasattr(self.planner, "legs_flown") else len(self.planner.planned_tracks()),
+            "tracks": sum(1 for leg in self.planner.planned_tracks() if not leg.projected),
+            "last_spacing_m": self.planner.spacing_m,
             "global_updates": len(est.updates),
             "max_window_keyframes": max(windows) if windows else est.smoother.window_size,
             "rejected": self.rejections.as_dict(),

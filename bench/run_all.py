@@ -1,0 +1,9 @@
+"""Run every benchmark in turn: ``python -m bench.run_all``."""
+
+from __future__ import annotations
+
+import runpy
+
+for name in ("bench.bench_coverage", "bench.bench_smoother"):
+    print(f"==> {name}")
+    runpy.run_module(name, run_name="__main__")

@@ -1,0 +1,192 @@
+"""Line-of-sight guidance and the survey state machine, in a kinematic loop on a perfect pose."""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+import pytest
+
+from fleet.config import CoverageConfig, PlannerConfig, VehicleConfig
+from tests.conftest import FIELD_CURVE
+from vehicle_agent.beliefs import PoseBelief, wrap_angle
+from vehicle_agent.guidance import GuidanceOutput, SurveyGuidance, los_yaw, track_errors
+from vehicle_agent.planner import CoverageView, LawnmowerPlanner, Leg, TrackFrame
+from vehicle_agent.reading_model import ConfidenceLevels, SingleReadingModel
+from vehicle_agent.sensor_curve import SensorCurve
+
+MODEL = SingleReadingModel(SensorCurve.from_csv(FIELD_CURVE), ConfidenceLevels(64, 0.95))
+RECT = VehicleConfig(
+    workspace="0,0:50,0:50,100:0,100", start_east_m=-10.0, start_north_m=-10.0, start_heading_deg=90.0
+)
+
+
+class NoMap:
+    prob_covered_grid = np.zeros((50, 100), np.float32)
+
+
+def run(
+    guidance: SurveyGuidance, vehicle: VehicleConfig, *, dt_s: float = 0.5, t_max_s: float = 3000.0
+) -> list[GuidanceOutput]:
+    """Unicycle with perfect pose: the yaw follows the command at up to the turn-rate limit."""
+    e, n = vehicle.start_east_m, vehicle.start_north_m
+    yaw = math.radians(90.0 - vehicle.start_heading_deg)
+    max_dyaw = math.radians(vehicle.max_turn_rate_dps) * dt_s
+    out: list[GuidanceOutput] = []
+    for k in itertools.count():
+        t = k * dt_s
+        cmd = guidance.step(t, PoseBelief(t, e, n, yaw, np.zeros((2, 2))))
+        out.append(cmd)
+        if cmd.phase == "done" or t > t_max_s:
+            break
+        yaw = wrap_angle(yaw + min(max(wrap_angle(cmd.yaw_rad - yaw), -max_dyaw), max_dyaw))
+        e += cmd.speed_mps * dt_s * math.cos(yaw)
+        n += cmd.speed_mps * dt_s * math.sin(yaw)
+    return out
+
+
+def survey(surface_every_tracks: int) -> tuple[LawnmowerPlanner, PlannerConfig, list[GuidanceOutput]]:
+    pc = PlannerConfig(surface_every_tracks=surface_every_tracks, surface_duration_s=20.0)
+    planner = LawnmowerPlanner(
+        "zero-error", model=MODEL, planner_cfg=pc, vehicle_cfg=RECT, coverage_cfg=CoverageConfig()
+    )
+    guidance = SurveyGuidance(planner, NoMap(), planner_cfg=pc, vehicle_cfg=RECT)
+    return planner, pc, run(guidance, RECT)
+
+
+def phases(outs: list[GuidanceOutput]) -> list[tuple[str, int]]:
+    return [(k[0], k[1]) for k, _ in itertools.groupby(outs, key=lambda o: (o.phase, o.leg_index))]
+
+
+@pytest.mark.parametrize("surface_every_tracks", [0, 1])
+def test_follows_a_three_leg_rectangle_survey(surface_every_tracks: int) -> None:
+    planner, pc, outs = survey(surface_every_tracks)
+    legs = planner.planned_tracks()
+    assert len(legs) == 3
+    assert outs[-1].phase == "done"
+    if surface_every_tracks:
+        expect = [("transit", 0), ("leg", 0), ("surfacing", 1), ("transit", 1), ("leg", 1)]
+        expect += [("surfacing", 2), ("transit", 2), ("leg", 2), ("done", -1)]
+    else:
+        expect = [
+            ("transit", 0),
+            ("leg", 0),
+            ("transit", 1),
+            ("leg", 1),
+            ("transit", 2),
+            ("leg", 2),
+            ("done", -1),
+        ]
+    assert phases(outs) == expect
+    # Recording only on legs, from (about) the leg start to its end, one pass per leg.
+    assert all(o.phase == "leg" for o in outs if o.recording)
+    assert sum(o.pass_ended for o in outs) == 3
+    for leg in legs:
+        on = [o for o in outs if o.leg_index == leg.index and o.phase == "leg"]
+        rec = [o for o in on if o.recording]
+        assert rec[0].along_track_m < 2.0 and rec[-1].along_track_m > leg.length_m - 1.0
+        assert len(rec) == len(on)  # aligned from the start: no dropout on the leg
+        # Cross-track error inside the workspace (past the turn margin) after settling.
+        inside = [
+            o.cross_track_m
+            for o in on
+            if pc.turn_margin_m <= o.along_track_m <= leg.length_m - pc.turn_margin_m
+        ]
+        assert max(abs(x) for x in inside) < 1.0
+    # Surfacing: surface=True only while surfacing (and when done), for surface_duration_s per leg.
+    surf = [o for o in outs if o.surface and o.phase != "done"]
+    assert all(o.phase == "surfacing" for o in surf)
+    assert len(surf) * 0.5 == pytest.approx(surface_every_tracks * 2 * pc.surface_duration_s, abs=1.0)
+    assert outs[-1].speed_mps == 0.0 and outs[-1].surface and not outs[-1].recording
+
+
+def test_los_yaw_and_track_errors() -> None:
+    frame = TrackFrame(RECT.polygon, 0.0, -10.0, -10.0)
+    leg = frame.make_leg(0, 20.0, 1, -15.0, 115.0)  # northbound along x = 20
+    assert leg.yaw_rad == pytest.approx(math.pi / 2)
+    assert track_errors(20.0, 0.0, leg) == pytest.approx((15.0, 0.0))
+    assert track_errors(17.0, 10.0, leg) == pytest.approx((25.0, 3.0))  # west of a northbound leg: left
+    assert los_yaw(20.0, 50.0, leg, 8.0) == pytest.approx(math.pi / 2)
+    assert los_yaw(17.0, 50.0, leg, 8.0) == pytest.approx(math.pi / 2 - math.atan(3.0 / 8.0))
+    assert los_yaw(28.0, 50.0, leg, 8.0) == pytest.approx(3.0 * math.pi / 4)  # right of the leg: turn left
+    assert los_yaw(20.0, 50.0, leg, 8.0, integral_m=8.0) == pytest.approx(math.pi / 4)
+
+
+@dataclass
+class CountingPlanner:
+    """A stand-in planner: one fixed leg, counting the feedback calls."""
+
+    leg: Leg
+    updates: list[float] = field(default_factory=list)
+    served: bool = False
+
+    kind = "adaptive"
+    spacing_m = 20.0
+    done = False
+
+    def current_leg(self) -> Leg | None:
+        return self.leg if self.served else None
+
+    def next_leg(
+        self,
+        belief: PoseBelief,
+        coverage_map: CoverageView,
+        *,
+        pose_cov: npt.NDArray[np.float64] | None = None,
+    ) -> Leg | None:
+        if self.served:
+            self.served = False
+            return None
+        self.served = True
+        return self.leg
+
+    def update(
+        self,
+        belief: PoseBelief,
+        coverage_map: CoverageView,
+        *,
+        pose_cov: npt.NDArray[np.float64] | None = None,
+    ) -> Leg | None:
+        self.updates.append(belief.t_s)
+        return self.leg
+
+    def planned_tracks(self) -> list[Leg]:
+        return [self.leg]
+
+
+def test_feedback_is_requested_periodically_on_the_leg_only() -> None:
+    frame = TrackFrame(RECT.polygon, 0.0, -10.0, -10.0)
+    planner = CountingPlanner(frame.make_leg(0, 0.0, 1, -15.0, 115.0))
+    guidance = SurveyGuidance(
+        planner,  # type: ignore[arg-type]
+        NoMap(),
+        planner_cfg=PlannerConfig(surface_every_tracks=0),
+        vehicle_cfg=RECT,
+        update_interval_s=5.0,
+    )
+    outs = run(guidance, RECT)
+    assert outs[-1].phase == "done"
+    on_leg = [o.t_s for o in outs if o.phase == "leg"]
+    assert planner.updates and on_leg[0] <= planner.updates[0] <= on_leg[-1]
+    assert np.diff(planner.updates) == pytest.approx(5.0)
+    assert len(planner.updates) == pytest.approx((on_leg[-1] - on_leg[0]) / 5.0, abs=1.5)
+
+
+def test_run_in_is_clean_when_the_next_start_lies_behind_the_vehicle() -> None:
+    # A rotated pentagon: successive legs start at very different along-track positions, so the vehicle
+    # often reaches the next approach point heading against the leg and must circle it first.
+    vehicle = VehicleConfig(workspace="50,-60:200,-40:250,-200:100,-250:40,-150")
+    pc = PlannerConfig(track_heading_deg=30.0, surface_every_tracks=0)
+    planner = LawnmowerPlanner(
+        "zero-error", model=MODEL, planner_cfg=pc, vehicle_cfg=vehicle, coverage_cfg=CoverageConfig()
+    )
+    outs = run(SurveyGuidance(planner, NoMap(), planner_cfg=pc, vehicle_cfg=vehicle), vehicle, t_max_s=6000.0)
+    assert outs[-1].phase == "done"
+    for leg in planner.planned_tracks():
+        on = [o for o in outs if o.leg_index == leg.index and o.phase == "leg"]
+        # Settled well before the workspace edge (the turn margin past the leg start).
+        assert all(o.recording for o in on if o.along_track_m >= 0.5 * pc.turn_margin_m)
+        assert max(abs(o.cross_track_m) for o in on if o.along_track_m >= pc.turn_margin_m) < 1.0

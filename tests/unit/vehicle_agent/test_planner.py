@@ -1,0 +1,423 @@
+"""Survey planners: track geometry, the spacing rule, the lawnmowers, the adaptive planner and its feedback."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import numpy.typing as npt
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from fleet.config import CoverageConfig, EstimatorConfig, NoiseConfig, PlannerConfig, VehicleConfig
+from tests.conftest import FIELD_CURVE
+from vehicle_agent.beliefs import PoseBelief
+from vehicle_agent.coverage_map import CoverageMap
+from vehicle_agent.planner import (
+    FEEDBACK_RATE_M_PER_M,
+    AdaptivePlanner,
+    LawnmowerPlanner,
+    Leg,
+    SpacingRule,
+    TrackFrame,
+    make_planner,
+    nominal_track_offsets,
+    propagate_pose_cov,
+    surfaces_before_leg,
+    world_pose_cov,
+)
+from vehicle_agent.reading_model import ConfidenceLevels, SingleReadingModel
+from vehicle_agent.sensor_curve import SensorCurve
+from vehicle_agent.workspace import Workspace
+
+CURVE = SensorCurve.from_csv(FIELD_CURVE)
+MODEL = SingleReadingModel(CURVE, ConfidenceLevels(64, 0.95))
+COVERAGE = CoverageConfig()
+RULE = SpacingRule(MODEL, p2=COVERAGE.p2, cell_m=COVERAGE.cell_m)
+QUIET = NoiseConfig(dvl_sigma_mps=1e-9, heading_rw_sigma_deg_per_sqrt_s=1e-9)
+SMALL = VehicleConfig(workspace="0,0:120,0:120,80:0,80", start_east_m=-5.0, start_north_m=-5.0)
+
+
+class Grid:
+    """A coverage view over a given P(W >= w_th) grid."""
+
+    def __init__(self, grid: npt.NDArray[np.float32]) -> None:
+        self.prob_covered_grid = grid
+
+
+def adaptive(
+    vehicle: VehicleConfig = SMALL, *, noise: NoiseConfig = QUIET, **planner: float
+) -> AdaptivePlanner:
+    pc = PlannerConfig(**{"surface_every_tracks": 0, **planner})  # type: ignore[arg-type]
+    ws = Workspace.from_polygon(vehicle.polygon, COVERAGE.cell_m)
+    return AdaptivePlanner(
+        workspace=ws,
+        model=MODEL,
+        planner_cfg=pc,
+        vehicle_cfg=vehicle,
+        coverage_cfg=COVERAGE,
+        noise_cfg=noise,
+        estimator_cfg=EstimatorConfig(),
+    )
+
+
+def belief_cov(
+    east: float, north: float, yaw: float, sigma_m: float
+) -> tuple[PoseBelief, npt.NDArray[np.float64]]:
+    return PoseBelief(0.0, east, north, yaw, np.eye(2) * sigma_m**2), np.diag([sigma_m**2, sigma_m**2, 0.0])
+
+
+def fly(cmap: CoverageMap, leg: Leg, sigma_m: float) -> PoseBelief:
+    """Record a leg flown exactly on its line with a fixed position sigma; returns the last belief."""
+    n = max(1, round(leg.length_m))
+    prev: PoseBelief | None = None
+    for k in range(n + 1):
+        f = k / n
+        b = PoseBelief(
+            0.0,
+            leg.start_east_m + f * (leg.end_east_m - leg.start_east_m),
+            leg.start_north_m + f * (leg.end_north_m - leg.start_north_m),
+            leg.yaw_rad,
+            np.eye(2) * sigma_m**2,
+        )
+        if prev is not None:
+            cmap.record_segment(prev, b)
+        prev = b
+    cmap.end_pass()
+    assert prev is not None
+    return prev
+
+
+def run_adaptive(
+    planner: AdaptivePlanner, vehicle: VehicleConfig, sigma_m: float
+) -> tuple[list[float], CoverageMap]:
+    """The whole survey with perfect tracking; returns the track offsets and the map."""
+    ws = Workspace.from_polygon(vehicle.polygon, COVERAGE.cell_m)
+    cmap = CoverageMap(MODEL, ws, COVERAGE)
+    b, cov = belief_cov(vehicle.start_east_m, vehicle.start_north_m, 0.0, sigma_m)
+    offsets: list[float] = []
+    for _ in range(30):
+        leg = planner.next_leg(b, cmap, pose_cov=cov)
+        if leg is None:
+            break
+        offsets.append(leg.v_m)
+        b = fly(cmap, leg, sigma_m)
+    return offsets, cmap
+
+
+# ---------------------------------------------------------------------------------------------- geometry
+
+
+def test_rectangle_chord_and_sweep_direction() -> None:
+    v = VehicleConfig()  # x 50..250, y -310..-60, start (40, -40), tracks north-south
+    f = TrackFrame(v.polygon, 0.0, v.start_east_m, v.start_north_m)
+    assert f.along == pytest.approx((0.0, 1.0))
+    assert f.normal == pytest.approx((1.0, 0.0))  # the start is west: sweep eastwards
+    assert (f.v_min, f.v_max) == pytest.approx((50.0, 250.0))
+    assert f.chord(100.0) == pytest.approx((-310.0, -60.0))
+    assert f.chord(50.0) == pytest.approx((-310.0, -60.0))
+    assert f.chord(251.0) is None
+    assert f.u_extent(240.0, 270.0) == pytest.approx((-310.0, -60.0))  # beyond the edge: clamped
+    # The start is north of the box: the first leg runs from the north end, i.e. against +u.
+    assert f.first_direction == -1
+    e, n = f.to_en(-100.0, 120.0)
+    assert (e, n) == pytest.approx((120.0, -100.0))
+    # Tracks east-west (heading 90): v points away from the start's side (north), u east.
+    g = TrackFrame(v.polygon, 90.0, v.start_east_m, v.start_north_m)
+    assert g.along == pytest.approx((1.0, 0.0), abs=1e-12)
+    _, vv = g.to_uv(100.0, -60.0)
+    assert float(vv) == pytest.approx(g.v_min)
+    assert g.first_direction == 1  # start at the west end
+
+
+def test_chord_of_a_convex_trapezoid() -> None:
+    poly = ((0.0, 0.0), (100.0, 0.0), (60.0, 80.0), (20.0, 80.0))
+    f = TrackFrame(poly, 0.0, -10.0, 0.0)  # u = north, v = east
+    assert f.chord(10.0) == pytest.approx((0.0, 40.0))
+    assert f.chord(50.0) == pytest.approx((0.0, 80.0))
+    assert f.chord(90.0) == pytest.approx((0.0, 20.0))
+    assert f.u_extent(0.0, 10.0) == pytest.approx((0.0, 40.0))
+    assert f.u_extent(10.0, 30.0) == pytest.approx((0.0, 80.0))  # the vertex (20, 80) lies in the strip
+    assert f.u_extent(90.0, 120.0) == pytest.approx((0.0, 20.0))
+
+
+@settings(max_examples=40, deadline=None)
+@given(heading=st.floats(0.0, 359.0), frac=st.floats(0.01, 0.99))
+def test_chord_ends_lie_on_the_boundary_of_a_rotated_polygon(heading: float, frac: float) -> None:
+    poly = ((0.0, 0.0), (100.0, 10.0), (90.0, 70.0), (30.0, 90.0), (-10.0, 40.0))
+    ws = Workspace.from_polygon(poly, 1.0)
+    f = TrackFrame(poly, heading, -50.0, -50.0)
+    v = f.v_min + frac * (f.v_max - f.v_min)
+    chord = f.chord(v)
+    assert chord is not None
+    u0, u1 = chord
+    assert u0 <= u1
+    for u, inside in ((u0, True), (u1, True), (0.5 * (u0 + u1), True), (u0 - 0.5, False), (u1 + 0.5, False)):
+        e, n = f.to_en(u, v)
+        assert bool(ws.contains(np.array(e), np.array(n))) is inside
+
+
+# ---------------------------------------------------------------------------------------------- spacing rule
+
+
+def test_field_curve_swath_figures() -> None:
+    assert RULE.nadir_gap_m(0.0) == pytest.approx(1.32, abs=0.01)
+    assert RULE.reach_m == pytest.approx(22.33, abs=0.01)
+    assert RULE.alpha == pytest.approx(0.674, abs=1e-3)
+    gaps = [RULE.nadir_gap_m(s) for s in (0.0, 1.0, 3.0, 5.0)]
+    assert gaps == sorted(gaps)
+
+
+@settings(max_examples=60, deadline=None)
+@given(delta=st.floats(-40.0, 40.0), sigma=st.floats(0.0, 15.0))
+def test_theorem1_credit_is_a_probability_below_lemma1(delta: float, sigma: float) -> None:
+    c = float(RULE.credit(np.array([delta]), sigma)[0])
+    lemma1 = float(MODEL.threshold_prob(np.array([abs(delta)]), sigma)[0])
+    assert 0.0 <= c <= 1.0
+    assert c <= lemma1 + 1e-9
+
+
+def test_vectorised_rows_match_the_per_row_rule() -> None:
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        n_rows, per = 6, 60
+        v = np.tile(np.arange(per) + 0.5, n_rows) + rng.uniform(0, 0.4, n_rows * per).round(2)
+        v = np.sort(v.reshape(n_rows, per), axis=1).ravel()
+        p = rng.choice([0.0, 0.2, 0.45, 0.9, 1.0], size=v.size)
+        p[rng.integers(0, v.size, 3)] = 0.0
+        unc = p < 0.5
+        start = np.arange(n_rows + 1) * per
+        sig = rng.uniform(0.0, 6.0, n_rows)
+        rows = np.flatnonzero(np.minimum.reduceat(np.where(unc, v, np.inf), start[:-1]) < np.inf)
+        got = RULE._row_offsets(v, p, unc, start, sig, rows)
+        want = [
+            RULE.row_offset(
+                v[start[r] : start[r + 1]], p[start[r] : start[r + 1]], unc[start[r] : start[r + 1]], sig[r]
+            )
+            for r in rows
+        ]
+        np.testing.assert_allclose(got, want)
+
+
+# ---------------------------------------------------------------------------------------------- lawnmowers
+
+
+def lawnmower(kind: str, **planner: float) -> LawnmowerPlanner:
+    return LawnmowerPlanner(
+        kind,  # type: ignore[arg-type]
+        model=MODEL,
+        planner_cfg=PlannerConfig(**planner),  # type: ignore[arg-type]
+        vehicle_cfg=VehicleConfig(),
+        coverage_cfg=COVERAGE,
+    )
+
+
+def test_zero_error_spacing_on_the_field_curve() -> None:
+    zl = lawnmower("zero-error")
+    offs = np.array(zl.track_offsets_m)
+    spacing = np.diff(offs)
+    assert np.all((spacing >= 20.0) & (spacing <= 21.0)), spacing
+    assert offs[0] - 50.0 == pytest.approx(21.75)  # frontier cell 50.5 + 22.33 on the 0.25 m grid, less eta
+    assert offs[-1] > 250.0  # the last track covers the far edge's cells from outside
+    # Legs: alternate, span the box plus the turn margins, start at the north end (nearer the start).
+    legs = zl.planned_tracks()
+    assert [leg.direction for leg in legs[:3]] == [-1, 1, -1]
+    assert legs[0].start_north_m == pytest.approx(-45.0) and legs[0].end_north_m == pytest.approx(-325.0)
+    assert legs[0].length_m == pytest.approx(280.0)
+
+
+def test_worst_case_spacing_is_smaller() -> None:
+    zero = np.diff(lawnmower("zero-error").track_offsets_m)
+    worst = lawnmower("worst-case").track_offsets_m
+    spacing = np.diff(worst)
+    assert spacing.max() < zero.min()
+    assert 15.0 < spacing.min()
+    assert worst[0] < lawnmower("zero-error").track_offsets_m[0]
+
+
+def test_zero_error_tracks_cover_every_cell_by_lemma1() -> None:
+    zl = lawnmower("zero-error")
+    v_cells = np.arange(50.0, 250.0) + 0.5
+    miss = np.ones_like(v_cells)
+    for v in zl.track_offsets_m:
+        miss *= 1.0 - MODEL.threshold_prob(np.abs(v_cells - v), 0.0)
+    assert np.all(1.0 - miss >= COVERAGE.p2)
+    # Each pass's nadir is closed by the next one: behind every track, up to the previous nadir.
+    for prev, v in zip(zl.track_offsets_m[:-1], zl.track_offsets_m[1:], strict=True):
+        behind = (v_cells > prev - RULE.nadir_gap_m(0.0)) & (v_cells < v - RULE.nadir_gap_m(0.0))
+        assert np.all(MODEL.threshold_prob(np.abs(v_cells[behind] - v), 0.0) >= COVERAGE.p2)
+
+
+def test_nominal_spacing_falls_with_sigma() -> None:
+    v_cells = np.arange(0.0, 200.0) + 0.5
+    first, spacing = [], []
+    for sigma in (0.0, 0.5, 1.0, 2.0, 3.0, 5.0, 8.0, 10.0):
+        tracks, profile = nominal_track_offsets(RULE, v_cells, sigma, 1.0)
+        assert np.all(profile >= COVERAGE.p2 - 1e-9)
+        first.append(tracks[0])
+        spacing.append(float(np.median(np.diff(tracks))))
+    assert first == sorted(first, reverse=True) and spacing == sorted(spacing, reverse=True)
+    assert spacing[0] == pytest.approx(20.0) and spacing[-1] < 13.0
+
+
+def test_lawnmower_protocol() -> None:
+    zl = lawnmower("zero-error")
+    b = PoseBelief(0.0, 40.0, -40.0, 0.0, np.eye(2))
+    grid = Grid(np.zeros((200, 250), np.float32))
+    assert zl.current_leg() is None
+    legs = []
+    while (leg := zl.next_leg(b, grid)) is not None:
+        assert zl.current_leg() == leg
+        assert zl.update(b, grid) == leg
+        legs.append(leg)
+        assert zl.spacing_m == pytest.approx(leg.v_m - (legs[-2].v_m if len(legs) > 1 else 50.0))
+    assert legs == zl.planned_tracks()
+    assert zl.done and zl.current_leg() is None and zl.next_leg(b, grid) is None
+
+
+# ---------------------------------------------------------------------------------------------- adaptive
+
+
+def test_adaptive_matches_zero_error_at_zero_sigma() -> None:
+    zero = LawnmowerPlanner(
+        "zero-error", model=MODEL, planner_cfg=PlannerConfig(), vehicle_cfg=SMALL, coverage_cfg=COVERAGE
+    ).track_offsets_m
+    planner = adaptive()
+    offsets, cmap = run_adaptive(planner, SMALL, 0.0)
+    assert offsets == pytest.approx(list(zero))
+    assert planner.done and planner.current_leg() is None
+    assert cmap.metrics().fraction_covered == 1.0
+
+
+def test_adaptive_spacing_shrinks_as_sigma_grows() -> None:
+    first, second = [], []
+    for sigma in (0.0, 0.5, 1.0, 2.0, 3.0, 5.0, 8.0):
+        planner = adaptive()
+        b, cov = belief_cov(-5.0, -5.0, 0.0, sigma)
+        cmap = CoverageMap(MODEL, Workspace.from_polygon(SMALL.polygon, 1.0), COVERAGE)
+        leg = planner.next_leg(b, cmap, pose_cov=cov)
+        assert leg is not None
+        first.append(leg.v_m)
+        assert planner.last_sigma_rows_m == pytest.approx(sigma, abs=1e-3)
+        b = fly(cmap, leg, sigma)
+        assert planner.next_leg(b, cmap, pose_cov=cov) is not None
+        second.append(planner.spacing_m)
+    assert first == sorted(first, reverse=True) and second == sorted(second, reverse=True)
+    assert first[0] > first[-1] + 5.0 and second[0] > second[-1] + 5.0
+    # The same rule as the nominal profile with that sigma.
+    v_cells = np.arange(0.0, 120.0) + 0.5
+    assert second[4] == pytest.approx(float(np.diff(nominal_track_offsets(RULE, v_cells, 3.0, 1.0)[0])[0]))
+
+
+def test_predicted_sigma_grows_along_the_leg_and_resets_after_surfacing() -> None:
+    noise = NoiseConfig(dvl_sigma_mps=0.02, heading_rw_sigma_deg_per_sqrt_s=0.06, gps_sigma_m=1.7)
+    planner = adaptive(noise=noise, surface_every_tracks=1, surface_duration_s=20.0, gps_fix_interval_s=5.0)
+    b, cov = belief_cov(-5.0, -5.0, 0.0, 2.0)
+    cov[2, 2] = math.radians(0.5) ** 2
+    leg = planner.next_leg(b, Grid(np.zeros((120, 80), np.float32)), pose_cov=cov)
+    assert leg is not None
+    sig = planner.last_sigma_rows_m  # rows ascending in u (north); this leg runs north
+    assert leg.direction == 1 and np.all(np.diff(sig) > 0.0) and sig[0] > 2.0
+    cmap = CoverageMap(MODEL, Workspace.from_polygon(SMALL.polygon, 1.0), COVERAGE)
+    end = PoseBelief(0.0, leg.end_east_m, leg.end_north_m, leg.yaw_rad, np.eye(2) * 9.0)
+    leg2 = planner.next_leg(end, cmap, pose_cov=np.diag([9.0, 9.0, cov[2, 2]]))
+    assert leg2 is not None and leg2.direction == -1
+    sig2 = planner.last_sigma_rows_m
+    # Four GPS fixes of 1.7 m at the surface: sigma 0.85 m at the start of the leg (the north end).
+    assert sig2[-1] == pytest.approx(1.7 / 2.0, abs=0.05)
+    assert np.all(np.diff(sig2) < 0.0)
+
+
+def test_feedback_moves_the_track_at_most_a_tenth_of_a_metre_per_metre() -> None:
+    vehicle = VehicleConfig(workspace="0,0:120,0:120,200:0,200", start_east_m=-5.0, start_north_m=-5.0)
+    planner = adaptive(vehicle)
+    grid = Grid(np.zeros((120, 200), np.float32))
+    b, cov = belief_cov(-5.0, -5.0, 0.0, 6.0)
+    leg = planner.next_leg(b, grid, pose_cov=cov)
+    assert leg is not None
+    v_planned = leg.v_m
+    # A position fix: sigma drops to 0.1 m, the desired offset grows by several metres.
+    prev_v, prev_s = leg.v_m, 0.0
+    for s in (0.0, 3.0, 10.0, 10.0, 25.0, 40.0, 47.5, 80.0, 120.0, 160.0):
+        north = leg.start_north_m + s
+        b, cov = belief_cov(leg.start_east_m + 0.3, north, leg.yaw_rad, 0.1)
+        moved = planner.update(b, grid, pose_cov=cov)
+        assert moved is not None and moved.index == leg.index and moved.direction == leg.direction
+        assert moved.start_north_m == pytest.approx(leg.start_north_m)
+        assert abs(moved.v_m - prev_v) <= FEEDBACK_RATE_M_PER_M * (s - prev_s) + 1e-9
+        assert moved.start_east_m == pytest.approx(moved.v_m)
+        prev_v, prev_s = moved.v_m, s
+    assert prev_v > v_planned + 3.0
+    assert prev_v <= max(planner.frame.v_max, v_planned)
+    assert planner.current_leg() == planner.planned_tracks()[0]
+    # The other way: sigma grows, the track moves back, no faster, and never below the workspace edge.
+    b, cov = belief_cov(leg.start_east_m, leg.start_north_m + 170.0, leg.yaw_rad, 12.0)
+    back = planner.update(b, grid, pose_cov=cov)
+    assert back is not None
+    assert prev_v - 1.0 - 1e-9 <= back.v_m < prev_v
+    assert back.v_m >= planner.frame.v_min
+
+
+def test_adaptive_is_done_when_the_map_is_covered() -> None:
+    planner = adaptive()
+    b, cov = belief_cov(-5.0, -5.0, 0.0, 1.0)
+    assert planner.next_leg(b, Grid(np.ones((120, 80), np.float32)), pose_cov=cov) is None
+    assert planner.done and planner.next_leg(b, Grid(np.zeros((120, 80), np.float32))) is None
+    # A survey flown with sigma 1 m ends with the map complete and the last track past the far edge.
+    planner = adaptive()
+    offsets, cmap = run_adaptive(planner, SMALL, 1.0)
+    assert planner.done and 4 <= len(offsets) <= 8
+    assert offsets[-1] > 120.0
+    assert cmap.metrics().fraction_covered == 1.0
+
+
+def test_planned_tracks_project_the_rest_of_the_survey() -> None:
+    planner = adaptive(VehicleConfig())
+    b, cov = belief_cov(40.0, -40.0, -math.pi / 2, 1.0)
+    leg = planner.next_leg(b, Grid(np.zeros((200, 250), np.float32)), pose_cov=cov)
+    assert leg is not None
+    tracks = planner.planned_tracks()
+    assert tracks[0] == leg and all(t.projected for t in tracks[1:])
+    assert [t.index for t in tracks] == list(range(len(tracks)))
+    assert np.diff([t.v_m for t in tracks])[1:] == pytest.approx(planner.spacing_m * np.ones(len(tracks) - 2))
+    assert tracks[-1].v_m - RULE.nadir_gap_m(0.0) >= 250.0 > tracks[-2].v_m - RULE.nadir_gap_m(0.0)
+
+
+# ---------------------------------------------------------------------------------------------- helpers
+
+
+def test_covariance_propagation() -> None:
+    noise = NoiseConfig(dvl_sigma_mps=0.02, heading_rw_sigma_deg_per_sqrt_s=0.06)
+    cov = np.diag([0.0, 0.0, 0.01**2])
+    for _ in range(100):  # 100 m east in 1 s keyframes
+        cov = propagate_pose_cov(cov, 1.0, 0.0, 1.0, noise, 1.0)
+    q = math.radians(0.06) ** 2
+    # Cross-track (north) variance: heading error over 100 m, the heading walk and the DVL noise.
+    expect = 100.0**2 * 0.01**2 + q * sum(k * k for k in range(100)) + 100 * 0.02**2
+    assert cov[1, 1] == pytest.approx(expect, rel=1e-9)
+    assert cov[0, 0] == pytest.approx(100 * 0.02**2)
+    assert cov[2, 2] == pytest.approx(0.01**2 + 100 * q)
+    # Body tangent to local frame at yaw 90 deg: body x is north.
+    b = PoseBelief(0.0, 0.0, 0.0, math.pi / 2, np.eye(2))
+    w = world_pose_cov(b, np.diag([4.0, 1.0, 0.1]), 0.0)
+    assert np.diag(w) == pytest.approx([1.0, 4.0, 0.1])
+    assert np.diag(world_pose_cov(b, None, 0.2)) == pytest.approx([1.0, 1.0, 0.04])
+
+
+def test_surfacing_schedule_and_factory() -> None:
+    assert [surfaces_before_leg(i, 2) for i in range(5)] == [False, False, True, False, True]
+    assert not any(surfaces_before_leg(i, 0) for i in range(5))
+    ws = Workspace.from_polygon(SMALL.polygon, 1.0)
+    kw = {
+        "workspace": ws,
+        "model": MODEL,
+        "planner_cfg": PlannerConfig(),
+        "vehicle_cfg": SMALL,
+        "coverage_cfg": COVERAGE,
+    }
+    assert make_planner("adaptive", **kw).kind == "adaptive"  # type: ignore[arg-type]
+    assert make_planner("zero-error", **kw).kind == "zero-error"  # type: ignore[arg-type]
+    assert make_planner("worst-case", **kw).kind == "worst-case"  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="unknown planner"):
+        make_planner("spiral", **kw)  # type: ignore[arg-type]
