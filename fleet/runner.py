@@ -22,7 +22,7 @@ import numpy.typing as npt
 from fleet.config import Config, VehicleConfig
 from fleet.rejections import RejectionCounter
 from fleet.simulator import GuidanceCommand, VehicleSimulator
-from vehicle_agent.beliefs import yaw_from_heading
+from vehicle_agent.beliefs import Odometry, PositionFix, yaw_from_heading
 from vehicle_agent.coverage_estimator import CoverageEstimator
 from vehicle_agent.coverage_map import CoverageMap
 from vehicle_agent.guidance import SurveyGuidance
@@ -72,6 +72,8 @@ class VehicleRun:
     fixes: list[tuple[float, float]] = field(default_factory=list)
     cov_trace: list[tuple[float, float]] = field(default_factory=list)
     coverage_curve: list[tuple[float, float, float]] = field(default_factory=list)
+    record_events: bool = False
+    events: list[tuple[Odometry, bool, PositionFix | None]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         cfg, v = self.cfg, self.vehicle
@@ -79,12 +81,13 @@ class VehicleRun:
         self.sim = VehicleSimulator(v, cfg.noise, cfg.current, cfg.planner.gps_fix_interval_s, self.rng)
         self.rejections = RejectionCounter(f"vehicle {self.name}")
         heading0 = self.sim.compass_heading_rad
+        self.start_yaw_rad = yaw_from_heading(heading0)
         self.odometry = OdometryBuilder(
             cfg.noise, initial_heading_rad=heading0, max_turn_rate_dps=v.max_turn_rate_dps, rejections=self.rejections
         )
         # The vehicle starts at the surface with a known position (a GPS-quality prior) and its compass yaw.
         smoother = TrajectorySmoother(
-            cfg.estimator, t0_s=0.0, east_m=v.start_east_m, north_m=v.start_north_m, yaw_rad=yaw_from_heading(heading0)
+            cfg.estimator, t0_s=0.0, east_m=v.start_east_m, north_m=v.start_north_m, yaw_rad=self.start_yaw_rad
         )
         cmap = CoverageMap(self.model, ws, cfg.coverage)
         self.estimator = CoverageEstimator(smoother, cmap)
@@ -122,6 +125,8 @@ class VehicleRun:
             self.truth.record_segment(p.east_m, p.north_m, p.yaw_rad, truth.east_m, truth.north_m, truth.yaw_rad)
         self._prev_truth = truth
         fix = self.odometry.accept_fix(frame.gps)
+        if self.record_events:
+            self.events.append((odo, out.recording, fix))
         if fix is not None:
             est.add_position_fix(fix)
             est.global_update()
