@@ -6,6 +6,7 @@ Run: ``python -m bench.bench_coverage`` (from the repository root). Prints table
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import platform
@@ -18,6 +19,7 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
+
 
 from fleet.config import CoverageConfig, EstimatorConfig  # noqa: E402
 from vehicle_agent.beliefs import Odometry, PoseBelief, PositionFix  # noqa: E402
@@ -42,11 +44,11 @@ def throughput(levels: int, *, length_m: float = 3000.0) -> dict[str, float]:
     cmap = CoverageMap(model, ws, CoverageConfig(levels=levels))
     n = int(length_m)
     beliefs = [PoseBelief(0.0, 200.0, 100.0 + i, math.pi / 2, np.eye(2) * (1.0 + 3.0 * i / n) ** 2) for i in range(n + 1)]
-    for b0, b1 in zip(beliefs[:50], beliefs[1:51], strict=True):  # warm the tables
+    for b0, b1 in itertools.pairwise(beliefs):  # warm the tables
         cmap.record_segment(b0, b1)
     cmap.updates = 0
     t = time.perf_counter()
-    for b0, b1 in zip(beliefs[:-1], beliefs[1:], strict=True):
+    for b0, b1 in itertools.pairwise(beliefs):
         cmap.record_segment(b0, b1)
     dt = time.perf_counter() - t
     return {"levels": levels, "cell_updates": cmap.updates, "seconds": dt, "cell_updates_per_s": cmap.updates / dt}

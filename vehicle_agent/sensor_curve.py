@@ -107,7 +107,7 @@ class SensorCurve:
         }
         if name not in presets:
             raise InputError(f"unknown sensor curve preset {name!r}; expected one of {', '.join(presets)}")
-        return cls.parametric(name=name, **presets[name])  # type: ignore[arg-type]
+        return cls.parametric(name=name, **presets[name])
 
     # ------------------------------------------------------------------------------------ evaluation
 

@@ -42,11 +42,11 @@ class Workspace:
         cn = (np.arange(iy0, iy1) + 0.5) * cell_m
         ge, gn = np.meshgrid(ce, cn, indexing="ij")
         mask = contains(pts, ge, gn)
-        return cls(tuple(map(tuple, pts.tolist())), cell_m, ix0, iy0, mask)  # type: ignore[arg-type]
+        return cls(tuple(map(tuple, pts.tolist())), cell_m, ix0, iy0, mask)
 
     @property
     def shape(self) -> tuple[int, int]:
-        return self.mask.shape  # type: ignore[return-value]
+        return self.mask.shape
 
     @property
     def cell_count(self) -> int:
