@@ -4,6 +4,6 @@ from __future__ import annotations
 
 import runpy
 
-for name in ("bench.bench_coverage", "bench.bench_smoother"):
+for name in ("bench.bench_coverage", "bench.bench_smoother", "bench.bench_channel"):
     print(f"==> {name}")
     runpy.run_module(name, run_name="__main__")

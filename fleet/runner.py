@@ -209,15 +209,19 @@ def run_mission(
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=int(cfg.mission.max_duration_s), unit="sim s", desc=cfg.mission.name, leave=False)
-    t_shown = 0
+        # Progress is coverage: the estimated fraction of cells covered, against the completion fraction P1.
+        bar = tqdm(total=100, unit="%", desc=f"{cfg.mission.name} coverage", leave=False,
+                   bar_format="{desc}: {percentage:3.0f}%|{bar}| {postfix}")
+    shown_t = -1
     while not all(r.done for r in runs):
         for r in runs:
             r.step()
         t = max(r.t_s for r in runs)
-        if bar is not None and int(t) > t_shown:
-            bar.update(int(t) - t_shown)
-            t_shown = int(t)
+        if bar is not None and int(t) // 30 != shown_t:
+            shown_t = int(t) // 30
+            frac = min(r.estimator.coverage.metrics().fraction_covered for r in runs)
+            bar.n = min(100, int(100 * frac / cfg.coverage.p1))
+            bar.set_postfix_str(f"sim {t:,.0f} s, covered {frac:.3f}")
         if on_step is not None:
             on_step(t)
     if bar is not None:
