@@ -1,0 +1,288 @@
+"""The msgpack codec of the fleet's Zenoh messages: every type round-trips; bad bytes are rejected and counted."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from fleet import telemetry_codec as tc
+from fleet.errors import RejectedInput
+
+
+def samples() -> list[tc.Message]:
+    rng = np.random.default_rng(5)
+    spec = tc.FaultSpec(
+        link=("a", "b"),
+        both_ways=False,
+        loss=tc.LossSpec(kind="gilbert", params=(("p_good_to_bad", 0.1), ("p_bad_to_good", 0.25))),
+        rate=1,
+        blackout=None,
+        range_limit_m=2500.0,
+    )
+    return [
+        tc.AcousticTx(payload=bytes(range(40)), send_time_s=10.0, rate=1, seq=3),
+        tc.AcousticTx(payload=b""),
+        tc.AcousticRx(
+            packet_id=7,
+            sender="a",
+            receiver="b",
+            fate="partial",
+            reason="frame_loss",
+            send_time_s=10.0,
+            arrival_time_s=12.34,
+            rate=1,
+            n_bytes=130,
+            airtime_s=3.0,
+            payload=None,
+            frames=(b"x" * 64, b"y" * 2),
+            frame_mask=(True, False, True),
+        ),
+        tc.TxReport(
+            seq=3,
+            packet_id=7,
+            sender="a",
+            accepted=False,
+            reason="too_large",
+            send_time_s=10.0,
+            rate=0,
+            n_bytes=40,
+            n_frames=2,
+            airtime_s=5.0,
+        ),
+        tc.PacketEvent(
+            kind="rx",
+            packet_id=7,
+            sender="a",
+            receiver="b",
+            fate="dropped",
+            reason="collision",
+            send_time_s=10.0,
+            due_time_s=12.3,
+            published_s=12.31,
+            rate=1,
+            n_bytes=40,
+            airtime_s=1.6,
+            range_3d_true_m=1500.0,
+        ),
+        tc.FaultCommand(request_id="r1", link=("a", "b"), loss_model="gilbert", loss_probability=0.5, rate=1),
+        tc.FaultCommand(request_id="r2", action="clear"),
+        tc.FaultsApplied(request_id="r1", ok=True, error=None, applied_at_s=11.0, active=(spec,)),
+        tc.Truth(vehicle="a", t_s=1.5, east_m=-3.0, north_m=4.0, depth_m=5.0, heading_rad=0.3),
+        tc.MapImage(
+            vehicle="a",
+            t_s=2.0,
+            origin_east_m=50.0,
+            origin_north_m=-310.0,
+            cell_m=1.0,
+            image=rng.integers(0, 256, (250, 200), dtype=np.uint8),
+            covered_fraction=0.4,
+            mean_confidence=0.7,
+        ),
+        tc.PoseGraph(
+            vehicle="a",
+            t_s=3.0,
+            times_s=np.arange(5.0),
+            poses=rng.normal(size=(5, 3)),
+            cov_xy_m2=np.tile(np.eye(2, dtype=np.float32), (5, 1, 1)),
+            teammates=("b",),
+            teammate_poses=rng.normal(size=(1, 4)),
+            ranges=np.array([[1.0, 0.5, 1500.0]]),
+            range_teammates=("b",),
+            t_sw_s=1.0,
+        ),
+        tc.PoseGraph(vehicle="b", t_s=0.0),  # empty arrays
+        tc.Plan(
+            vehicle="a",
+            t_s=4.0,
+            planner="adaptive",
+            waypoints=rng.normal(size=(7, 2)),
+            track_index=2,
+            spacing_m=38.0,
+        ),
+        tc.Status(
+            vehicle="a",
+            t_s=5.0,
+            mode="survey",
+            east_m=1.0,
+            north_m=2.0,
+            heading_rad=-1.0,
+            cov_xy_m2=np.array([[2.0, 0.1], [0.1, 3.0]]),
+            path_length_m=100.0,
+            acomms_sent=4,
+            acomms_received=3,
+            router_connected=False,
+        ),
+    ]
+
+
+def test_every_message_type_has_a_sample() -> None:
+    assert {type(m) for m in samples()} == set(tc.MESSAGE_TYPES)
+
+
+@pytest.mark.parametrize("message", samples(), ids=lambda m: type(m).__name__)
+def test_round_trip(message: tc.Message) -> None:
+    data = tc.encode(message)
+    back = tc.decode(data)
+    assert type(back) is type(message)
+    assert back == message
+    assert tc.decode(data, type(message)) == message
+
+
+def test_arrays_keep_dtype_shape_and_byte_order() -> None:
+    big = np.arange(6, dtype=">f8").reshape(2, 3)
+    m = tc.PoseGraph(vehicle="a", t_s=0.0, poses=big)
+    back = tc.decode(tc.encode(m), tc.PoseGraph)
+    assert back.poses.dtype == np.dtype(">f8") and back.poses.shape == (2, 3)
+    np.testing.assert_array_equal(back.poses, big)
+    assert not back.poses.flags.writeable  # a view of the received bytes
+    # a non-contiguous array is sent in C order
+    m2 = tc.PoseGraph(vehicle="a", t_s=0.0, poses=np.arange(12.0).reshape(3, 4)[:, :3])
+    np.testing.assert_array_equal(tc.decode(tc.encode(m2), tc.PoseGraph).poses, m2.poses)
+
+
+def test_numpy_scalars_encode_as_plain_numbers() -> None:
+    m = tc.Truth(vehicle="a", t_s=np.float32(1.5), east_m=np.int64(3), north_m=0.0, depth_m=0.0)  # type: ignore[arg-type]
+    back = tc.decode(tc.encode(m), tc.Truth)
+    assert back.t_s == 1.5 and type(back.east_m) is float
+
+
+def test_equality_compares_arrays_by_value() -> None:
+    a = tc.Plan(vehicle="a", t_s=0.0, planner="p", waypoints=np.array([[1.0, np.nan]]))
+    assert a == tc.Plan(vehicle="a", t_s=0.0, planner="p", waypoints=np.array([[1.0, np.nan]]))
+    assert a != tc.Plan(vehicle="a", t_s=0.0, planner="p", waypoints=np.array([[1.0, 2.0]]))
+    assert a != tc.Plan(
+        vehicle="a", t_s=0.0, planner="p", waypoints=np.array([[1.0, np.nan]], dtype=np.float32)
+    )
+
+
+@pytest.mark.parametrize(
+    "message",
+    [
+        tc.Truth(vehicle="a", t_s=float("nan"), east_m=0.0, north_m=0.0, depth_m=0.0),
+        tc.Truth(vehicle=3, t_s=0.0, east_m=0.0, north_m=0.0, depth_m=0.0),  # type: ignore[arg-type]
+        tc.AcousticTx(payload="text"),  # type: ignore[arg-type]
+        tc.Plan(vehicle="a", t_s=0.0, planner="p", waypoints=np.zeros(3)),  # wrong ndim
+        tc.MapImage(vehicle="a", t_s=0, origin_east_m=0, origin_north_m=0, cell_m=1, image=np.zeros((2, 2))),  # type: ignore[arg-type]
+        tc.PoseGraph(vehicle="a", t_s=0.0, poses=np.array([["x", "y", "z"]])),
+        tc.FaultCommand(request_id="r", action="explode"),  # type: ignore[arg-type]
+    ],
+)
+def test_bad_messages_do_not_encode(message: tc.Message) -> None:
+    with pytest.raises(tc.TelemetryEncodeError):
+        tc.encode(message)
+
+
+def _envelope(t: str, d: object, v: object = 1) -> bytes:
+    out: bytes = msgpack.packb({"v": v, "t": t, "d": d}, use_bin_type=True)
+    return out
+
+
+def _truth_fields(**over: object) -> dict[str, object]:
+    d: dict[str, object] = {
+        "vehicle": "a",
+        "t_s": 1.0,
+        "east_m": 0.0,
+        "north_m": 0.0,
+        "depth_m": 0.0,
+        "heading_rad": 0.0,
+    }
+    d.update(over)
+    return d
+
+
+def _array_plan(arr: object) -> bytes:
+    return _envelope(
+        "Plan",
+        {"vehicle": "a", "t_s": 0.0, "planner": "p", "waypoints": arr, "track_index": 0, "spacing_m": 0.0},
+    )
+
+
+@pytest.mark.parametrize(
+    ("data", "reason"),
+    [
+        ("not bytes", "not_bytes"),
+        (b"\xc1", "malformed"),
+        (b"", "malformed"),
+        (tc.encode(samples()[0])[:-3], "malformed"),
+        (tc.encode(samples()[0]) + b"\x00", "malformed"),
+        (msgpack.packb([1, 2, 3]), "envelope"),
+        (_envelope("Truth", _truth_fields(), v=2), "version"),
+        (_envelope("Truth", _truth_fields(), v=True), "version"),
+        (_envelope("Nope", {}), "unknown_type"),
+        (_envelope("Truth", {k: v for k, v in _truth_fields().items() if k != "t_s"}), "fields"),
+        (_envelope("Truth", _truth_fields(extra=1)), "fields"),
+        (_envelope("Truth", _truth_fields(t_s="1")), "type"),
+        (_envelope("Truth", _truth_fields(t_s=True)), "type"),
+        (_envelope("Truth", _truth_fields(t_s=float("inf"))), "non_finite"),
+        (_envelope("Truth", [1, 2]), "type"),
+        (_array_plan(["<f8", [1, 2], b"\x00" * 8]), "array"),  # size mismatch
+        (_array_plan(["|O", [1, 2], b"\x00" * 16]), "array"),  # object dtype
+        (_array_plan(["nonsense", [1, 2], b"\x00" * 16]), "array"),
+        (_array_plan(["<f8", [-1, 2], b""]), "array"),
+        (_array_plan(["<f8", [2], b"\x00" * 16]), "array"),  # wrong ndim
+        (_array_plan(["<i8", [1, 2], b"\x00" * 16]), "array"),  # wrong dtype
+        (_array_plan("x"), "array"),
+    ],
+)
+def test_bad_bytes_are_rejected_with_a_reason(data: object, reason: str) -> None:
+    with pytest.raises(tc.TelemetryDecodeError) as info:
+        tc.decode(data)  # type: ignore[call-overload]
+    assert info.value.reason == reason
+    assert isinstance(info.value, RejectedInput)
+
+
+def test_wrong_message_type_is_rejected() -> None:
+    with pytest.raises(tc.TelemetryDecodeError) as info:
+        tc.decode(tc.encode(samples()[0]), tc.Truth)
+    assert info.value.reason == "unexpected_type"
+
+
+def test_decoder_counts_rejections_when_not_strict() -> None:
+    dec = tc.MessageDecoder(strict=False)
+    good = tc.encode(tc.Truth(vehicle="a", t_s=0.0, east_m=0.0, north_m=0.0, depth_m=0.0))
+    assert dec.decode(good, tc.Truth) is not None
+    assert dec.decode(b"\xc1", tc.Truth) is None
+    assert dec.decode(good[:5], tc.Truth) is None
+    assert dec.decode(tc.encode(samples()[0]), tc.Truth) is None
+    assert isinstance(dec.decode(good), tc.Truth)  # any message type
+    assert dec.accepted == 2
+    assert dec.rejections.as_dict() == {"malformed": 2, "unexpected_type": 1}
+
+
+def test_decoder_raises_when_strict() -> None:
+    dec = tc.MessageDecoder(strict=True)
+    with pytest.raises(tc.TelemetryDecodeError):
+        dec.decode(b"\xc1", tc.Truth)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=300))
+def test_random_bytes_never_crash(data: bytes) -> None:
+    try:
+        tc.decode(data)
+    except tc.TelemetryDecodeError:
+        pass
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.sampled_from(samples()),
+    st.integers(min_value=0, max_value=10_000),
+    st.integers(min_value=0, max_value=255),
+)
+def test_corrupted_and_truncated_messages_never_crash(message: tc.Message, pos: int, byte: int) -> None:
+    data = bytearray(tc.encode(message))
+    i = pos % len(data)
+    truncated = bytes(data[:i])
+    data[i] = byte
+    for candidate in (bytes(data), truncated):
+        try:
+            back = tc.decode(candidate)
+        except tc.TelemetryDecodeError:
+            continue
+        assert dataclasses.is_dataclass(back)
