@@ -4,11 +4,19 @@ Foreign errors (tomllib, gtsam, msgpack, zenoh, pymavlink) are translated at the
 ``raise ... from exc`` so that callers only ever catch these::
 
     FleetError
-    ├── ConfigError          a config file or override is invalid (message names key, value, expectation)
-    ├── InputError           a log, CSV or other input file cannot be used at all
-    ├── RejectedInput        one reading or packet was rejected at a boundary (counted, not fatal)
-    │   └── NonFiniteReading a sensor reading held NaN or infinity
-    └── EstimatorError       the smoother could not produce an estimate
+    ├── ConfigError              a config file or override is invalid (message names key, value, expectation)
+    ├── InputError               a log, CSV or other input file cannot be used at all
+    ├── RejectedInput            one reading or packet was rejected at a boundary (counted, not fatal)
+    │   ├── NonFiniteReading     a sensor reading held NaN or infinity
+    │   ├── DecodeError          an acoustic packet failed to decode (fleet.bitpack)
+    │   └── TelemetryDecodeError a msgpack message failed to decode (fleet.telemetry_codec)
+    ├── EncodeError              a value is outside a packet field's declared bounds (fleet.bitpack)
+    ├── TelemetryEncodeError     a message cannot be encoded (fleet.telemetry_codec)
+    ├── EstimatorError           the smoother could not produce an estimate
+    ├── TransportError           a Zenoh session or publication failed (fleet.transport)
+    └── RouterError              the channel emulator's owner thread failed (channel_emulator.router)
+
+The subclasses defined elsewhere live beside the code that raises them.
 """
 
 from __future__ import annotations
