@@ -1,0 +1,284 @@
+"""A MAVLink vehicle simulator: the project's :class:`~fleet.simulator.VehicleSimulator` behind an
+ArduSub-like autopilot, for an agent or a ground station, as ArduPilot's SITL would be.
+
+``fleet mavsim --config X --vehicle NAME [--listen tcp:127.0.0.1:5760] [--out udpout:HOST:PORT]``
+
+* **Links.** Listens on TCP (``--listen tcp:HOST:PORT``, the default, accepts any number of clients;
+  ``--listen none`` for none) and/or sends to UDP endpoints (``--out udpout:HOST:PORT``, replies are read
+  from the same socket). Every message goes to every link.
+* **Time.** The simulation advances in steps of ``step_s`` simulated seconds at ``time_scale`` times real
+  time. The autopilot's boot clock (``time_boot_ms``, ``time_usec``) counts simulated seconds from the
+  process start: a restarted mavsim is a rebooted autopilot.
+* **Telemetry** (all from the simulator's truth and sensor models): HEARTBEAT (MAV_TYPE_SUBMARINE or
+  SURFACE_BOAT, MAV_AUTOPILOT_ARDUPILOTMEGA, the custom mode, armed) each ``heartbeat_period_s``;
+  every step ATTITUDE (the compass), VISION_POSITION_DELTA (the DVL), GLOBAL_POSITION_INT and
+  LOCAL_POSITION_NED (the truth, as a perfect EKF), SCALED_PRESSURE2 (depth); GPS_RAW_INT with a 3D fix
+  when the simulator gives a fix (only at the surface, every ``planner.gps_fix_interval_s``), with no fix
+  once a second otherwise; SYSTEM_TIME; POSITION_TARGET_* once a second while a target is set.
+  The DVL's white noise per step is scaled by sqrt(keyframe_s / step_s), so that the keyframe average the
+  agent computes has exactly the configured ``noise.dvl_sigma_mps`` (the estimator's model).
+* **Commands.** SET_MODE and COMMAND_LONG DO_SET_MODE (ArduSub or ArduRover mode numbers),
+  COMPONENT_ARM_DISARM, DO_CHANGE_SPEED; SET_POSITION_TARGET_GLOBAL_INT / _LOCAL_NED in GUIDED (a position:
+  head for it at the cruise speed and stop within the arrival radius; a velocity: hold it for 3 s);
+  the mission protocol both ways (MISSION_COUNT / MISSION_REQUEST_INT / MISSION_ITEM_INT / MISSION_ACK,
+  MISSION_REQUEST_LIST, MISSION_CLEAR_ALL) and AUTO mode flying the NAV_WAYPOINTs, with MISSION_CURRENT
+  and MISSION_ITEM_REACHED. Disarmed, the vehicle stops its thrusters and floats up (it is buoyant).
+  Depth follows the simulator: a target shallower than 0.2 m surfaces, any other dives to
+  ``vehicle.depth_m``.
+* **Restarts.** With ``--state-file``, the truth and the mission are saved every simulated second; a
+  restarted mavsim resumes from them after drifting, thrusters off, for the time it was down, so
+  killing and restarting it is an autopilot reboot on a vehicle that kept existing.
+
+The autopilot itself (modes, guidance, mission, telemetry) is :class:`fleet.sim_autopilot.SimulatedAutopilot`;
+this module adds the links, the time scale, persistence and the command line.
+
+Concurrency: one thread runs the whole simulator (:meth:`MavsimServer.run`); :meth:`MavsimServer.start`
+runs it on a thread of its own for in-process use.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import signal
+import sys
+import threading
+import time
+import zlib
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fleet.config import load_config
+from fleet.errors import ConfigError, FleetError
+from fleet.geodetic import DEFAULT_SIM_ORIGIN_DEG
+from fleet.mavlink_transport import ByteTransport, Endpoint, MavlinkCodec, open_transport, parse_endpoint
+from fleet.rejections import RejectionCounter
+from fleet.sim_autopilot import MavsimConfig, SimulatedAutopilot, mission_from_state
+from fleet.simulator import TruthState
+
+__all__ = ["MavsimConfig", "MavsimServer", "SimulatedAutopilot", "main", "resume_state"]
+
+_log = logging.getLogger(__name__)
+
+
+# ---------------------------------------------------------------------------------------------- server
+
+
+class MavsimServer:
+    """Runs a :class:`SimulatedAutopilot` at ``time_scale`` times real time against its links.
+
+    One thread does everything: it waits on the links until the next step is due, answers what arrives,
+    steps the simulation and sends the telemetry to every link.
+
+    Args:
+        autopilot: the simulated vehicle.
+        links: transports to serve (TCP server, UDP out, ...); closed by :meth:`close`.
+        time_scale: simulated seconds per wall second (> 0).
+        state_file: where to save the truth and mission every simulated second, or None.
+        on_truth: called with the truth after every step (to publish it), or None.
+        rejections: where broken input frames are counted.
+    """
+
+    def __init__(self, autopilot: SimulatedAutopilot, links: Sequence[ByteTransport], *, time_scale: float = 1.0,
+                 state_file: Path | None = None, on_truth: Callable[[TruthState], None] | None = None,
+                 rejections: RejectionCounter | None = None) -> None:
+        if not (math.isfinite(time_scale) and time_scale > 0):
+            raise ValueError(f"time_scale must be > 0, got {time_scale!r}")
+        self.autopilot = autopilot
+        self.links = list(links)
+        self.time_scale = time_scale
+        self.state_file = state_file
+        self.on_truth = on_truth
+        self.rejections = rejections if rejections is not None else RejectionCounter("mavsim")
+        self._codec = MavlinkCodec(autopilot.sim_cfg.system_id, autopilot.sim_cfg.component_id)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.steps = 0
+        self.sent = 0
+
+    def _broadcast(self, msgs: Sequence[Any]) -> None:
+        if not msgs:
+            return
+        data = b"".join(self._codec.encode(m) for m in msgs)
+        self.sent += len(msgs)
+        for link in self.links:
+            link.send(data)
+
+    def _receive(self, timeout_s: float) -> None:
+        per_link = timeout_s / max(1, len(self.links))
+        for link in self.links:
+            for chunk in link.recv(per_link):
+                for msg in self._codec.parse(chunk):
+                    mtype = msg.get_type()
+                    if mtype == "BAD_DATA":
+                        self.rejections.reject("bad_frame", str(getattr(msg, "reason", "")))
+                    elif not mtype.startswith("UNKNOWN_"):
+                        self._broadcast(self.autopilot.handle(msg, time.monotonic()))
+
+    def run(self, *, duration_s: float | None = None) -> None:
+        """Serve until :meth:`stop` (or ``duration_s`` simulated seconds)."""
+        ap = self.autopilot
+        dt = ap.sim_cfg.step_s
+        wall0 = time.monotonic()
+        elapsed = 0.0
+        next_save = 0.0
+        while not self._stop.is_set() and (duration_s is None or elapsed < duration_s - 1e-9):
+            due = wall0 + (elapsed + dt) / self.time_scale
+            while not self._stop.is_set():
+                left = due - time.monotonic()
+                if left <= 0:
+                    break
+                self._receive(min(left, 0.02))
+            self._broadcast(ap.step(time.monotonic()))
+            elapsed += dt
+            self.steps += 1
+            if self.on_truth is not None:
+                self.on_truth(ap.sim.truth)
+            if self.state_file is not None and elapsed >= next_save:
+                next_save = elapsed + 1.0
+                _save_state(self.state_file, ap.state(time.time()))
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def start(self) -> MavsimServer:
+        """Run on a thread of its own."""
+        self._stop.clear()
+        self._thread = threading.Thread(target=self.run, name=f"mavsim-{self.autopilot.name}", daemon=True)
+        self._thread.start()
+        return self
+
+    def close(self) -> None:
+        self.stop()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+        for link in self.links:
+            link.close()
+
+    def __enter__(self) -> MavsimServer:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _save_state(path: Path, state: dict[str, Any]) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(state))
+    tmp.replace(path)  # atomic: a kill never leaves half a file
+
+
+def resume_state(path: Path, *, time_scale: float) -> tuple[TruthState, list[list[Any]], float] | None:
+    """(truth, mission rows, simulated seconds it was down) from a state file, or None without one."""
+    try:
+        data = json.loads(path.read_text())
+        truth = TruthState(**data["truth"])
+        down_s = max(0.0, (time.time() - float(data["saved_unix_s"])) * time_scale)
+        return truth, list(data["mission"]), down_s
+    except FileNotFoundError:
+        return None
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ConfigError(f"state file {str(path)!r} cannot be used: {exc}") from exc
+
+
+# ---------------------------------------------------------------------------------------------- command line
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="fleet mavsim", description="a MAVLink vehicle simulator (ArduSub-like)")
+    p.add_argument("--config", help="mission config (TOML); the defaults when omitted")
+    p.add_argument("--vehicle", help="vehicle name in the config (the first one by default)")
+    p.add_argument("--listen", default="tcp:127.0.0.1:5760",
+                   help="TCP endpoint to listen on, tcp:HOST:PORT (port 0: any free port), or 'none'")
+    p.add_argument("--out", action="append", default=[], help="udpout:HOST:PORT to send to (repeatable)")
+    p.add_argument("--time-scale", type=float, default=1.0, help="simulated seconds per wall second")
+    p.add_argument("--origin", help="geodetic origin LAT,LON of the local frame (deg)")
+    p.add_argument("--system-id", type=int, default=1)
+    p.add_argument("--vehicle-type", choices=("sub", "rover"), default="sub")
+    p.add_argument("--seed", type=int, help="random seed (the config's mission.seed by default)")
+    p.add_argument("--state-file", help="save truth and mission here; resume from it on restart")
+    p.add_argument("--duration", type=float, help="stop after this many simulated seconds")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override")
+    return p
+
+
+def _listen_endpoint(text: str) -> Endpoint:
+    ep = parse_endpoint(text.replace("tcp:", "tcpin:", 1) if text.startswith("tcp:") else text, key="--listen")
+    if ep.kind not in ("tcpin", "udpin"):
+        raise ConfigError(f"--listen must be tcp:HOST:PORT or udpin:HOST:PORT, got {text!r}")
+    return ep
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``fleet mavsim``: run one simulated vehicle until Ctrl-C or SIGTERM. Returns the exit code."""
+    args = _parser().parse_args(argv)
+    links: list[ByteTransport] = []
+    try:
+        cfg = load_config(args.config, args.set)
+        name = args.vehicle or next(iter(cfg.vehicles))
+        origin = DEFAULT_SIM_ORIGIN_DEG
+        if args.origin:
+            try:
+                lat_s, lon_s = args.origin.split(",")
+                origin = (float(lat_s), float(lon_s))
+            except ValueError as exc:
+                raise ConfigError(f"--origin must be LAT,LON in degrees, got {args.origin!r}") from exc
+        if not 1 <= args.system_id <= 255:
+            raise ConfigError(f"--system-id must be in 1..255, got {args.system_id}")
+        if not (math.isfinite(args.time_scale) and args.time_scale > 0):
+            raise ConfigError(f"--time-scale must be > 0, got {args.time_scale}")
+        sim_cfg = MavsimConfig(system_id=args.system_id, vehicle=args.vehicle_type, origin_lat_deg=origin[0],
+                               origin_lon_deg=origin[1], keyframe_s=cfg.estimator.keyframe_s)
+        state_file = Path(args.state_file) if args.state_file else None
+        resumed = resume_state(state_file, time_scale=args.time_scale) if state_file else None
+        seed = cfg.mission.seed if args.seed is None else args.seed
+        restarts = 0 if resumed is None else 1 + int(resumed[0].t_s)  # a fresh noise stream per restart
+        rng = np.random.default_rng([seed, zlib.crc32(name.encode()), restarts])
+        start, mission = (resumed[0], mission_from_state(resumed[1], args.system_id, 1)) if resumed else (None, [])
+        autopilot = SimulatedAutopilot(cfg, name, sim_cfg, rng, start=start, mission=mission)
+        if resumed is not None:
+            autopilot.power_off_for(min(resumed[2], 3600.0))
+        if args.listen and args.listen != "none":
+            links.append(open_transport(_listen_endpoint(args.listen), key="--listen"))
+        for out in args.out:
+            ep = parse_endpoint(out, key="--out")
+            if ep.kind != "udpout":
+                raise ConfigError(f"--out must be udpout:HOST:PORT, got {out!r}")
+            links.append(open_transport(ep, key="--out"))
+        if not links:
+            raise ConfigError("nothing to serve: give --listen tcp:HOST:PORT and/or --out udpout:HOST:PORT")
+    except FleetError as exc:
+        for link in links:
+            link.close()
+        print(f"fleet mavsim: error: {exc}", file=sys.stderr)
+        return 2
+    server = MavsimServer(autopilot, links, time_scale=args.time_scale, state_file=state_file)
+    where = ", ".join(_describe(link) for link in links)
+    print(f"mavsim {name}: system {args.system_id}, {where}, time scale {args.time_scale:g}"
+          + (" (resumed)" if resumed else ""), flush=True)
+    signal.signal(signal.SIGTERM, lambda *_: server.stop())
+    try:
+        server.run(duration_s=args.duration)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.close()
+    return 0
+
+
+def _describe(link: ByteTransport) -> str:
+    ep = getattr(link, "endpoint", None)
+    port = getattr(link, "local_port", None)
+    if isinstance(ep, Endpoint) and ep.kind in ("tcpin", "udpin") and port is not None:
+        return f"listening on {ep.kind}:{ep.host}:{port}"
+    return f"sending to {ep}"
+
+
+if __name__ == "__main__":
+    sys.exit(main())
