@@ -18,6 +18,15 @@ surfacing, nor while heading against the leg: it circles the point instead, so a
 submerged and on a clean run-in. The sonar records while on the leg with the estimated yaw within
 ``heading_tolerance_deg`` of the commanded yaw (not turning; crabbing is fine).
 
+The planner is asked for feedback every ``update_interval_s``: in ``transit`` (from the end of any
+surfacing, whose GPS fixes have by then improved the map, to the leg start) to revise the leg before it
+starts, and on the leg for the real-time feedback. Never while surfacing.
+
+Legs may be polylines (the adaptive planner's tracks follow the frontier, slope at most 0.1). Along-track
+distance is measured along the leg's chord, the cross-track error from the polyline at that point, and the
+line-of-sight yaw adds the direction of the path over the lookahead distance, so the command turns
+smoothly through the polyline's vertices and the sonar records on it as on a straight leg.
+
 Not thread-safe; owned by the vehicle's mission thread. No I/O.
 """
 
@@ -76,7 +85,49 @@ class GuidanceOutput:
 
 
 def track_errors(east_m: float, north_m: float, leg: Leg) -> tuple[float, float]:
-    """(along-track from the leg start, cross-track positive left) of a position, metres."""
+    """(along-track from the leg start, cross-track positive left) of a position, metres.
+
+    Along-track is measured along the leg's chord; cross-track from the leg's polyline at that along-track
+    position (for a straight leg, from the line).
+    """
+    along, left = _chord_coordinates(east_m, north_m, leg)
+    if leg.straight:
+        return along, left
+    s, lat = leg.lateral_profile()
+    return along, left - float(_path_lateral(np.array([along]), s, lat)[0])
+
+
+def los_yaw(east_m: float, north_m: float, leg: Leg, lookahead_m: float, *, integral_m: float = 0.0) -> float:
+    """Line-of-sight yaw: toward the point ``lookahead_m`` ahead of the position's projection on the leg.
+
+    For a polyline leg the path's direction over the lookahead (from the projection to the point
+    ``lookahead_m`` further along the chord) is added to the chord's yaw. ``integral_m`` (κ times the
+    integral state of integral LOS) is added to the cross-track error, so that a steady cross current is
+    crabbed against without a standing offset.
+    """
+    along, left = _chord_coordinates(east_m, north_m, leg)
+    path_rad = 0.0
+    cross = left
+    if not leg.straight:
+        s, lat = leg.lateral_profile()
+        here, there = _path_lateral(np.array([along, along + lookahead_m]), s, lat)
+        cross = left - float(here)
+        path_rad = math.atan2(float(there - here), lookahead_m)
+    return wrap_angle(leg.yaw_rad + path_rad + math.atan2(-(cross + integral_m), lookahead_m))
+
+
+def _path_lateral(along_m: npt.NDArray[np.float64], s: npt.NDArray[np.float64], lat: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """The polyline's lateral offset from the chord at ``along_m``; beyond its ends, along its end segments."""
+    out: npt.NDArray[np.float64] = np.interp(along_m, s, lat)
+    k0 = (lat[1] - lat[0]) / max(s[1] - s[0], 1e-9)
+    k1 = (lat[-1] - lat[-2]) / max(s[-1] - s[-2], 1e-9)
+    out = np.where(along_m < s[0], lat[0] + (along_m - s[0]) * k0, out)
+    out = np.where(along_m > s[-1], lat[-1] + (along_m - s[-1]) * k1, out)
+    return out
+
+
+def _chord_coordinates(east_m: float, north_m: float, leg: Leg) -> tuple[float, float]:
+    """(along the chord from the leg start, left of the chord) of a position, metres."""
     length = leg.length_m
     if length <= 0.0:
         return 0.0, 0.0
@@ -86,26 +137,16 @@ def track_errors(east_m: float, north_m: float, leg: Leg) -> tuple[float, float]
     return de * re + dn * rn, de * rn - dn * re
 
 
-def los_yaw(east_m: float, north_m: float, leg: Leg, lookahead_m: float, *, integral_m: float = 0.0) -> float:
-    """Line-of-sight yaw: toward the point ``lookahead_m`` ahead of the position's projection on the leg line.
-
-    ``integral_m`` (κ times the integral state of integral LOS) is added to the cross-track error, so that
-    a steady cross current is crabbed against without a standing offset.
-    """
-    _, cross = track_errors(east_m, north_m, leg)
-    return wrap_angle(leg.yaw_rad + math.atan2(-(cross + integral_m), lookahead_m))
-
-
 class SurveyGuidance:
     """Drives one vehicle through the planner's legs (see the module docstring).
 
     Args:
-        planner: the survey planner; asked for each next leg at the end of the previous one, and
-            updated every ``update_interval_s`` while on a leg.
+        planner: the survey planner; asked for each next leg at the end of the previous one, to revise it
+            every ``update_interval_s`` in transit, and for feedback every ``update_interval_s`` on the leg.
         coverage_map: the vehicle's coverage map (read by the planner).
         planner_cfg: lookahead, surfacing schedule and duration.
         vehicle_cfg: survey speed and turn rate.
-        update_interval_s: period of the planner's real-time feedback while on a leg (s).
+        update_interval_s: period of the planner's revisions in transit and feedback on a leg (s).
         heading_tolerance_deg: largest yaw error for which the sonar data are recorded.
     """
 
@@ -168,6 +209,14 @@ class SurveyGuidance:
 
         if self._phase == "surfacing" and t_s >= self._surface_until_s:
             self._phase = "transit"
+            self._last_update_s = -math.inf  # revise the leg now, with the surfacing's fixes in the map
+        if self._phase == "transit" and t_s - self._last_update_s >= self._update_interval_s:
+            self._last_update_s = t_s
+            revised = self.planner.revise(belief, self.coverage_map, pose_cov=pose_cov)
+            if revised is None:
+                self._phase = "done"
+                return self._emit(t_s, belief.yaw_rad, 0.0, True, False, -1, math.nan, math.nan)
+            leg = revised
         if self._phase in ("transit", "surfacing"):
             self._advance_transit(t_s, belief, leg)
         if self._phase == "leg":
@@ -208,10 +257,15 @@ class SurveyGuidance:
     # -------------------------------------------------------------------------------- internals
 
     def _approach_point(self, leg: Leg) -> tuple[float, float]:
-        length = leg.length_m
-        de = (leg.end_east_m - leg.start_east_m) / length
-        dn = (leg.end_north_m - leg.start_north_m) / length
-        return leg.start_east_m - self._approach_m * de, leg.start_north_m - self._approach_m * dn
+        """On the extension of the leg's first segment, ``approach_m`` before its start."""
+        (e0, n0), (e1, n1) = (
+            leg.waypoints_en_m[:2]
+            if not leg.straight
+            else ((leg.start_east_m, leg.start_north_m), (leg.end_east_m, leg.end_north_m))
+        )
+        length = math.hypot(e1 - e0, n1 - n0)
+        de, dn = (e1 - e0) / length, (n1 - n0) / length
+        return e0 - self._approach_m * de, n0 - self._approach_m * dn
 
     def _integrate(self, cross_m: float, dt_s: float) -> None:
         """Integral LOS: d(e_int)/dt = L U e / ((e + κ e_int)² + L²), clamped (anti-windup)."""

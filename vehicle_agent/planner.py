@@ -1,39 +1,56 @@
 """Boustrophedon survey planning over a convex workspace: two fixed lawnmowers and the adaptive planner.
 
-Track frame. ``a`` is the unit vector along the track heading (``PlannerConfig.track_heading_deg``, a compass
-heading), ``n`` the unit normal; a point p (east, north) has along-track ``u = a·p`` and cross-track
-``v = n·p`` (m). ``n``'s sign is chosen so that the sweep advances in +v from the polygon side nearest the
-vehicle start. A track at offset v spans the polygon's extent in u over the strip between the previous
-track and this one (for a polygon narrowing along the sweep the cells behind a track reach further in u
-than its own chord), extended by ``turn_margin_m`` at both ends so that the vehicle turns outside the
-workspace; legs alternate direction and the first starts at the end nearer the vehicle.
+The track frame and the legs are in :mod:`vehicle_agent.track_frame`, the spacing rule (Theorem 1 pass
+credit, v*(row)) in :mod:`vehicle_agent.spacing`; this module holds the planners and the covariance
+prediction they share.
 
-Spacing rule (:class:`SpacingRule`). The frontier of a row (a strip of cells one cell wide across track)
-is its smallest uncovered v. A pass at offset v with cross-track sigma σ credits each cell P̆(|v_c − v|, σ),
-combined by MAX, ``P_new = 1 − (1 − P_old)(1 − P̆)``. v*(row) is the largest v, on a grid of cell_m/4,
-such that every uncovered cell between the frontier and the pass's own nadir gap reaches P2; the track
-offset is min over rows of v*(row) − η (paper eq. 47). Each pass leaves its nadir for the next one: what
-a pass sees ahead of itself is not credited for planning (the next pass must cover everything from this
-pass's nadir to its own anyway). With the field curve, η = 1 m and σ = 0 the tracks are 20.0 m apart
-(the band [1.32, 22.33] m less the nadir and η), and the last one may lie beyond the far edge.
+Adaptive planner (paper, section 5; :class:`AdaptivePlanner`). Per row, v*(row) is the largest offset that
+still closes that row's frontier given the cross-track sigma predicted where the leg crosses the row; the
+leg follows v*(row) − η row by row, smoothed into the largest profile below every row's limit whose slope
+stays within :data:`FEEDBACK_RATE_M_PER_M` (:func:`~vehicle_agent.spacing.lipschitz_envelope`), drawn as a
+polyline with a vertex every few metres. Dead-reckoned sigma grows along a leg and boustrophedon legs
+alternate direction, so the rows where one leg was most uncertain are those where the next is least: a
+tilted or gently curved leg gains there what a straight leg, held at its worst row, gives away.
 
-The pass credit P̆ is, by default, the Theorem 1 bound of the paper rather than Lemma 1 itself:
-P̆ = Φ_N(r_min) = 2Φ(d/σ) − 1 for a cell whose mean range lies inside the level set {y : P(|y|) ≥ w_th}
-at distance d from its border, 0 outside; a lower bound of Lemma 1's P(W̆ ≥ w_th) (eq. 29). Why: with
-P2 = 0.5 Lemma 1 is a median criterion. Its swath edge hardly moves with σ (22.3 m from σ = 0 to
-σ = 8 m), and from σ ≈ 2 m on it credits the nadir (0.79 at σ = 5 m) although every pass surely leaves a
-2.6 m gap somewhere near it; the level set is not convex there, so Theorem 1 gives no guarantee. Planned
-with Lemma 1 the spacing would grow with σ. With Theorem 1 a fresh cell is covered by one pass inside
-[1.32 + ασ, 22.33 − ασ], α = Φ⁻¹((1 + P2)/2) = 0.674, and the spacing falls with σ (20.0 m at σ = 0,
-17.75 m at 3 m, 16.25 m at 5 m, 12.5 m at 10 m; partial credits of two passes combine by MAX).
-``credit="lemma1"`` selects the literal Lemma 1 credit.
+What the planner credits a flown leg with. Each flown leg is booked per row with an offset and a sigma, and
+its planning credit is the Theorem 1 credit behind it (the side toward the frontier; see
+:mod:`vehicle_agent.spacing`). A cell within sonar range of a flown leg counts with the smaller of the map's
+value and that credit: the map (Lemma 1) alone cannot be trusted near a nadir (with P2 = 0.5 it blurs and
+credits the nadir gap once sigma exceeds about 2 m), and what a pass saw ahead of itself is left for the
+next one. The map still lowers the credit where the estimated track left real holes.
 
-The adaptive planner for the same reason does not take the map's Lemma 1 values at face value: a cell
-within sonar range of a flown leg counts with the smaller of the map's value and the planning credit of
-the legs flown (at the offsets and sigmas the planner predicted for them). The map still lowers it where
-the estimated track left real holes; cells no leg has come near keep the map's value. Cells left
-uncovered more than a nadir gap and a cell behind the previous track are not revisited: the sweep only
-moves forward, by at least one cell per leg, which bounds the number of legs.
+The offset and sigma a leg is booked with are read from the map itself, not taken from the plan: until the
+next leg starts, nothing but the last flown leg reaches further ahead than its own outer swath edge, where
+Lemma 1 is a plain Gaussian tail, P(W >= w_th) = Φ((b − d)/σ) for a cell at cross-track distance d near the
+end b of the level set (:func:`swath_edge_fit`). Per row, the two cells around the last crossing of P2 give
+the edge (d = b, so the offset the map has the leg at) and its slope the sigma the map used. After a GPS
+fix the smoother recomputes the map from the smoothed trajectory (sigma about 1 m along a whole leg instead
+of the 3-10 m dead-reckoned at its far end, and the leg moved to where it really was, often by several
+metres), and the next leg's credit follows the map. An edge that would put the leg more than three
+predicted sigmas off its plan belongs to something else and is not used. Rows whose edge lies outside the
+workspace (the last legs) keep the planned offset, with the sigma the planner's own model predicts once the
+surfacing's fixes are smoothed in (:func:`smoothed_cross_track_sigma`, a Rauch–Tung–Striebel pass over the
+leg; it gives the same ~1 m as the map) when they are, else the planned sigma; at the far edge the leg
+before the last one covers its nadir twice over, so the unknown shift is safe there. The map is read again
+whenever the next leg is planned or revised, and frozen once that leg starts (its swath then covers the
+edge).
+
+Why this rather than taking the map's values outside a nadir band: where a leg's nadir band lies after
+smoothing is exactly what the edge tells, and Lemma 1 near a nadir is where the level set is not convex;
+booking the smoothed leg with its Theorem 1 credit keeps one rule (behind only, Theorem 1) for every leg,
+and crediting a pass's far side would let the next leg skip a whole swath (the spacing would alternate
+between ~18 m and ~40 m, fewer legs than a lawnmower spaced for zero error, on the strength of P2 = 0.5 at
+the swath edges).
+
+Cells left uncovered more than a nadir gap and a cell behind the last leg (per row) are not revisited, and
+the legs advance by at least one cell per row, which bounds the number of legs.
+
+Planning and feedback. :meth:`AdaptivePlanner.next_leg` plans the next leg at the end of the current one,
+predicting the GPS fixes of a surfacing before it; :meth:`AdaptivePlanner.revise` replans it once those fixes
+(and the smoothing they bring) have happened, before the leg starts; :meth:`AdaptivePlanner.update` is the
+real-time feedback on the leg: the rows still ahead get v*(row) − η with the sigma predicted from the
+current estimate, and each row moves by at most 0.1 m per metre travelled, the leg ahead starting from the
+vehicle's point on it with a slope of at most 0.1.
 
 Covariance prediction (:func:`propagate_pose_cov`) is the Pose2 odometry model in the local frame,
 Σ ← A Σ Aᵀ + Q per keyframe, A = [[1, 0, −Δn], [0, 1, Δe], [0, 0, 1]],
@@ -45,13 +62,12 @@ Not thread-safe; owned by the vehicle's mission thread. No I/O.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Final, Literal, Protocol
 
 import numpy as np
 import numpy.typing as npt
-from scipy.special import ndtr, ndtri
+from scipy.special import ndtri
 
 from fleet.config import (
     CoverageConfig,
@@ -61,11 +77,21 @@ from fleet.config import (
     PlannerKind,
     VehicleConfig,
 )
-from vehicle_agent.beliefs import PoseBelief, yaw_from_heading
+from vehicle_agent.beliefs import PoseBelief
 from vehicle_agent.reading_model import SingleReadingModel
+from vehicle_agent.spacing import (
+    COVERED_TOL,
+    MAX_LEGS,
+    CreditKind,
+    SpacingRule,
+    lipschitz_envelope,
+    nominal_track_offsets,
+)
+from vehicle_agent.track_frame import Leg, TrackFrame
 from vehicle_agent.workspace import Workspace
 
 __all__ = [
+    "FEEDBACK_RATE_M_PER_M",
     "AdaptivePlanner",
     "CoverageView",
     "CreditKind",
@@ -77,54 +103,25 @@ __all__ = [
     "make_planner",
     "nominal_track_offsets",
     "propagate_pose_cov",
+    "smoothed_cross_track_sigma",
     "surfaces_before_leg",
+    "swath_edge_fit",
     "world_pose_cov",
 ]
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
-CreditKind = Literal["theorem1", "lemma1"]
+BoolArray = npt.NDArray[np.bool_]
 
 FEEDBACK_RATE_M_PER_M: Final = 0.1
-"""The real-time feedback moves a track by at most this much offset per metre travelled along it."""
-_COVERED_TOL: Final = 1e-5  # the map stores P as uint16; CoverageMap.covered_grid allows half a step
-_MAX_LEGS: Final = 10000
-_SIGMA_ZERO_M: Final = 1e-9  # below this a pass is planned as exact
+"""A leg's offset changes by at most this much per metre along it, and the feedback moves it by at most
+this much per metre travelled."""
+_KNOT_SPACING_M: Final = 5.0  # along-track spacing of a polyline leg's vertices
+_EDGE_SIGMAS: Final = 3.0  # the map may put a flown leg at most this many predicted sigmas off its plan
+_EDGE_P_CLIP: Final = 1e-6  # P clipped to [c, 1 - c] before Φ⁻¹ in the edge fit
 
 
-# ---------------------------------------------------------------------------------------------- values
-
-
-@dataclass(frozen=True, slots=True)
-class Leg:
-    """One straight survey leg in the local frame (x east, y north, metres).
-
-    Attributes:
-        index: 0 for the first leg of the survey.
-        v_m: cross-track offset of the track in the planner's track frame.
-        direction: +1 when the leg runs along +u (the track heading), -1 against it.
-        start_east_m, start_north_m, end_east_m, end_north_m: the ends, outside the workspace by the
-            turn margin.
-        projected: True for legs of :meth:`SurveyPlanner.planned_tracks` not yet planned for real.
-    """
-
-    index: int
-    v_m: float
-    direction: int
-    start_east_m: float
-    start_north_m: float
-    end_east_m: float
-    end_north_m: float
-    projected: bool = False
-
-    @property
-    def yaw_rad(self) -> float:
-        """Direction of travel, counter-clockwise from east."""
-        return math.atan2(self.end_north_m - self.start_north_m, self.end_east_m - self.start_east_m)
-
-    @property
-    def length_m(self) -> float:
-        return math.hypot(self.end_east_m - self.start_east_m, self.end_north_m - self.start_north_m)
+# ---------------------------------------------------------------------------------------------- protocols
 
 
 class CoverageView(Protocol):
@@ -161,6 +158,12 @@ class SurveyPlanner(Protocol):
         """Plan the next leg from the estimate at the end of the current one; None when the survey is done."""
         ...
 
+    def revise(
+        self, belief: PoseBelief, coverage_map: CoverageView, *, pose_cov: FloatArray | None = None
+    ) -> Leg | None:
+        """Replan the current leg before it starts (after any surfacing); None when the survey is done."""
+        ...
+
     def update(
         self, belief: PoseBelief, coverage_map: CoverageView, *, pose_cov: FloatArray | None = None
     ) -> Leg | None:
@@ -173,358 +176,6 @@ class SurveyPlanner(Protocol):
 def surfaces_before_leg(leg_index: int, surface_every_tracks: int) -> bool:
     """True when the vehicle surfaces for GPS before leg ``leg_index`` (after every N-th leg; 0 = never)."""
     return surface_every_tracks > 0 and leg_index > 0 and leg_index % surface_every_tracks == 0
-
-
-# ---------------------------------------------------------------------------------------------- geometry
-
-
-class TrackFrame:
-    """The (u along-track, v cross-track) frame of a boustrophedon survey over a convex polygon.
-
-    Args:
-        polygon: vertices (east, north) in metres, either orientation.
-        track_heading_deg: compass heading of the tracks (clockwise from north; 0 = tracks run N-S).
-        start_east_m, start_north_m: where the vehicle starts; the sweep begins at the nearer side.
-    """
-
-    def __init__(
-        self,
-        polygon: Sequence[tuple[float, float]],
-        track_heading_deg: float,
-        start_east_m: float,
-        start_north_m: float,
-    ) -> None:
-        yaw = yaw_from_heading(math.radians(track_heading_deg))  # compass heading -> yaw from east
-        self.along: tuple[float, float] = (math.cos(yaw), math.sin(yaw))
-        nrm = (math.sin(yaw), -math.cos(yaw))  # to the right of the along-track axis
-        pts = np.asarray(polygon, dtype=np.float64)
-        v = pts @ np.array(nrm)
-        v_start = nrm[0] * start_east_m + nrm[1] * start_north_m
-        if abs(v_start - v.max()) < abs(v_start - v.min()):
-            nrm = (-nrm[0], -nrm[1])
-        self.normal: tuple[float, float] = nrm
-        self.polygon_uv: FloatArray = np.stack(self.to_uv(pts[:, 0], pts[:, 1]), axis=1)
-        self.u_min = float(self.polygon_uv[:, 0].min())
-        self.u_max = float(self.polygon_uv[:, 0].max())
-        self.v_min = float(self.polygon_uv[:, 1].min())
-        self.v_max = float(self.polygon_uv[:, 1].max())
-        u_start, _ = self.to_uv(start_east_m, start_north_m)
-        # The first leg starts at the u-end nearer the vehicle.
-        self.first_direction = (
-            1 if abs(float(u_start) - self.u_min) <= abs(float(u_start) - self.u_max) else -1
-        )
-
-    def to_uv(self, east_m: npt.ArrayLike, north_m: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
-        """Local (east, north) to track-frame (u, v), metres."""
-        e = np.asarray(east_m, dtype=np.float64)
-        n = np.asarray(north_m, dtype=np.float64)
-        a, nr = self.along, self.normal
-        return a[0] * e + a[1] * n, nr[0] * e + nr[1] * n
-
-    def to_en(self, u_m: float, v_m: float) -> tuple[float, float]:
-        """Track-frame (u, v) to local (east, north), metres."""
-        a, nr = self.along, self.normal
-        return u_m * a[0] + v_m * nr[0], u_m * a[1] + v_m * nr[1]
-
-    def chord(self, v_m: float) -> tuple[float, float] | None:
-        """The polygon's (u_lo, u_hi) at cross-track offset ``v_m``; None outside the polygon."""
-        p = self.polygon_uv
-        us: list[float] = []
-        for i in range(len(p)):
-            (u0, v0), (u1, v1) = p[i], p[(i + 1) % len(p)]
-            if abs(v0 - v_m) <= 1e-9:
-                us.append(float(u0))
-            if (v0 - v_m) * (v1 - v_m) < 0.0:
-                t = (v_m - v0) / (v1 - v0)
-                us.append(float(u0 + t * (u1 - u0)))
-        return (min(us), max(us)) if us else None
-
-    def u_extent(self, v0_m: float, v1_m: float) -> tuple[float, float]:
-        """The polygon's extent in u over the strip of offsets between ``v0_m`` and ``v1_m``.
-
-        The strip is clamped to the polygon's extent in v, so a track beyond the far edge gets the chord at
-        that edge. For a convex polygon the extremes lie on the strip's borders or at vertices inside it.
-        """
-        lo = min(max(min(v0_m, v1_m), self.v_min), self.v_max)
-        hi = max(min(max(v0_m, v1_m), self.v_max), self.v_min)
-        us: list[float] = []
-        for v in (lo, hi):
-            c = self.chord(v)
-            if c is not None:
-                us.extend(c)
-        p = self.polygon_uv
-        inside = (p[:, 1] >= lo - 1e-9) & (p[:, 1] <= hi + 1e-9)
-        us.extend(p[inside, 0].tolist())
-        return min(us), max(us)
-
-    def make_leg(
-        self, index: int, v_m: float, direction: int, u_lo: float, u_hi: float, *, projected: bool = False
-    ) -> Leg:
-        """A leg at offset ``v_m`` from ``u_lo`` to ``u_hi`` (already including the turn margins)."""
-        u0, u1 = (u_lo, u_hi) if direction > 0 else (u_hi, u_lo)
-        e0, n0 = self.to_en(u0, v_m)
-        e1, n1 = self.to_en(u1, v_m)
-        return Leg(index, float(v_m), int(direction), e0, n0, e1, n1, projected)
-
-    def leg_u(self, leg: Leg) -> tuple[float, float]:
-        """(u_start, u_end) of a leg."""
-        us, _ = self.to_uv(leg.start_east_m, leg.start_north_m)
-        ue, _ = self.to_uv(leg.end_east_m, leg.end_north_m)
-        return float(us), float(ue)
-
-
-# ---------------------------------------------------------------------------------------------- spacing
-
-
-class SpacingRule:
-    """The track-spacing rule shared by all planners (see the module docstring).
-
-    Args:
-        model: the single-reading model (sensor curve and confidence levels; w_th is its threshold level).
-        p2: the per-cell coverage probability P2.
-        cell_m: cell size; the offset search grid is cell_m / 4.
-        credit: ``"theorem1"`` (default, the robust Theorem 1 bound) or ``"lemma1"`` (Lemma 1 itself).
-    """
-
-    def __init__(
-        self, model: SingleReadingModel, *, p2: float, cell_m: float, credit: CreditKind = "theorem1"
-    ) -> None:
-        self.model = model
-        self.p2 = p2
-        self.cell_m = cell_m
-        self.step_m = cell_m / 4.0
-        self.credit_kind: CreditKind = credit
-        w_th = float(model.levels.w[model.levels.th_index])
-        self.intervals: list[tuple[float, float]] = model.curve.symmetric_intervals(w_th)
-        ends = [b for _, b in self.intervals if math.isfinite(b)]
-        self.reach_m = max(ends) if ends else model.max_range_m  # beyond it a pass credits nothing
-        self.alpha = float(ndtri(0.5 * (1.0 + p2)))  # Theorem 1: Φ_N(α) = P2 in one dimension
-        self._gap_cache: dict[float, float] = {}
-
-    # -------------------------------------------------------------------------------- one pass
-
-    def credit(self, delta_m: npt.ArrayLike, sigma_m: float) -> FloatArray:
-        """P̆ of cells at cross-track distance ``delta_m`` (any shape) from a pass with sigma ``sigma_m``."""
-        x = np.abs(np.asarray(delta_m, dtype=np.float64))
-        if self.credit_kind == "lemma1":
-            return self.model.threshold_prob(x.ravel(), sigma_m).reshape(x.shape)
-        d = np.full(x.shape, -np.inf)
-        for a, b in self.intervals:
-            np.maximum(d, np.minimum(x - a, b - x), out=d)
-        if sigma_m <= _SIGMA_ZERO_M:
-            return (d >= -1e-12).astype(np.float64)
-        out: FloatArray = np.where(d > 0.0, 2.0 * ndtr(d / sigma_m) - 1.0, 0.0)
-        return out
-
-    def nadir_gap_m(self, sigma_m: float) -> float:
-        """Half-width of the band around a pass's nadir it leaves below P2 on its own (m).
-
-        If no range reaches P2 in one pass (very large sigma), the range of the largest credit instead, so
-        that a pass still puts the frontier where it helps most.
-        """
-        key = round(max(sigma_m, 0.0), 4)
-        hit = self._gap_cache.get(key)
-        if hit is not None:
-            return hit
-        if self.credit_kind == "theorem1":
-            s = self.alpha * key
-            best = math.inf
-            for a, b in self.intervals:
-                lo, hi = max(a + s, 0.0), b - s
-                if lo <= hi + 1e-12:
-                    best = min(best, lo)
-            if not math.isfinite(best):
-                widest = max(self.intervals, key=lambda ab: ab[1] - max(ab[0], 0.0))
-                best = max(0.5 * (widest[0] + widest[1]), 0.0)
-        else:
-            y = np.arange(0.0, self.reach_m + 1.0, 1.0 / 64.0)
-            c = self.credit(y, key)
-            ok = np.flatnonzero(c >= self.p2 - 1e-9)
-            best = float(y[ok[0]]) if ok.size else float(y[int(np.argmax(c))])
-        self._gap_cache[key] = best
-        return best
-
-    def behind_credit(self, delta_m: npt.ArrayLike, sigma_m: float) -> FloatArray:
-        """The credit a flown pass keeps for planning: only on its side toward the frontier.
-
-        Args:
-            delta_m: signed cross-track offsets of cells from the track, v_c − v (m, any shape).
-            sigma_m: the pass's cross-track sigma.
-        """
-        d = np.asarray(delta_m, dtype=np.float64)
-        out: FloatArray = np.where(d < 0.0, self.credit(d, sigma_m), 0.0)
-        return out
-
-    def apply(self, v_cells_m: FloatArray, p: FloatArray, v_track_m: float, sigma_m: float) -> FloatArray:
-        """Planning P(W >= w_th) of cells after a pass at ``v_track_m`` (MAX combination, behind only)."""
-        g = self.behind_credit(v_cells_m - v_track_m, sigma_m)
-        out: FloatArray = 1.0 - (1.0 - p) * (1.0 - g)
-        return out
-
-    # -------------------------------------------------------------------------------- offsets
-
-    def row_offset(
-        self, v_m: FloatArray, p: FloatArray, uncovered: npt.NDArray[np.bool_], sigma_m: float
-    ) -> float:
-        """v*(row): the largest offset on the search grid whose pass closes this row's frontier.
-
-        Args:
-            v_m: (m,) cross-track offsets of the row's cells, ascending.
-            p: (m,) their P(W >= w_th) as the planner sees it.
-            uncovered: (m,) bool, True for the cells the pass may have to cover; at least one.
-            sigma_m: cross-track sigma of the pass at this row.
-        """
-        unc = np.asarray(uncovered, dtype=bool)
-        f = float(v_m[unc][0])
-        gap = self.nadir_gap_m(sigma_m)
-        k0 = math.floor(f / self.step_m + 1e-9)
-        k1 = math.ceil((f + self.reach_m) / self.step_m) + 1
-        cand = np.arange(k0, k1 + 1, dtype=np.float64) * self.step_m
-        sel = unc & (v_m <= cand[-1] - gap + 1e-9)
-        if not np.any(sel):
-            return float(cand[-1])
-        vc = v_m[sel]
-        need = 1.0 - (1.0 - self.p2) / (1.0 - np.minimum(p[sel], self.p2 - 1e-12))
-        delta = cand[:, None] - vc[None, :]
-        required = delta >= gap - 1e-9
-        ok = ~required | self._reaches(delta, sigma_m, need)
-        feasible = np.flatnonzero(ok.all(axis=1))
-        return float(cand[feasible[-1]]) if feasible.size else f
-
-    def _reaches(self, delta: FloatArray, sigma_m: float, need: FloatArray) -> npt.NDArray[np.bool_]:
-        """(k, m) credit(delta) >= need (m,), for delta >= 0."""
-        if self.credit_kind != "theorem1":
-            out: npt.NDArray[np.bool_] = self.credit(delta, sigma_m) >= need[None, :] - 1e-9
-            return out
-        # 2Φ(d/σ) − 1 >= need  <=>  d >= σ Φ⁻¹((1 + need)/2): a comparison per interval instead of a CDF.
-        t = (
-            (sigma_m * ndtri(0.5 * (1.0 + np.clip(need, 0.0, 1.0 - 1e-12))))[None, :]
-            if sigma_m > 0.0
-            else 0.0
-        )
-        ok = np.zeros(delta.shape, dtype=bool)
-        for a, b in self.intervals:
-            ok |= (delta >= a + t - 1e-9) & (delta <= b - t + 1e-9)
-        return ok
-
-    def offset(
-        self,
-        v_m: FloatArray,
-        p: FloatArray,
-        uncovered: npt.NDArray[np.bool_],
-        row_start: IntArray,
-        sigma_rows_m: FloatArray,
-        row_mask: npt.NDArray[np.bool_] | None = None,
-    ) -> float | None:
-        """min over rows of v*(row), or None when no row has an uncovered cell.
-
-        Args:
-            v_m, p, uncovered: (n,) per cell, grouped by row and ascending in v within a row.
-            row_start: (n_rows + 1,) index of each row's first cell, then n.
-            sigma_rows_m: (n_rows,) cross-track sigma of the pass at each row.
-            row_mask: (n_rows,) rows to consider (default all).
-        """
-        if v_m.size == 0:
-            return None
-        first = np.minimum.reduceat(np.where(uncovered, v_m, np.inf), row_start[:-1])
-        active = np.isfinite(first)
-        if row_mask is not None:
-            active &= row_mask
-        rows = np.flatnonzero(active)
-        if rows.size == 0:
-            return None
-        if self.credit_kind == "theorem1":
-            return float(self._row_offsets(v_m, p, uncovered, row_start, sigma_rows_m, rows).min())
-        best = math.inf
-        for r in rows.tolist():
-            a, b = int(row_start[r]), int(row_start[r + 1])
-            best = min(best, self.row_offset(v_m[a:b], p[a:b], uncovered[a:b], float(sigma_rows_m[r])))
-        return best
-
-    def _row_offsets(
-        self,
-        v_m: FloatArray,
-        p: FloatArray,
-        uncovered: npt.NDArray[np.bool_],
-        row_start: IntArray,
-        sigma_rows_m: FloatArray,
-        rows: IntArray,
-    ) -> FloatArray:
-        """:meth:`row_offset` of many rows at once (Theorem 1 credit): (r,) v* of ``rows``."""
-        starts, ends = row_start[rows], row_start[rows + 1]
-        # Index of each row's first uncovered cell.
-        unc_idx = np.flatnonzero(uncovered)
-        i0 = unc_idx[np.searchsorted(unc_idx, starts)]
-        f = v_m[i0]
-        sig = sigma_rows_m[rows].astype(np.float64)
-        gap = np.array([self.nadir_gap_m(float(x)) for x in sig])
-        k0 = np.floor(f / self.step_m + 1e-9)
-        n_cand = math.ceil(self.reach_m / self.step_m) + 2
-        cand = (k0[:, None] + np.arange(n_cand + 1)[None, :]) * self.step_m  # (r, k)
-        v_top = cand[:, -1] - gap + 1e-9
-        # The cells each row's pass can be required to cover: from the frontier to v_top.
-        i1 = np.array(
-            [
-                np.searchsorted(v_m[a:b], t, side="right") + a
-                for a, b, t in zip(starts, ends, v_top, strict=True)
-            ]
-        )
-        width = int(max(int((i1 - i0).max()), 1))
-        idx = i0[:, None] + np.arange(width)[None, :]
-        valid = idx < i1[:, None]
-        idx = np.minimum(idx, v_m.size - 1)
-        vc = v_m[idx]
-        sel = valid & uncovered[idx]
-        need = 1.0 - (1.0 - self.p2) / (1.0 - np.minimum(p[idx], self.p2 - 1e-12))
-        t = sig[:, None] * ndtri(0.5 * (1.0 + np.clip(need, 0.0, 1.0 - 1e-12)))  # (r, m)
-        delta = cand[:, :, None] - vc[:, None, :]  # (r, k, m)
-        required = (delta >= gap[:, None, None] - 1e-9) & sel[:, None, :]
-        reach = np.zeros(delta.shape, dtype=bool)
-        for a, b in self.intervals:
-            reach |= (delta >= a + t[:, None, :] - 1e-9) & (delta <= b - t[:, None, :] + 1e-9)
-        feasible = ~np.any(required & ~reach, axis=2)  # (r, k)
-        any_ok = feasible.any(axis=1)
-        last = n_cand - np.argmax(feasible[:, ::-1], axis=1)
-        out: FloatArray = np.where(any_ok, cand[np.arange(rows.size), last], f)
-        return out
-
-
-def nominal_track_offsets(
-    rule: SpacingRule,
-    v_cells_m: FloatArray,
-    sigma_m: float,
-    eta_m: float,
-    *,
-    min_advance_m: float | None = None,
-) -> tuple[list[float], FloatArray]:
-    """Track offsets of a fixed lawnmower: the spacing rule on a 1-D profile with a fixed sigma.
-
-    Args:
-        rule: the spacing rule.
-        v_cells_m: (m,) cross-track offsets of the workspace's cells, ascending (all rows identical).
-        sigma_m: cross-track sigma assumed for every pass.
-        eta_m: path-tracking bound subtracted from each offset.
-        min_advance_m: least advance of a track over the previous one (default one cell).
-
-    Returns:
-        The offsets, and the planned profile P(W >= w_th) after all passes, (m,).
-    """
-    adv = rule.cell_m if min_advance_m is None else min_advance_m
-    p = np.zeros_like(v_cells_m, dtype=np.float64)
-    tracks: list[float] = []
-    starts = np.array([0, v_cells_m.size], dtype=np.int64)
-    sig = np.array([sigma_m])
-    while len(tracks) < _MAX_LEGS:
-        unc = p < rule.p2 - _COVERED_TOL
-        vstar = rule.offset(v_cells_m, p, unc, starts, sig)
-        if vstar is None:
-            break
-        v = vstar - eta_m
-        if tracks:
-            v = max(v, tracks[-1] + adv)
-        tracks.append(v)
-        p = rule.apply(v_cells_m, p, v, sigma_m)
-    return tracks, p
 
 
 # ---------------------------------------------------------------------------------------------- covariance
@@ -609,6 +260,60 @@ def _cross_track_profile(
         p_tt += q_yaw
         ss[i] = i * step
         sig[i] = math.sqrt(max(p_cc, 0.0))
+    return ss, sig
+
+
+def smoothed_cross_track_sigma(
+    cov_w: FloatArray,
+    yaw_rad: float,
+    length_m: float,
+    speed_mps: float,
+    noise: NoiseConfig,
+    keyframe_s: float,
+    fix_var_m2: float,
+    fix_after_m: float,
+) -> tuple[FloatArray, FloatArray]:
+    """Cross-track sigma along a straight line once a position fix after its end has been smoothed in.
+
+    The forward model is that of :func:`_cross_track_profile` (cross-track error and heading error, from
+    ``cov_w`` at the start); a fix of variance ``fix_var_m2`` on the cross-track error ``fix_after_m`` past
+    the end is applied and a Rauch–Tung–Striebel pass carries it back.
+
+    Returns:
+        (s_m, sigma_m), both (k,), s from 0 to ``length_m``.
+    """
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    n_vec = np.array([-s, c])
+    p = np.array(
+        [
+            [float(n_vec @ cov_w[:2, :2] @ n_vec), float(n_vec @ cov_w[:2, 2])],
+            [float(n_vec @ cov_w[:2, 2]), float(cov_w[2, 2])],
+        ]
+    )
+    step = speed_mps * keyframe_s
+    k_leg = max(1, math.ceil(length_m / step))
+    k = k_leg + max(0, math.ceil(fix_after_m / step))
+    f = np.array([[1.0, step], [0.0, 1.0]])
+    q = np.diag([(noise.dvl_sigma_mps * keyframe_s) ** 2, math.radians(noise.heading_rw_sigma_deg_per_sqrt_s) ** 2 * keyframe_s])
+    filt = np.empty((k + 1, 2, 2))
+    pred = np.empty((k + 1, 2, 2))
+    filt[0] = pred[0] = p
+    for i in range(1, k + 1):
+        pred[i] = f @ filt[i - 1] @ f.T + q
+        filt[i] = pred[i]
+    # The fix on the cross-track error at the last step (a scalar Kalman update).
+    h = filt[k]
+    gain = h[:, 0] / (h[0, 0] + fix_var_m2)
+    filt[k] = h - np.outer(gain, h[0, :])
+    sm = filt[k].copy()
+    out = np.empty(k + 1)
+    out[k] = sm[0, 0]
+    for i in range(k - 1, -1, -1):
+        cgain = filt[i] @ f.T @ np.linalg.inv(pred[i + 1])
+        sm = filt[i] + cgain @ (sm - pred[i + 1]) @ cgain.T
+        out[i] = sm[0, 0]
+    ss: FloatArray = np.arange(k_leg + 1, dtype=np.float64) * step
+    sig: FloatArray = np.sqrt(np.maximum(out[: k_leg + 1], 0.0))
     return ss, sig
 
 
@@ -698,6 +403,12 @@ class LawnmowerPlanner:
         self._next += 1
         return self._legs[self._next - 1]
 
+    def revise(
+        self, belief: PoseBelief, coverage_map: CoverageView, *, pose_cov: FloatArray | None = None
+    ) -> Leg | None:
+        del belief, coverage_map, pose_cov
+        return self.current_leg()
+
     def update(
         self, belief: PoseBelief, coverage_map: CoverageView, *, pose_cov: FloatArray | None = None
     ) -> Leg | None:
@@ -719,7 +430,7 @@ class _Rows:
     v_m: FloatArray  # (n,)
     row: IntArray  # (n,)
     start: IntArray  # (n_rows + 1,)
-    u_m: FloatArray  # (n_rows,) along-track centre of each row
+    u_m: FloatArray  # (n_rows,) along-track centre of each row, ascending
 
     @classmethod
     def build(cls, workspace: Workspace, frame: TrackFrame) -> _Rows:
@@ -744,18 +455,69 @@ class _Rows:
         return int(self.u_m.size)
 
 
-class AdaptivePlanner:
-    """The adaptive boustrophedon planner (paper, section 5): spacing from the map and predicted sigma.
+def swath_edge_fit(
+    v_m: FloatArray, p: FloatArray, row_start: IntArray, limit_m: FloatArray, p2: float
+) -> tuple[FloatArray, FloatArray, BoolArray, BoolArray]:
+    """Per row, the outer edge of the covered cells below ``limit_m`` as a Gaussian tail: where and how wide.
 
-    Before each leg the spacing rule runs on the map with the cross-track sigma predicted along that leg;
-    while on it, :meth:`update` moves the track toward the offset recomputed for the rows still ahead, at
-    most :data:`FEEDBACK_RATE_M_PER_M` of offset per metre travelled.
+    With j the outermost cell of the row with P >= p2 and v <= limit, and z = Φ⁻¹(P), the straight line
+    through the z values of cells j and j + 1 gives the edge (z = 0: P = 1/2) and its width
+    sigma = Δv / Δz. For the outer swath edge of a pass, Lemma 1 is P = Φ((b − d)/σ), so the edge lies at
+    cross-track distance b from the pass and the width is the pass's sigma.
+
+    Args:
+        v_m, p: (n,) per cell, grouped by row and ascending in v within a row.
+        row_start: (n_rows + 1,) index of each row's first cell, then n; no row is empty.
+        limit_m: (n_rows,) cells above this offset are ignored (-inf: the whole row is).
+        p2: the covered threshold.
+
+    Returns:
+        edge_m, sigma_m: (n_rows,) (meaningless where not ``ok``).
+        ok: (n_rows,) the row has such a cell and a next one inside the row, below p2.
+        resolved: (n_rows,) neither cell is saturated (sigma is then exact, else an upper bound).
+    """
+    n = v_m.size
+    starts, ends = row_start[:-1], row_start[1:]
+    row_of = np.repeat(np.arange(starts.size), np.diff(row_start))
+    covered = (p >= p2 - COVERED_TOL) & (v_m <= limit_m[row_of])
+    last = np.maximum.reduceat(np.where(covered, np.arange(n), -1), starts)
+    ok = (last >= starts) & (last + 1 < ends)
+    j = np.where(ok, last, 0)
+    j1 = np.minimum(j + 1, n - 1)
+    ok &= p[j1] < p2 - COVERED_TOL
+    z0 = ndtri(np.clip(p[j], _EDGE_P_CLIP, 1.0 - _EDGE_P_CLIP))
+    z1 = ndtri(np.clip(p[j1], _EDGE_P_CLIP, 1.0 - _EDGE_P_CLIP))
+    dz = np.where(ok & (z0 - z1 > 0.0), z0 - z1, 1.0)
+    dv = v_m[j1] - v_m[j]
+    sigma: FloatArray = dv / dz
+    edge: FloatArray = v_m[j] + dv * z0 / dz
+    z_sat = float(ndtri(1.0 - _EDGE_P_CLIP)) - 1e-9
+    resolved = ok & (np.abs(z0) < z_sat) & (np.abs(z1) < z_sat)
+    return edge, sigma, ok, resolved
+
+
+@dataclass
+class _Booked:
+    """A flown leg as booked for planning, per row (NaN where the leg did not cross the row)."""
+
+    v_plan_m: FloatArray  # (n_rows,) the offset it was flown at
+    sigma_plan_m: FloatArray  # (n_rows,) the sigma predicted there
+    v_used_m: FloatArray  # (n_rows,) the offset its credit is computed at (read from the map)
+    sigma_used_m: FloatArray  # (n_rows,) the sigma its credit is computed with (read from the map)
+    sigma_smoothed_m: FloatArray  # (n_rows,) the sigma predicted once the next surfacing's fixes are in
+
+
+class AdaptivePlanner:
+    """The adaptive boustrophedon planner (paper, section 5): per-row spacing from the map and predicted sigma.
+
+    See the module docstring: :meth:`next_leg` plans, :meth:`revise` replans before the leg starts (after a
+    surfacing), :meth:`update` is the real-time feedback on the leg.
 
     Args:
         workspace: the map's workspace (cell grid and mask).
         model: the single-reading model.
         planner_cfg, vehicle_cfg, coverage_cfg, noise_cfg, estimator_cfg: the mission's config sections.
-        credit: the pass credit of the spacing rule (see the module docstring).
+        credit: the pass credit of the spacing rule (see :mod:`vehicle_agent.spacing`).
     """
 
     def __init__(
@@ -788,14 +550,22 @@ class AdaptivePlanner:
         self._cur: Leg | None = None
         self._done = False
         nr, n = self._rows.n_rows, self._rows.v_m.size
-        self._cur_v = np.full(nr, np.nan)  # per row: the current leg's offset where it crossed / will cross
-        self._cur_sigma = np.zeros(nr)  # per row: the sigma predicted there
-        self._prev_v = np.full(nr, np.nan)
-        self._prev_gap = np.full(nr, np.nan)
-        self._flown = np.zeros(n)  # per cell: planning credit of the passes flown (MAX-combined)
-        self._touched = np.zeros(n, dtype=bool)  # per cell: within sonar range of a flown pass
+        # The current leg, per row: its offset where it crosses the row (NaN: it does not), the sigma
+        # predicted there, and the highest offset the feedback may move it to.
+        self._cur_v = np.full(nr, np.nan)
+        self._cur_sigma = np.zeros(nr)
+        self._cur_hi = np.full(nr, np.inf)
+        self._knots_u = np.zeros(0)  # the current leg's vertices (u ascending, v)
+        self._knots_v = np.zeros(0)
+        self._started = False  # the feedback has run on the current leg: the last flown leg is frozen
+        # The current leg's plan: start covariance (east, north, yaw), yaw, u at the start, direction, length.
+        self._cur_start: tuple[FloatArray, float, float, int, float] = (np.eye(3), 0.0, 0.0, 1, 0.0)
+        self._last: _Booked | None = None
+        self._base = np.zeros(n)  # per cell: planning credit of the legs flown before the last one
+        self._base_touched = np.zeros(n, dtype=bool)  # per cell: within sonar range of one of them
+        self._last_credit = np.zeros(n)
+        self._last_touched = np.zeros(n, dtype=bool)
         self._s_last_m = 0.0
-        self._leg_v_planned = math.nan
         self.last_sigma_rows_m: FloatArray = np.zeros(nr)  # predicted sigma per row, for telemetry
 
     # -------------------------------------------------------------------------------- protocol
@@ -828,40 +598,18 @@ class AdaptivePlanner:
         if self._done:
             return None
         if self._cur is not None:
-            self._credit_flown_pass(self._cur)
+            self._book(self._cur)
         index = len(self._legs)
         direction = self._frame.first_direction if index == 0 else -self._legs[-1].direction
-        margin = self._pc.turn_margin_m
-        f = self._frame
-        u_start = (f.u_min - margin) if direction > 0 else (f.u_max + margin)
-        u_end = (f.u_max + margin) if direction > 0 else (f.u_min - margin)
-        if self._legs:
-            v_guess = self._legs[-1].v_m + max(self.spacing_m, self.rule.cell_m)
-        else:
-            v_guess = f.v_min + 0.5 * self.rule.reach_m
-        cov0 = self._leg_start_cov(belief, pose_cov, index, f.to_en(u_start, v_guess))
-        de, dn = direction * f.along[0], direction * f.along[1]
-        yaw = math.atan2(dn, de)
-        sig_rows = self._sigma_rows(cov0, yaw, u_start, direction, abs(u_end - u_start), 0.0)
-        p, unc = self._planning_state(coverage_map)
-        vstar = self.rule.offset(self._rows.v_m, p, unc, self._rows.start, sig_rows)
-        if vstar is None:
-            self._finish()
-            return None
-        v = vstar - self._pc.eta_m
-        if self._legs:
-            v = max(v, self._legs[-1].v_m + self.rule.cell_m)
-        prev_v = self._legs[-1].v_m if self._legs else f.v_min
-        u_lo, u_hi = f.u_extent(prev_v, v)
-        leg = f.make_leg(index, v, direction, u_lo - margin, u_hi + margin)
-        self._legs.append(leg)
-        self._cur = leg
-        self._leg_v_planned = v
-        self._cur_v = np.full(self._rows.n_rows, v)
-        self._cur_sigma = sig_rows.copy()
-        self.last_sigma_rows_m = sig_rows
-        self._s_last_m = 0.0
-        return leg
+        return self._plan(belief, coverage_map, pose_cov, index, direction, fixes_ahead=True)
+
+    def revise(
+        self, belief: PoseBelief, coverage_map: CoverageView, *, pose_cov: FloatArray | None = None
+    ) -> Leg | None:
+        leg = self._cur
+        if leg is None or self._done or self._started:
+            return leg
+        return self._plan(belief, coverage_map, pose_cov, leg.index, leg.direction, fixes_ahead=False)
 
     def update(
         self, belief: PoseBelief, coverage_map: CoverageView, *, pose_cov: FloatArray | None = None
@@ -869,39 +617,56 @@ class AdaptivePlanner:
         leg = self._cur
         if leg is None or self._done:
             return leg
-        f = self._frame
+        self._started = True
+        f, rows, rate = self._frame, self._rows, FEEDBACK_RATE_M_PER_M
         u0, u1 = f.leg_u(leg)
         u_now, _ = f.to_uv(belief.east_m, belief.north_m)
         s_now = leg.direction * (float(u_now) - u0)
         length = abs(u1 - u0)
-        ds = max(0.0, min(max(s_now, 0.0), length) - self._s_last_m)
+        s_on = min(max(s_now, 0.0), length)
+        ds = max(0.0, s_on - self._s_last_m)
         self._s_last_m += ds
-        s_rows = leg.direction * (self._rows.u_m - u0)
-        ahead = (s_rows > s_now + self.rule.cell_m) & (s_rows <= length)
+        s_rows = leg.direction * (rows.u_m - u0)
+        ahead = (s_rows > s_now + self.rule.cell_m) & (s_rows <= length) & np.isfinite(self._cur_v)
         if ds <= 0.0 or not np.any(ahead):
             return leg
         cov = world_pose_cov(belief, pose_cov, math.radians(self._est.prior_sigma_deg))
         sig_rows = self._sigma_rows(cov, leg.yaw_rad, u0, leg.direction, length, max(s_now, 0.0))
         p, unc = self._planning_state(coverage_map)
-        vstar = self.rule.offset(self._rows.v_m, p, unc, self._rows.start, sig_rows, row_mask=ahead)
-        if vstar is None:
+        vstar = self.rule.offsets(rows.v_m, p, unc, rows.start, sig_rows, row_mask=ahead)
+        target = np.where(np.isfinite(vstar), vstar - self._pc.eta_m, np.inf)[ahead]
+        if not np.any(np.isfinite(target)):
             return leg
-        target = vstar - self._pc.eta_m
-        step = FEEDBACK_RATE_M_PER_M * ds
-        v_new = leg.v_m + min(max(target - leg.v_m, -step), step)
-        lo = self._legs[-2].v_m + self.rule.cell_m if len(self._legs) > 1 else f.v_min
-        hi = max(f.v_max, self._leg_v_planned)
-        v_new = min(max(v_new, lo), hi)
-        self._cur_v[ahead] = v_new
+        u_ahead = rows.u_m[ahead]
+        step = rate * ds
+        w_old = self._cur_v[ahead]
+        w = np.clip(lipschitz_envelope(u_ahead, target, rate), w_old - step, w_old + step)
+        w = np.minimum(np.maximum(w, self._lower_rows()[ahead]), self._cur_hi[ahead])
+        # The leg ahead starts from the vehicle's point on it and rises no faster than the rate allows.
+        u_anchor = u0 + leg.direction * s_on
+        v_anchor = float(np.interp(u_anchor, self._knots_u, self._knots_v))
+        w = np.minimum(w, v_anchor + rate * np.abs(u_ahead - u_anchor))
+        ku, kv = self._knots_u, self._knots_v
+        if leg.direction > 0:
+            behind = ku < u_anchor - 1e-9
+            nu, nv = _profile_knots(u_ahead, w, None, u_anchor, float(ku[-1]), fix_lo=v_anchor)
+        else:
+            behind = ku > u_anchor + 1e-9
+            nu, nv = _profile_knots(u_ahead, w, None, float(ku[0]), u_anchor, fix_hi=v_anchor)
+        knots_u = np.concatenate((ku[behind], nu))
+        knots_v = np.concatenate((kv[behind], nv))
+        order = np.argsort(knots_u, kind="stable")
+        self._knots_u, self._knots_v = knots_u[order], knots_v[order]
+        self._cur_v[ahead] = np.interp(u_ahead, self._knots_u, self._knots_v)
         self._cur_sigma[ahead] = sig_rows[ahead]
         self.last_sigma_rows_m = self._cur_sigma.copy()
-        moved = f.make_leg(leg.index, v_new, leg.direction, min(u0, u1), max(u0, u1))
+        moved = self._make_leg(leg.index, leg.direction)
         self._cur = moved
         self._legs[-1] = moved
         return moved
 
     def planned_tracks(self) -> list[Leg]:
-        """The legs so far, then the rest of the survey projected at the current spacing."""
+        """The legs so far, then the rest of the survey projected (straight) at the current spacing."""
         out = list(self._legs)
         if self._done or not out:
             return out
@@ -912,23 +677,94 @@ class AdaptivePlanner:
         v = out[-1].v_m
         direction = out[-1].direction
         idx = out[-1].index
-        while spacing > 0.0 and v - gap0 < f.v_max and len(out) < _MAX_LEGS:
+        while spacing > 0.0 and v - gap0 < f.v_max and len(out) < MAX_LEGS:
             prev, v = v, v + spacing
             direction, idx = -direction, idx + 1
             u_lo, u_hi = f.u_extent(prev, v)
             out.append(f.make_leg(idx, v, direction, u_lo - margin, u_hi + margin, projected=True))
         return out
 
-    # -------------------------------------------------------------------------------- internals
+    # -------------------------------------------------------------------------------- planning
+
+    def _plan(
+        self,
+        belief: PoseBelief,
+        coverage_map: CoverageView,
+        pose_cov: FloatArray | None,
+        index: int,
+        direction: int,
+        *,
+        fixes_ahead: bool,
+    ) -> Leg | None:
+        """Plan leg ``index`` from scratch: per-row v*(row) − η, rate-limited in u, at least a cell ahead."""
+        f, rows, margin = self._frame, self._rows, self._pc.turn_margin_m
+        u_start = (f.u_min - margin) if direction > 0 else (f.u_max + margin)
+        u_end = (f.u_max + margin) if direction > 0 else (f.u_min - margin)
+        if self._cur is not None and index == self._cur.index:
+            v_guess = float(f.leg_offsets(self._cur, np.array(u_start)))
+        elif self._legs:
+            v_guess = self._legs[-1].v_m + max(self.spacing_m, self.rule.cell_m)
+        else:
+            v_guess = f.v_min + 0.5 * self.rule.reach_m
+        cov0 = self._leg_start_cov(belief, pose_cov, index, f.to_en(u_start, v_guess), fixes_ahead)
+        yaw = math.atan2(direction * f.along[1], direction * f.along[0])
+        sig_rows = self._sigma_rows(cov0, yaw, u_start, direction, abs(u_end - u_start), 0.0)
+        # Before the leg, a surfacing's fixes are in the map once the guidance asks for a revision.
+        smoothed = not fixes_ahead and surfaces_before_leg(index, self._pc.surface_every_tracks)
+        p, unc = self._planning_state(coverage_map, smoothed=smoothed)
+        vstar = self.rule.offsets(rows.v_m, p, unc, rows.start, sig_rows)
+        if not np.any(np.isfinite(vstar)):
+            if index < len(self._legs):
+                del self._legs[index:]  # a revision found nothing left: the leg is not flown
+            self._finish()
+            return None
+        target = np.where(np.isfinite(vstar), vstar - self._pc.eta_m, np.inf)
+        lower = self._lower_rows()
+        prof = np.maximum(lipschitz_envelope(rows.u_m, target, FEEDBACK_RATE_M_PER_M), lower)
+        prev_lo = float(np.nanmin(self._last.v_plan_m)) if self._last is not None else f.v_min
+        u_lo, u_hi = f.u_extent(prev_lo, float(prof.max()))
+        self._knots_u, self._knots_v = _profile_knots(rows.u_m, prof, lower, u_lo - margin, u_hi + margin)
+        inside = (rows.u_m >= u_lo - margin) & (rows.u_m <= u_hi + margin)
+        self._cur_v = np.where(inside, np.interp(rows.u_m, self._knots_u, self._knots_v), np.nan)
+        self._cur_hi = np.maximum(self._cur_v, f.v_max)
+        self._cur_sigma = sig_rows.copy()
+        self._cur_start = (cov0, yaw, u_start, direction, abs(u_end - u_start))
+        self.last_sigma_rows_m = sig_rows
+        self._s_last_m = 0.0
+        self._started = False
+        leg = self._make_leg(index, direction)
+        if index < len(self._legs):
+            self._legs[index] = leg
+        else:
+            self._legs.append(leg)
+        self._cur = leg
+        return leg
+
+    def _make_leg(self, index: int, direction: int) -> Leg:
+        v_mean = float(np.nanmean(self._cur_v)) if np.any(np.isfinite(self._cur_v)) else float(self._knots_v[0])
+        return self._frame.make_polyline_leg(index, self._knots_u, self._knots_v, direction, v_mean)
+
+    def _lower_rows(self) -> FloatArray:
+        """Per row, the least offset of the current leg: a cell beyond the last flown leg (or the edge)."""
+        if self._last is None:
+            return np.full(self._rows.n_rows, self._frame.v_min)
+        low = self._last.v_plan_m + self.rule.cell_m
+        out: FloatArray = np.where(np.isfinite(low), low, self._frame.v_min)
+        return out
 
     def _finish(self) -> None:
         self._done = True
         self._cur = None
 
     def _leg_start_cov(
-        self, belief: PoseBelief, pose_cov: FloatArray | None, index: int, start_en: tuple[float, float]
+        self,
+        belief: PoseBelief,
+        pose_cov: FloatArray | None,
+        index: int,
+        start_en: tuple[float, float],
+        fixes_ahead: bool,
     ) -> FloatArray:
-        """Predicted (east, north, yaw) covariance at the next leg's start."""
+        """Predicted (east, north, yaw) covariance at the leg's start (with the surfacing's fixes if ahead)."""
         cov = world_pose_cov(belief, pose_cov, math.radians(self._est.prior_sigma_deg))
         d_e, d_n = start_en[0] - belief.east_m, start_en[1] - belief.north_m
         chord = math.hypot(d_e, d_n)
@@ -937,7 +773,7 @@ class AdaptivePlanner:
         k = max(1, math.ceil(t_turn / self._est.keyframe_s))
         for _ in range(k):
             cov = propagate_pose_cov(cov, d_e / k, d_n / k, t_turn / k, self._noise, self._est.keyframe_s)
-        if surfaces_before_leg(index, self._pc.surface_every_tracks):
+        if fixes_ahead and surfaces_before_leg(index, self._pc.surface_every_tracks):
             n_fixes = max(1.0, math.floor(self._pc.surface_duration_s / self._pc.gps_fix_interval_s))
             var = self._noise.gps_sigma_m**2 / n_fixes
             out = np.zeros((3, 3))
@@ -957,32 +793,83 @@ class AdaptivePlanner:
         out: FloatArray = np.interp(s_rows, ss, sig)
         return out
 
-    def _credit_flown_pass(self, leg: Leg) -> None:
-        """Book a finished leg's planning credit and nadir gap, per row, at its offsets and sigmas."""
-        rows = self._rows
-        u0, u1 = self._frame.leg_u(leg)
-        crossed = (rows.u_m >= min(u0, u1)) & (rows.u_m <= max(u0, u1)) & np.isfinite(self._cur_v)
-        gaps = np.array([self.rule.nadir_gap_m(float(s)) for s in self._cur_sigma])
-        gaps[~crossed] = np.nan
-        self._prev_v = np.where(crossed, self._cur_v, np.nan)
-        self._prev_gap = gaps
-        cell_on = crossed[rows.row]
-        delta = rows.v_m[cell_on] - self._cur_v[rows.row[cell_on]]
-        sig = self._cur_sigma[rows.row[cell_on]]
-        credit = np.empty(delta.size)
-        for s in np.unique(sig):
-            sel = sig == s
-            credit[sel] = self.rule.behind_credit(delta[sel], float(s))
-        old = self._flown[cell_on]
-        self._flown[cell_on] = 1.0 - (1.0 - old) * (1.0 - credit)
-        idx = np.flatnonzero(cell_on)
-        self._touched[idx[np.abs(delta) <= self.rule.model.max_range_m]] = True
+    # -------------------------------------------------------------------------------- flown legs
 
-    def _planning_state(self, coverage_map: CoverageView) -> tuple[FloatArray, npt.NDArray[np.bool_]]:
+    def _book(self, leg: Leg) -> None:
+        """A leg has ended: it becomes the last flown leg, the one before it joins the base credit."""
+        del leg  # its per-row offsets and sigmas are the planner's own record
+        if self._last is not None:
+            self._base = 1.0 - (1.0 - self._base) * (1.0 - self._last_credit)
+            self._base_touched |= self._last_touched
+        v = self._cur_v.copy()
+        s = np.where(np.isfinite(v), self._cur_sigma, np.nan)
+        self._last = _Booked(v, s, v.copy(), s.copy(), self._smoothed_sigma_rows(s))
+        self._last_credit, self._last_touched = self._credit(v, s)
+        self._started = False
+
+    def _smoothed_sigma_rows(self, sigma_plan: FloatArray) -> FloatArray:
+        """Per row, the current leg's sigma once the fixes of the surfacing after it are smoothed in.
+
+        The plan's sigma where no surfacing follows the leg (NaN where it does not cross a row).
+        """
+        if not surfaces_before_leg(len(self._legs), self._pc.surface_every_tracks):
+            return sigma_plan.copy()
+        cov0, yaw, u_start, direction, length = self._cur_start
+        n_fixes = max(1.0, math.floor(self._pc.surface_duration_s / self._pc.gps_fix_interval_s))
+        ss, sig = smoothed_cross_track_sigma(
+            cov0,
+            yaw,
+            length,
+            self._vc.speed_mps,
+            self._noise,
+            self._est.keyframe_s,
+            self._noise.gps_sigma_m**2 / n_fixes,
+            self._vc.speed_mps * self._pc.surface_duration_s,  # the fixes come while surfaced after the end
+        )
+        out: FloatArray = np.interp(direction * (self._rows.u_m - u_start), ss, sig)
+        return np.where(np.isfinite(sigma_plan), np.minimum(out, sigma_plan), np.nan)
+
+    def _read_last(self, p_map: FloatArray, *, smoothed: bool) -> None:
+        """Book the last flown leg at the offset and sigma the map has it at (see the module docstring).
+
+        Rows whose edge cannot be read keep the planned offset, with the predicted smoothed sigma when
+        ``smoothed`` (the fixes after the leg are in the map), else the planned sigma.
+        """
+        b = self._last
+        if b is None:
+            return
+        rule = self.rule
+        crossed = np.isfinite(b.v_plan_m)
+        spread = _EDGE_SIGMAS * np.where(crossed, b.sigma_plan_m, 0.0)
+        limit = np.where(crossed, b.v_plan_m + rule.reach_m + spread + 2.0 * rule.cell_m, -np.inf)
+        edge, sig, ok, resolved = swath_edge_fit(self._rows.v_m, p_map, self._rows.start, limit, rule.p2)
+        ok &= crossed
+        # An edge that puts the leg implausibly far from its plan belongs to something else: not used.
+        ok &= np.abs(edge - rule.reach_m - b.v_plan_m) <= spread + 0.5 * rule.cell_m
+        v_map = np.clip(edge - rule.reach_m, b.v_plan_m - spread, b.v_plan_m + spread)
+        s_map = np.where(resolved, sig, np.minimum(sig, b.sigma_plan_m))
+        b.v_used_m = np.where(ok, v_map, b.v_plan_m)
+        b.sigma_used_m = np.where(ok, s_map, b.sigma_smoothed_m if smoothed else b.sigma_plan_m)
+        self._last_credit, self._last_touched = self._credit(b.v_used_m, b.sigma_used_m)
+
+    def _credit(self, v_rows: FloatArray, sigma_rows: FloatArray) -> tuple[FloatArray, BoolArray]:
+        """Planning credit (behind only) of one leg at per-row offsets and sigmas; and the cells it reached."""
+        rows = self._rows
+        on = np.isfinite(v_rows)[rows.row]
+        delta = rows.v_m[on] - v_rows[rows.row[on]]
+        credit = np.zeros(rows.v_m.size)
+        credit[on] = self.rule.behind_credit_cells(delta, sigma_rows[rows.row[on]])
+        touched = np.zeros(rows.v_m.size, dtype=bool)
+        touched[np.flatnonzero(on)[np.abs(delta) <= self.rule.model.max_range_m]] = True
+        return credit, touched
+
+    def _planning_state(
+        self, coverage_map: CoverageView, *, smoothed: bool = False
+    ) -> tuple[FloatArray, BoolArray]:
         """P per cell (rows order) as the planner sees it, and the cells it must still cover.
 
-        The map's value, capped by the planning credit of the passes flown within sonar range of the cell
-        (see the module docstring); cells more than a nadir gap and a cell behind the previous track are
+        The map's value, capped by the planning credit of the legs flown within sonar range of the cell
+        (see the module docstring); per row, cells more than a nadir gap and a cell behind the last leg are
         left behind.
         """
         grid = np.asarray(coverage_map.prob_covered_grid)
@@ -990,13 +877,83 @@ class AdaptivePlanner:
             raise ValueError(f"coverage grid has shape {grid.shape}, the workspace {self._ws.shape}")
         rows = self._rows
         p = grid.ravel()[rows.flat].astype(np.float64)
-        t = self._touched
-        p[t] = np.minimum(p[t], self._flown[t])
-        unc = p < self.rule.p2 - _COVERED_TOL
-        if np.any(np.isfinite(self._prev_v)):
-            floor = float(np.nanmin(self._prev_v - self._prev_gap)) - self.rule.cell_m
-            unc &= rows.v_m >= floor
+        if self._last is not None and not self._started:
+            self._read_last(p, smoothed=smoothed)
+        flown = 1.0 - (1.0 - self._base) * (1.0 - self._last_credit)
+        t = self._base_touched | self._last_touched
+        p[t] = np.minimum(p[t], flown[t])
+        unc = p < self.rule.p2 - COVERED_TOL
+        b = self._last
+        if b is not None and np.any(np.isfinite(b.v_used_m)):
+            gaps = np.array([self.rule.nadir_gap_m(float(s)) if math.isfinite(s) else 0.0 for s in b.sigma_used_m])
+            floor = b.v_used_m - gaps - self.rule.cell_m
+            floor = np.where(np.isfinite(floor), floor, np.nanmin(floor))
+            unc &= rows.v_m >= floor[rows.row]
         return p, unc
+
+
+def _profile_knots(
+    u_rows: FloatArray,
+    upper: FloatArray,
+    lower: FloatArray | None,
+    u_lo: float,
+    u_hi: float,
+    *,
+    fix_lo: float | None = None,
+    fix_hi: float | None = None,
+) -> tuple[FloatArray, FloatArray]:
+    """Polyline vertices (u ascending, v) from ``u_lo`` to ``u_hi`` for a per-row profile.
+
+    Vertices lie every :data:`_KNOT_SPACING_M` over the rows inside the span; each takes the smallest
+    ``upper`` of the rows within one spacing of it (so the polyline, linear between vertices, stays below
+    ``upper`` at every row), but at least the largest ``lower`` there. Beyond the outer rows the polyline is
+    constant, unless ``fix_lo`` / ``fix_hi`` pin the value at the span's ends.
+
+    Args:
+        u_rows: (k,) ascending row positions; upper, lower: (k,) finite bounds (lower may be None).
+        u_lo, u_hi: the span (u_lo < u_hi).
+    """
+    inside = (u_rows >= u_lo) & (u_rows <= u_hi)
+    ur, up = u_rows[inside], upper[inside]
+    lo = lower[inside] if lower is not None else np.full(ur.size, -np.inf)
+    if ur.size == 0:
+        flat = float(np.min(upper)) if upper.size else 0.0
+        ends = [fix_lo if fix_lo is not None else flat, fix_hi if fix_hi is not None else flat]
+        return np.array([u_lo, u_hi]), np.array(ends)
+    m = max(2, math.ceil((ur[-1] - ur[0]) / _KNOT_SPACING_M - 1e-9) + 1)
+    ku = np.linspace(ur[0], ur[-1], m) if ur[-1] > ur[0] else np.array([ur[0], ur[0]])
+    kv = np.empty(ku.size)
+    for j in range(ku.size):
+        a = ku[max(j - 1, 0)] - 1e-9
+        b = ku[min(j + 1, ku.size - 1)] + 1e-9
+        i0, i1 = np.searchsorted(ur, a, side="left"), np.searchsorted(ur, b, side="right")
+        kv[j] = max(float(up[i0:i1].min()), float(lo[i0:i1].max()))
+    us: list[float] = [float(x) for x in ku]
+    vs: list[float] = [float(x) for x in kv]
+    if u_lo < ku[0] - 1e-9 or fix_lo is not None:
+        if u_lo >= ku[0] - 1e-9:
+            us, vs = us[1:], vs[1:]
+        us.insert(0, u_lo)
+        vs.insert(0, fix_lo if fix_lo is not None else float(kv[0]))
+    if u_hi > ku[-1] + 1e-9 or fix_hi is not None:
+        if u_hi <= ku[-1] + 1e-9:
+            us, vs = us[:-1], vs[:-1]
+        us.append(u_hi)
+        vs.append(fix_hi if fix_hi is not None else float(kv[-1]))
+    u, v = np.array(us, dtype=np.float64), np.array(vs, dtype=np.float64)
+    # The windows make the slope between vertices exceed the rate by up to a row's worth; lower vertices
+    # (the safe direction) until it does not. Pinned ends stay where they are.
+    free = np.ones(u.size, dtype=bool)
+    free[0] = fix_lo is None
+    free[-1] = fix_hi is None
+    du = np.diff(u) * FEEDBACK_RATE_M_PER_M
+    for i in range(1, u.size):
+        if free[i]:
+            v[i] = min(v[i], v[i - 1] + du[i - 1])
+    for i in range(u.size - 2, -1, -1):
+        if free[i]:
+            v[i] = min(v[i], v[i + 1] + du[i])
+    return u, v
 
 
 # ---------------------------------------------------------------------------------------------- factory

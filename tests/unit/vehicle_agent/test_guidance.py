@@ -117,10 +117,11 @@ def test_los_yaw_and_track_errors() -> None:
 
 @dataclass
 class CountingPlanner:
-    """A stand-in planner: one fixed leg, counting the feedback calls."""
+    """A stand-in planner: one fixed leg, counting the feedback calls and the revisions before the leg."""
 
     leg: Leg
     updates: list[float] = field(default_factory=list)
+    revisions: list[float] = field(default_factory=list)
     served: bool = False
 
     kind = "adaptive"
@@ -143,6 +144,16 @@ class CountingPlanner:
         self.served = True
         return self.leg
 
+    def revise(
+        self,
+        belief: PoseBelief,
+        coverage_map: CoverageView,
+        *,
+        pose_cov: npt.NDArray[np.float64] | None = None,
+    ) -> Leg | None:
+        self.revisions.append(belief.t_s)
+        return self.leg
+
     def update(
         self,
         belief: PoseBelief,
@@ -157,22 +168,157 @@ class CountingPlanner:
         return [self.leg]
 
 
-def test_feedback_is_requested_periodically_on_the_leg_only() -> None:
+@pytest.mark.parametrize("surface_every_tracks", [0, 1])
+def test_feedback_on_the_leg_and_revisions_in_transit_are_requested_periodically(surface_every_tracks: int) -> None:
     frame = TrackFrame(RECT.polygon, 0.0, -10.0, -10.0)
-    planner = CountingPlanner(frame.make_leg(0, 0.0, 1, -15.0, 115.0))
+    legs = [frame.make_leg(0, 0.0, 1, -15.0, 115.0), frame.make_leg(1, 20.0, -1, -15.0, 115.0)]
+    planner = SequencePlanner(legs)
     guidance = SurveyGuidance(
         planner,  # type: ignore[arg-type]
         NoMap(),
-        planner_cfg=PlannerConfig(surface_every_tracks=0),
+        planner_cfg=PlannerConfig(surface_every_tracks=surface_every_tracks, surface_duration_s=20.0),
         vehicle_cfg=RECT,
         update_interval_s=5.0,
     )
     outs = run(guidance, RECT)
     assert outs[-1].phase == "done"
-    on_leg = [o.t_s for o in outs if o.phase == "leg"]
-    assert planner.updates and on_leg[0] <= planner.updates[0] <= on_leg[-1]
-    assert np.diff(planner.updates) == pytest.approx(5.0)
-    assert len(planner.updates) == pytest.approx((on_leg[-1] - on_leg[0]) / 5.0, abs=1.5)
+    # The phase each step started in (the one before it) and the one it ended in.
+    before = {b.t_s: a.phase for a, b in itertools.pairwise(outs)}
+    after = {o.t_s: o.phase for o in outs}
+    # Feedback only on a leg, revisions only in transit: never while surfacing.
+    assert planner.updates and all(before[t] == "leg" for t in planner.updates)
+    assert planner.revisions and all(
+        before.get(t, "transit") in ("transit", "surfacing") and after[t] in ("transit", "leg")
+        for t in planner.revisions
+    )
+    for leg in legs:
+        on = [o.t_s for o in outs if o.phase == "leg" and o.leg_index == leg.index]
+        ups = [t for t in planner.updates if on[0] <= t <= on[-1]]
+        assert np.diff(ups) == pytest.approx(5.0)
+        assert len(ups) == pytest.approx((on[-1] - on[0]) / 5.0, abs=1.5)
+        pre = [o.t_s for o in outs if o.phase == "transit" and o.leg_index == leg.index]
+        revs = [t for t in planner.revisions if pre[0] <= t <= pre[-1]]
+        assert revs and np.all(np.diff(revs) >= 5.0 - 1e-9)
+    if surface_every_tracks:
+        # The first revision of leg 1 comes as the surfacing ends, with its fixes in the map.
+        end_surf = max(o.t_s for o in outs if o.phase == "surfacing")
+        assert min(t for t in planner.revisions if t > end_surf) == pytest.approx(end_surf + 0.5)
+
+
+@dataclass
+class SequencePlanner(CountingPlanner):
+    """A stand-in planner serving a list of legs; ``revise`` may move or cancel the current one."""
+
+    legs: list[Leg] = field(default_factory=list)
+    revised_leg: Leg | None = None
+    cancel: bool = False
+    i: int = -1
+
+    def __init__(self, legs: list[Leg], *, revised_leg: Leg | None = None, cancel: bool = False) -> None:
+        super().__init__(legs[0])
+        self.legs, self.revised_leg, self.cancel, self.i = legs, revised_leg, cancel, -1
+
+    def current_leg(self) -> Leg | None:
+        return self.legs[self.i] if 0 <= self.i < len(self.legs) else None
+
+    def next_leg(
+        self,
+        belief: PoseBelief,
+        coverage_map: CoverageView,
+        *,
+        pose_cov: npt.NDArray[np.float64] | None = None,
+    ) -> Leg | None:
+        self.i += 1
+        return self.current_leg()
+
+    def revise(
+        self,
+        belief: PoseBelief,
+        coverage_map: CoverageView,
+        *,
+        pose_cov: npt.NDArray[np.float64] | None = None,
+    ) -> Leg | None:
+        self.revisions.append(belief.t_s)
+        if self.cancel:
+            self.i = len(self.legs)
+        elif self.revised_leg is not None and self.current_leg() is not None:
+            self.legs[self.i] = self.revised_leg
+        return self.current_leg()
+
+    def update(
+        self,
+        belief: PoseBelief,
+        coverage_map: CoverageView,
+        *,
+        pose_cov: npt.NDArray[np.float64] | None = None,
+    ) -> Leg | None:
+        self.updates.append(belief.t_s)
+        return self.current_leg()
+
+    def planned_tracks(self) -> list[Leg]:
+        return list(self.legs)
+
+
+def test_a_revised_leg_is_followed_and_a_cancelled_one_ends_the_mission() -> None:
+    frame = TrackFrame(RECT.polygon, 0.0, -10.0, -10.0)
+    pc = PlannerConfig(surface_every_tracks=0)
+    moved = frame.make_leg(0, 25.0, 1, -15.0, 115.0)
+    planner = SequencePlanner([frame.make_leg(0, 20.0, 1, -15.0, 115.0)], revised_leg=moved)
+    outs = run(SurveyGuidance(planner, NoMap(), planner_cfg=pc, vehicle_cfg=RECT), RECT)  # type: ignore[arg-type]
+    assert outs[-1].phase == "done" and planner.revisions
+    on = [o for o in outs if o.phase == "leg"]
+    assert on and all(o.recording for o in on if o.along_track_m >= pc.turn_margin_m)
+    assert max(abs(o.cross_track_m) for o in on if o.along_track_m >= pc.turn_margin_m) < 1.0
+    cancelled = SequencePlanner([frame.make_leg(0, 20.0, 1, -15.0, 115.0)], cancel=True)
+    outs = run(SurveyGuidance(cancelled, NoMap(), planner_cfg=pc, vehicle_cfg=RECT), RECT)  # type: ignore[arg-type]
+    assert outs[-1].phase == "done" and not any(o.phase == "leg" for o in outs) and len(outs) <= 2
+
+
+def test_track_errors_and_los_on_a_polyline_leg() -> None:
+    frame = TrackFrame(RECT.polygon, 0.0, -10.0, -10.0)
+    # Northbound, v = east: 20 m up to north 30, then rising 0.1 m per m to 27 at north 100.
+    u = np.array([-15.0, 30.0, 100.0, 115.0])
+    v = np.array([20.0, 20.0, 27.0, 27.0])
+    leg = frame.make_polyline_leg(0, u, v, 1, 23.0)
+    assert not leg.straight
+    for north in (-10.0, 10.0, 30.0, 60.0, 99.0, 110.0):
+        east = float(np.interp(north, u, v))
+        along, cross = track_errors(east, north, leg)
+        assert cross == pytest.approx(0.0, abs=0.05)
+        assert along == pytest.approx(north + 15.0, abs=0.5)
+        # On the path the command is the path's direction over the lookahead.
+        ahead = float(np.interp(north + 8.0, u, v))
+        expect = math.pi / 2 - math.atan2(ahead - east, 8.0)
+        assert los_yaw(east, north, leg, 8.0) == pytest.approx(expect, abs=0.01)
+    # 2 m east of the path (right of a northbound leg): cross-track -2, steer back to the left.
+    on_path = float(np.interp(60.0, u, v))
+    along, cross = track_errors(on_path + 2.0, 60.0, leg)
+    assert cross == pytest.approx(-2.0, abs=0.05)
+    assert los_yaw(on_path + 2.0, 60.0, leg, 8.0) > los_yaw(on_path, 60.0, leg, 8.0)
+    # Before the start and past the end the path continues along its end segments (north here).
+    assert track_errors(20.0, -30.0, leg)[1] == pytest.approx(0.0, abs=1e-9)
+    assert los_yaw(20.0, -30.0, leg, 8.0) == pytest.approx(math.pi / 2)
+    assert los_yaw(27.0, 125.0, leg, 8.0) == pytest.approx(math.pi / 2)
+    # The command changes smoothly through a vertex (no jump at north 30).
+    yaws = [los_yaw(float(np.interp(n, u, v)), n, leg, 8.0) for n in np.arange(15.0, 45.0, 0.25)]
+    assert np.max(np.abs(np.diff(yaws))) < math.radians(0.5)
+
+
+def test_a_polyline_leg_is_followed_and_recorded_like_a_straight_one() -> None:
+    frame = TrackFrame(RECT.polygon, 0.0, -10.0, -10.0)
+    # A kink from slope +0.1 to -0.1 in the middle of the workspace: the largest turn a leg can ask for.
+    u = np.array([-15.0, 0.0, 50.0, 100.0, 115.0])
+    v = np.array([20.0, 20.0, 25.0, 20.0, 20.0])
+    leg = frame.make_polyline_leg(0, u, v, 1, 22.5)
+    planner = SequencePlanner([leg])
+    pc = PlannerConfig(surface_every_tracks=0)
+    outs = run(SurveyGuidance(planner, NoMap(), planner_cfg=pc, vehicle_cfg=RECT), RECT)  # type: ignore[arg-type]
+    on = [o for o in outs if o.phase == "leg"]
+    assert outs[-1].phase == "done" and on
+    inside = [o for o in on if o.along_track_m >= pc.turn_margin_m]
+    assert all(o.recording for o in inside)  # no dropout through the vertex
+    assert max(abs(o.cross_track_m) for o in inside) < 1.0
+    assert sum(o.pass_ended for o in outs) == 1
 
 
 def test_run_in_is_clean_when_the_next_start_lies_behind_the_vehicle() -> None:

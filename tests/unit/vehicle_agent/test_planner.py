@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -21,10 +22,13 @@ from vehicle_agent.planner import (
     Leg,
     SpacingRule,
     TrackFrame,
+    _cross_track_profile,
     make_planner,
     nominal_track_offsets,
     propagate_pose_cov,
+    smoothed_cross_track_sigma,
     surfaces_before_leg,
+    swath_edge_fit,
     world_pose_cov,
 )
 from vehicle_agent.reading_model import ConfidenceLevels, SingleReadingModel
@@ -68,22 +72,27 @@ def belief_cov(
     return PoseBelief(0.0, east, north, yaw, np.eye(2) * sigma_m**2), np.diag([sigma_m**2, sigma_m**2, 0.0])
 
 
+def leg_points(leg: Leg, step_m: float = 1.0) -> npt.NDArray[np.float64]:
+    """(k, 2) points every ``step_m`` (about) along a leg's polyline, from its start to its end."""
+    pts = np.asarray(leg.waypoints_en_m or ((leg.start_east_m, leg.start_north_m), (leg.end_east_m, leg.end_north_m)))
+    out = [pts[0]]
+    for a, b in itertools.pairwise(pts):
+        n = max(1, round(float(np.hypot(*(b - a))) / step_m))
+        out.extend(a + (b - a) * (k / n) for k in range(1, n + 1))
+    return np.array(out)
+
+
 def fly(cmap: CoverageMap, leg: Leg, sigma_m: float) -> PoseBelief:
-    """Record a leg flown exactly on its line with a fixed position sigma; returns the last belief."""
-    n = max(1, round(leg.length_m))
+    """Record a leg flown exactly on its polyline with a fixed position sigma; returns the last belief."""
     prev: PoseBelief | None = None
-    for k in range(n + 1):
-        f = k / n
-        b = PoseBelief(
-            0.0,
-            leg.start_east_m + f * (leg.end_east_m - leg.start_east_m),
-            leg.start_north_m + f * (leg.end_north_m - leg.start_north_m),
-            leg.yaw_rad,
-            np.eye(2) * sigma_m**2,
-        )
+    pts = leg_points(leg)
+    for k in range(len(pts)):
+        a, b = pts[max(k - 1, 0)], pts[min(k + 1, len(pts) - 1)]
+        yaw = float(np.arctan2(b[1] - a[1], b[0] - a[0]))
+        bel = PoseBelief(0.0, float(pts[k, 0]), float(pts[k, 1]), yaw, np.eye(2) * sigma_m**2)
         if prev is not None:
-            cmap.record_segment(prev, b)
-        prev = b
+            cmap.record_segment(prev, bel)
+        prev = bel
     cmap.end_pass()
     assert prev is not None
     return prev
@@ -329,34 +338,55 @@ def test_predicted_sigma_grows_along_the_leg_and_resets_after_surfacing() -> Non
     assert np.all(np.diff(sig2) < 0.0)
 
 
+def leg_slopes(frame: TrackFrame, leg: Leg) -> npt.NDArray[np.float64]:
+    """Slope dv/du of each segment of a leg's polyline (track frame)."""
+    if leg.straight:
+        return np.zeros(1)
+    pts = np.asarray(leg.waypoints_en_m)
+    u, v = frame.to_uv(pts[:, 0], pts[:, 1])
+    du = np.diff(u)
+    keep = np.abs(du) > 1e-6
+    return np.diff(v)[keep] / du[keep]
+
+
 def test_feedback_moves_the_track_at_most_a_tenth_of_a_metre_per_metre() -> None:
     vehicle = VehicleConfig(workspace="0,0:120,0:120,200:0,200", start_east_m=-5.0, start_north_m=-5.0)
     planner = adaptive(vehicle)
+    f = planner.frame
     grid = Grid(np.zeros((120, 200), np.float32))
     b, cov = belief_cov(-5.0, -5.0, 0.0, 6.0)
     leg = planner.next_leg(b, grid, pose_cov=cov)
-    assert leg is not None
+    assert leg is not None and leg.straight  # sigma constant along the leg (no heading error): flat
     v_planned = leg.v_m
+    u = np.linspace(-15.0, 215.0, 231)  # along-track samples over the whole leg (north, m)
     # A position fix: sigma drops to 0.1 m, the desired offset grows by several metres.
-    prev_v, prev_s = leg.v_m, 0.0
+    prev_off, prev_s = f.leg_offsets(leg, u), 0.0
     for s in (0.0, 3.0, 10.0, 10.0, 25.0, 40.0, 47.5, 80.0, 120.0, 160.0):
         north = leg.start_north_m + s
         b, cov = belief_cov(leg.start_east_m + 0.3, north, leg.yaw_rad, 0.1)
         moved = planner.update(b, grid, pose_cov=cov)
         assert moved is not None and moved.index == leg.index and moved.direction == leg.direction
-        assert moved.start_north_m == pytest.approx(leg.start_north_m)
-        assert abs(moved.v_m - prev_v) <= FEEDBACK_RATE_M_PER_M * (s - prev_s) + 1e-9
-        assert moved.start_east_m == pytest.approx(moved.v_m)
-        prev_v, prev_s = moved.v_m, s
-    assert prev_v > v_planned + 3.0
-    assert prev_v <= max(planner.frame.v_max, v_planned)
+        assert (moved.start_east_m, moved.start_north_m) == pytest.approx((leg.start_east_m, leg.start_north_m))
+        off = f.leg_offsets(moved, u)
+        # No row moves by more than the rate times the distance travelled; rows behind do not move.
+        assert np.all(np.abs(off - prev_off) <= FEEDBACK_RATE_M_PER_M * (s - prev_s) + 1e-9)
+        assert off[u < north] == pytest.approx(prev_off[u < north])
+        # The leg ahead starts from the vehicle's point on it and is no steeper than the rate.
+        assert np.all(np.abs(leg_slopes(f, moved)) <= FEEDBACK_RATE_M_PER_M + 1e-9)
+        assert abs(moved.v_m - planner.spacing_m - f.v_min) < 1e-9
+        prev_off, prev_s = off, s
+    assert prev_off[-1] > v_planned + 3.0  # the far end moved out by several metres
+    assert prev_off.max() <= max(planner.frame.v_max, v_planned)
     assert planner.current_leg() == planner.planned_tracks()[0]
-    # The other way: sigma grows, the track moves back, no faster, and never below the workspace edge.
+    # The other way: sigma grows, the leg ahead moves back, no faster, and never below the workspace edge.
     b, cov = belief_cov(leg.start_east_m, leg.start_north_m + 170.0, leg.yaw_rad, 12.0)
     back = planner.update(b, grid, pose_cov=cov)
     assert back is not None
-    assert prev_v - 1.0 - 1e-9 <= back.v_m < prev_v
-    assert back.v_m >= planner.frame.v_min
+    off = f.leg_offsets(back, u)
+    ahead = u > leg.start_north_m + 171.0
+    assert np.all(off[ahead] < prev_off[ahead])
+    assert np.all(off >= prev_off - FEEDBACK_RATE_M_PER_M * 10.0 - 1e-9)
+    assert off.min() >= planner.frame.v_min
 
 
 def test_adaptive_is_done_when_the_map_is_covered() -> None:
@@ -421,3 +451,143 @@ def test_surfacing_schedule_and_factory() -> None:
     assert make_planner("worst-case", **kw).kind == "worst-case"  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="unknown planner"):
         make_planner("spiral", **kw)  # type: ignore[arg-type]
+
+
+# ---------------------------------------------------------------------------------------------- per-row legs
+
+FIELD_NOISE = NoiseConfig(dvl_sigma_mps=0.02, heading_rw_sigma_deg_per_sqrt_s=0.06, gps_sigma_m=1.7)
+TALL = VehicleConfig(workspace="0,0:120,0:120,250:0,250", start_east_m=-5.0, start_north_m=-5.0)
+
+
+def fly_predicted(cmap: CoverageMap, planner: AdaptivePlanner, leg: Leg) -> PoseBelief:
+    """Record a leg flown exactly on its polyline, each point with the sigma the planner predicted there."""
+    f = planner.frame
+    rows_u = np.asarray(planner._rows.u_m)
+    sig_rows = planner.last_sigma_rows_m
+    prev: PoseBelief | None = None
+    pts = leg_points(leg)
+    for k in range(len(pts)):
+        a, b = pts[max(k - 1, 0)], pts[min(k + 1, len(pts) - 1)]
+        yaw = float(np.arctan2(b[1] - a[1], b[0] - a[0]))
+        u, _ = f.to_uv(pts[k, 0], pts[k, 1])
+        sigma = float(np.interp(float(u), rows_u, sig_rows))
+        bel = PoseBelief(0.0, float(pts[k, 0]), float(pts[k, 1]), yaw, np.eye(2) * sigma**2)
+        if prev is not None:
+            cmap.record_segment(prev, bel)
+        prev = bel
+    cmap.end_pass()
+    assert prev is not None
+    return prev
+
+
+def first_leg_with_heading_error(heading_sigma_deg: float = 1.0) -> tuple[AdaptivePlanner, Leg]:
+    planner = adaptive(TALL, noise=FIELD_NOISE)
+    b, cov = belief_cov(-5.0, -5.0, math.pi / 2, 0.5)
+    cov[2, 2] = math.radians(heading_sigma_deg) ** 2
+    leg = planner.next_leg(b, Grid(np.zeros((120, 250), np.float32)), pose_cov=cov)
+    assert leg is not None
+    return planner, leg
+
+
+def test_a_leg_follows_each_rows_offset_within_the_rate() -> None:
+    planner, leg = first_leg_with_heading_error()
+    f = planner.frame
+    sig = planner.last_sigma_rows_m
+    assert leg.direction == 1 and sig[-1] > sig[0] + 3.0  # sigma grows along the leg (north)
+    assert not leg.straight
+    # Each row's offset is at most v*(row) - eta for the sigma predicted there, and close to it.
+    rows = planner._rows
+    vstar = RULE.offsets(rows.v_m, np.zeros(rows.v_m.size), np.ones(rows.v_m.size, bool), rows.start, sig)
+    off = f.leg_offsets(leg, rows.u_m)
+    assert np.all(off <= vstar - 1.0 + 1e-9)
+    assert np.max(vstar - 1.0 - off) < 1.0
+    # Tilted: the leg is further out where sigma is small (its start) than at its far end.
+    assert off[0] > off[-1] + 2.0
+    assert np.all(np.abs(leg_slopes(f, leg)) <= FEEDBACK_RATE_M_PER_M + 1e-9)
+    # The turn margins are straight, so the run-in and run-out are clean.
+    u = np.linspace(-15.0, 0.0, 5)
+    assert f.leg_offsets(leg, u) == pytest.approx(np.full(5, off[0]), abs=0.2)
+
+
+def test_a_survey_of_tilted_legs_flown_with_the_predicted_sigma_covers_the_map() -> None:
+    planner = adaptive(TALL, noise=FIELD_NOISE)
+    cmap = CoverageMap(MODEL, Workspace.from_polygon(TALL.polygon, 1.0), COVERAGE)
+    b, cov = belief_cov(-5.0, -5.0, math.pi / 2, 0.5)
+    cov[2, 2] = math.radians(1.0) ** 2
+    n_legs, tilted = 0, 0
+    for _ in range(20):
+        leg = planner.next_leg(b, cmap, pose_cov=cov)
+        if leg is None:
+            break
+        n_legs += 1
+        tilted += not leg.straight
+        b = fly_predicted(cmap, planner, leg)
+        cov = np.diag([0.5**2, 0.5**2, math.radians(1.0) ** 2])  # a fix at every leg end, heading as before
+    assert planner.done and 5 <= n_legs <= 9 and tilted >= n_legs - 1
+    assert cmap.metrics().fraction_covered == 1.0
+
+
+@settings(max_examples=25, deadline=None)
+@given(sigma=st.floats(0.3, 6.0), offset=st.floats(20.0, 40.0))
+def test_the_swath_edge_gives_the_offset_and_sigma_the_map_has_a_pass_at(sigma: float, offset: float) -> None:
+    ws = Workspace.from_polygon(SMALL.polygon, 1.0)
+    cmap = CoverageMap(MODEL, ws, COVERAGE)
+    frame = TrackFrame(SMALL.polygon, 0.0, SMALL.start_east_m, SMALL.start_north_m)
+    fly(cmap, frame.make_leg(0, offset, 1, -20.0, 100.0), sigma)
+    rows = adaptive()._rows
+    p = np.asarray(cmap.prob_covered_grid).ravel()[rows.flat].astype(np.float64)
+    edge, sig, ok, resolved = swath_edge_fit(rows.v_m, p, rows.start, np.full(rows.n_rows, np.inf), 0.5)
+    assert np.all(ok) and np.all(resolved)
+    np.testing.assert_allclose(edge - RULE.reach_m, offset, atol=0.03 + 0.02 * sigma)
+    np.testing.assert_allclose(sig, sigma, rtol=0.08, atol=0.03)
+
+
+def test_after_smoothing_the_next_leg_is_revised_outwards() -> None:
+    planner = adaptive(TALL, noise=FIELD_NOISE, surface_every_tracks=1, surface_duration_s=20.0)
+    ws = Workspace.from_polygon(TALL.polygon, 1.0)
+    b, cov = belief_cov(-5.0, -5.0, math.pi / 2, 0.5)
+    cov[2, 2] = math.radians(1.0) ** 2
+    leg0 = planner.next_leg(b, Grid(np.zeros((120, 250), np.float32)), pose_cov=cov)
+    assert leg0 is not None
+    dr_map = CoverageMap(MODEL, ws, COVERAGE)
+    end = fly_predicted(dr_map, planner, leg0)  # dead-reckoned: sigma up to several metres at the far end
+    end_cov = np.diag([36.0, 36.0, math.radians(1.5) ** 2])
+    leg1 = planner.next_leg(end, dr_map, pose_cov=end_cov)
+    assert leg1 is not None and leg1.direction == -1
+    f, rows = planner.frame, planner._rows
+    planned = f.leg_offsets(leg1, rows.u_m)
+    # The fixes at the surface: the smoother recomputes the map with about 1 m along the whole leg.
+    smooth_map = CoverageMap(MODEL, ws, COVERAGE)
+    fly(smooth_map, leg0, 0.9)
+    fix_cov = np.diag([0.85**2, 0.85**2, math.radians(0.8) ** 2])
+    revised = planner.revise(end, smooth_map, pose_cov=fix_cov)
+    assert revised is not None and revised.index == 1 and planner.planned_tracks()[1] == revised
+    booked = planner._last
+    assert booked is not None
+    assert booked.sigma_used_m == pytest.approx(np.full(rows.n_rows, 0.9), abs=0.1)
+    assert booked.v_used_m == pytest.approx(f.leg_offsets(leg0, rows.u_m), abs=0.1)
+    new = f.leg_offsets(revised, rows.u_m)
+    assert np.all(new >= planned - 1e-9)
+    assert new[-1] > planned[-1] + 2.0  # where leg 0 was most uncertain (its far end, leg 1's start)
+    # Once the leg has started the booking is frozen: a later map does not change it.
+    planner.update(PoseBelief(0.0, revised.start_east_m, revised.start_north_m, revised.yaw_rad, np.eye(2)), dr_map)
+    assert planner.revise(end, dr_map, pose_cov=fix_cov) == planner.current_leg()
+    assert booked.sigma_used_m == pytest.approx(np.full(rows.n_rows, 0.9), abs=0.1)
+
+
+def test_a_revision_that_finds_nothing_left_ends_the_survey_without_the_leg() -> None:
+    planner = adaptive()
+    b, cov = belief_cov(-5.0, -5.0, 0.0, 1.0)
+    leg = planner.next_leg(b, Grid(np.zeros((120, 80), np.float32)), pose_cov=cov)
+    assert leg is not None and planner.planned_tracks()[0] == leg
+    assert planner.revise(b, Grid(np.ones((120, 80), np.float32)), pose_cov=cov) is None
+    assert planner.done and planner.current_leg() is None and planner.planned_tracks() == []
+
+
+def test_smoothed_sigma_is_about_the_fix_sigma_along_the_whole_leg() -> None:
+    cov = np.diag([0.85**2, 0.85**2, math.radians(1.5) ** 2])
+    ss, smooth = smoothed_cross_track_sigma(cov, math.pi / 2, 310.0, 1.0, FIELD_NOISE, 1.0, 1.7**2 / 4, 20.0)
+    s2, forward = _cross_track_profile(cov, math.pi / 2, 310.0, 1.0, FIELD_NOISE, 1.0)
+    assert ss == pytest.approx(s2)
+    assert np.all(smooth <= forward + 1e-9)
+    assert forward[-1] > 8.0 and smooth.max() < 1.2 and smooth[0] == pytest.approx(0.85, abs=0.01)

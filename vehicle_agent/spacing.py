@@ -1,0 +1,369 @@
+"""The track-spacing rule shared by all planners: how far the next pass may go and still close the frontier.
+
+Rows and frontier. A row is a strip of cells one cell wide across track (one u-bin); its frontier is its
+smallest uncovered v. A pass at offset v with cross-track sigma σ credits each cell P̆(|v_c − v|, σ),
+combined by MAX, ``P_new = 1 − (1 − P_old)(1 − P̆)``. v*(row) is the largest v, on a grid of cell_m/4,
+such that every uncovered cell between the frontier and the pass's own nadir gap reaches P2 (paper eq. 47;
+the planners subtract the path-tracking bound η). Each pass leaves its nadir for the next one: what a pass
+sees ahead of itself is not credited for planning (the next pass must cover everything from this pass's
+nadir to its own anyway). With the field curve, η = 1 m and σ = 0 the tracks are 20.0 m apart (the band
+[1.32, 22.33] m less the nadir and η), and the last one may lie beyond the far edge.
+
+The pass credit P̆ is, by default, the Theorem 1 bound of the paper rather than Lemma 1 itself:
+P̆ = Φ_N(r_min) = 2Φ(d/σ) − 1 for a cell whose mean range lies inside the level set {y : P(|y|) ≥ w_th}
+at distance d from its border, 0 outside; a lower bound of Lemma 1's P(W̆ ≥ w_th) (eq. 29). Why: with
+P2 = 0.5 Lemma 1 is a median criterion. Its swath edge hardly moves with σ (22.3 m from σ = 0 to
+σ = 8 m), and from σ ≈ 2 m on it credits the nadir (0.79 at σ = 5 m) although every pass surely leaves a
+2.6 m gap somewhere near it; the level set is not convex there, so Theorem 1 gives no guarantee. Planned
+with Lemma 1 the spacing would grow with σ. With Theorem 1 a fresh cell is covered by one pass inside
+[1.32 + ασ, 22.33 − ασ], α = Φ⁻¹((1 + P2)/2) = 0.674, and the spacing falls with σ (20.0 m at σ = 0,
+17.75 m at 3 m, 16.25 m at 5 m, 12.5 m at 10 m; partial credits of two passes combine by MAX).
+``credit="lemma1"`` selects the literal Lemma 1 credit.
+
+:func:`lipschitz_envelope` turns per-row limits into a track the vehicle can follow: the largest profile
+below every row's limit whose slope stays within a rate (the adaptive planner's 0.1 m per m).
+
+No I/O; :class:`SpacingRule` caches nadir gaps per sigma and is otherwise stateless.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Final, Literal
+
+import numpy as np
+import numpy.typing as npt
+from scipy.special import ndtr, ndtri
+
+from vehicle_agent.reading_model import SingleReadingModel
+
+__all__ = [
+    "COVERED_TOL",
+    "MAX_LEGS",
+    "CreditKind",
+    "SpacingRule",
+    "lipschitz_envelope",
+    "nominal_track_offsets",
+]
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+CreditKind = Literal["theorem1", "lemma1"]
+
+COVERED_TOL: Final = 1e-5  # the map stores P as uint16; CoverageMap.covered_grid allows half a step
+MAX_LEGS: Final = 10000
+_SIGMA_ZERO_M: Final = 1e-9  # below this a pass is planned as exact
+
+
+class SpacingRule:
+    """The track-spacing rule (see the module docstring).
+
+    Args:
+        model: the single-reading model (sensor curve and confidence levels; w_th is its threshold level).
+        p2: the per-cell coverage probability P2.
+        cell_m: cell size; the offset search grid is cell_m / 4.
+        credit: ``"theorem1"`` (default, the robust Theorem 1 bound) or ``"lemma1"`` (Lemma 1 itself).
+    """
+
+    def __init__(
+        self, model: SingleReadingModel, *, p2: float, cell_m: float, credit: CreditKind = "theorem1"
+    ) -> None:
+        self.model = model
+        self.p2 = p2
+        self.cell_m = cell_m
+        self.step_m = cell_m / 4.0
+        self.credit_kind: CreditKind = credit
+        w_th = float(model.levels.w[model.levels.th_index])
+        self.intervals: list[tuple[float, float]] = model.curve.symmetric_intervals(w_th)
+        ends = [b for _, b in self.intervals if math.isfinite(b)]
+        self.reach_m = max(ends) if ends else model.max_range_m  # beyond it a pass credits nothing
+        self.alpha = float(ndtri(0.5 * (1.0 + p2)))  # Theorem 1: Φ_N(α) = P2 in one dimension
+        self._gap_cache: dict[float, float] = {}
+
+    # -------------------------------------------------------------------------------- one pass
+
+    def credit(self, delta_m: npt.ArrayLike, sigma_m: float) -> FloatArray:
+        """P̆ of cells at cross-track distance ``delta_m`` (any shape) from a pass with sigma ``sigma_m``."""
+        x = np.abs(np.asarray(delta_m, dtype=np.float64))
+        if self.credit_kind == "lemma1":
+            return self.model.threshold_prob(x.ravel(), sigma_m).reshape(x.shape)
+        d = np.full(x.shape, -np.inf)
+        for a, b in self.intervals:
+            np.maximum(d, np.minimum(x - a, b - x), out=d)
+        if sigma_m <= _SIGMA_ZERO_M:
+            return (d >= -1e-12).astype(np.float64)
+        out: FloatArray = np.where(d > 0.0, 2.0 * ndtr(d / sigma_m) - 1.0, 0.0)
+        return out
+
+    def nadir_gap_m(self, sigma_m: float) -> float:
+        """Half-width of the band around a pass's nadir it leaves below P2 on its own (m).
+
+        If no range reaches P2 in one pass (very large sigma), the range of the largest credit instead, so
+        that a pass still puts the frontier where it helps most.
+        """
+        # Cached per sigma rounded up to a millimetre (a slightly wider gap; keeps the cache bounded).
+        key = math.ceil(max(sigma_m, 0.0) * 1000.0 - 1e-6) / 1000.0
+        hit = self._gap_cache.get(key)
+        if hit is not None:
+            return hit
+        if self.credit_kind == "theorem1":
+            s = self.alpha * key
+            best = math.inf
+            for a, b in self.intervals:
+                lo, hi = max(a + s, 0.0), b - s
+                if lo <= hi + 1e-12:
+                    best = min(best, lo)
+            if not math.isfinite(best):
+                widest = max(self.intervals, key=lambda ab: ab[1] - max(ab[0], 0.0))
+                best = max(0.5 * (widest[0] + widest[1]), 0.0)
+        else:
+            y = np.arange(0.0, self.reach_m + 1.0, 1.0 / 64.0)
+            c = self.credit(y, key)
+            ok = np.flatnonzero(c >= self.p2 - 1e-9)
+            best = float(y[ok[0]]) if ok.size else float(y[int(np.argmax(c))])
+        self._gap_cache[key] = best
+        return best
+
+    def behind_credit(self, delta_m: npt.ArrayLike, sigma_m: float) -> FloatArray:
+        """The credit a flown pass keeps for planning: only on its side toward the frontier.
+
+        Args:
+            delta_m: signed cross-track offsets of cells from the track, v_c − v (m, any shape).
+            sigma_m: the pass's cross-track sigma.
+        """
+        d = np.asarray(delta_m, dtype=np.float64)
+        out: FloatArray = np.where(d < 0.0, self.credit(d, sigma_m), 0.0)
+        return out
+
+    def behind_credit_cells(self, delta_m: FloatArray, sigma_m: FloatArray) -> FloatArray:
+        """:meth:`behind_credit` with a sigma per cell: ``delta_m`` and ``sigma_m`` both (n,)."""
+        d = np.asarray(delta_m, dtype=np.float64)
+        s = np.asarray(sigma_m, dtype=np.float64)
+        if self.credit_kind != "theorem1":
+            out = np.zeros(d.shape)
+            key = np.round(s, 2)  # Lemma 1 is evaluated per sigma: group them on a 1 cm grid
+            for k in np.unique(key):
+                sel = key == k
+                out[sel] = self.behind_credit(d[sel], float(k))
+            return out
+        x = np.abs(d)
+        dist = np.full(x.shape, -np.inf)
+        for a, b in self.intervals:
+            np.maximum(dist, np.minimum(x - a, b - x), out=dist)
+        exact = s <= _SIGMA_ZERO_M
+        with np.errstate(divide="ignore", invalid="ignore"):
+            soft = np.where(dist > 0.0, 2.0 * ndtr(dist / np.where(exact, 1.0, s)) - 1.0, 0.0)
+        credit = np.where(exact, (dist >= -1e-12).astype(np.float64), soft)
+        res: FloatArray = np.where(d < 0.0, credit, 0.0)
+        return res
+
+    def apply(self, v_cells_m: FloatArray, p: FloatArray, v_track_m: float, sigma_m: float) -> FloatArray:
+        """Planning P(W >= w_th) of cells after a pass at ``v_track_m`` (MAX combination, behind only)."""
+        g = self.behind_credit(v_cells_m - v_track_m, sigma_m)
+        out: FloatArray = 1.0 - (1.0 - p) * (1.0 - g)
+        return out
+
+    # -------------------------------------------------------------------------------- offsets
+
+    def row_offset(
+        self, v_m: FloatArray, p: FloatArray, uncovered: npt.NDArray[np.bool_], sigma_m: float
+    ) -> float:
+        """v*(row): the largest offset on the search grid whose pass closes this row's frontier.
+
+        Args:
+            v_m: (m,) cross-track offsets of the row's cells, ascending.
+            p: (m,) their P(W >= w_th) as the planner sees it.
+            uncovered: (m,) bool, True for the cells the pass may have to cover; at least one.
+            sigma_m: cross-track sigma of the pass at this row.
+        """
+        unc = np.asarray(uncovered, dtype=bool)
+        f = float(v_m[unc][0])
+        gap = self.nadir_gap_m(sigma_m)
+        k0 = math.floor(f / self.step_m + 1e-9)
+        k1 = math.ceil((f + self.reach_m) / self.step_m) + 1
+        cand = np.arange(k0, k1 + 1, dtype=np.float64) * self.step_m
+        sel = unc & (v_m <= cand[-1] - gap + 1e-9)
+        if not np.any(sel):
+            return float(cand[-1])
+        vc = v_m[sel]
+        need = 1.0 - (1.0 - self.p2) / (1.0 - np.minimum(p[sel], self.p2 - 1e-12))
+        delta = cand[:, None] - vc[None, :]
+        required = delta >= gap - 1e-9
+        ok = ~required | self._reaches(delta, sigma_m, need)
+        feasible = np.flatnonzero(ok.all(axis=1))
+        return float(cand[feasible[-1]]) if feasible.size else f
+
+    def _reaches(self, delta: FloatArray, sigma_m: float, need: FloatArray) -> npt.NDArray[np.bool_]:
+        """(k, m) credit(delta) >= need (m,), for delta >= 0."""
+        if self.credit_kind != "theorem1":
+            out: npt.NDArray[np.bool_] = self.credit(delta, sigma_m) >= need[None, :] - 1e-9
+            return out
+        # 2Φ(d/σ) − 1 >= need  <=>  d >= σ Φ⁻¹((1 + need)/2): a comparison per interval instead of a CDF.
+        t = (
+            (sigma_m * ndtri(0.5 * (1.0 + np.clip(need, 0.0, 1.0 - 1e-12))))[None, :]
+            if sigma_m > 0.0
+            else 0.0
+        )
+        ok = np.zeros(delta.shape, dtype=bool)
+        for a, b in self.intervals:
+            ok |= (delta >= a + t - 1e-9) & (delta <= b - t + 1e-9)
+        return ok
+
+    def offset(
+        self,
+        v_m: FloatArray,
+        p: FloatArray,
+        uncovered: npt.NDArray[np.bool_],
+        row_start: IntArray,
+        sigma_rows_m: FloatArray,
+        row_mask: npt.NDArray[np.bool_] | None = None,
+    ) -> float | None:
+        """min over rows of v*(row), or None when no row has an uncovered cell (arguments as :meth:`offsets`)."""
+        per_row = self.offsets(v_m, p, uncovered, row_start, sigma_rows_m, row_mask)
+        if not np.any(np.isfinite(per_row)):
+            return None
+        return float(np.nanmin(per_row))
+
+    def offsets(
+        self,
+        v_m: FloatArray,
+        p: FloatArray,
+        uncovered: npt.NDArray[np.bool_],
+        row_start: IntArray,
+        sigma_rows_m: FloatArray,
+        row_mask: npt.NDArray[np.bool_] | None = None,
+    ) -> FloatArray:
+        """v*(row) of every row: (n_rows,), NaN for rows without an uncovered cell or outside ``row_mask``.
+
+        Args:
+            v_m, p, uncovered: (n,) per cell, grouped by row and ascending in v within a row.
+            row_start: (n_rows + 1,) index of each row's first cell, then n.
+            sigma_rows_m: (n_rows,) cross-track sigma of the pass at each row.
+            row_mask: (n_rows,) rows to consider (default all).
+        """
+        n_rows = row_start.size - 1
+        out: FloatArray = np.full(n_rows, np.nan)
+        if v_m.size == 0:
+            return out
+        first = np.minimum.reduceat(np.where(uncovered, v_m, np.inf), row_start[:-1])
+        active = np.isfinite(first)
+        if row_mask is not None:
+            active &= row_mask
+        rows = np.flatnonzero(active)
+        if rows.size == 0:
+            return out
+        if self.credit_kind == "theorem1":
+            out[rows] = self._row_offsets(v_m, p, uncovered, row_start, sigma_rows_m, rows)
+            return out
+        for r in rows.tolist():
+            a, b = int(row_start[r]), int(row_start[r + 1])
+            out[r] = self.row_offset(v_m[a:b], p[a:b], uncovered[a:b], float(sigma_rows_m[r]))
+        return out
+
+    def _row_offsets(
+        self,
+        v_m: FloatArray,
+        p: FloatArray,
+        uncovered: npt.NDArray[np.bool_],
+        row_start: IntArray,
+        sigma_rows_m: FloatArray,
+        rows: IntArray,
+    ) -> FloatArray:
+        """:meth:`row_offset` of many rows at once (Theorem 1 credit): (r,) v* of ``rows``."""
+        starts, ends = row_start[rows], row_start[rows + 1]
+        # Index of each row's first uncovered cell.
+        unc_idx = np.flatnonzero(uncovered)
+        i0 = unc_idx[np.searchsorted(unc_idx, starts)]
+        f = v_m[i0]
+        sig = sigma_rows_m[rows].astype(np.float64)
+        gap = np.array([self.nadir_gap_m(float(x)) for x in sig])
+        k0 = np.floor(f / self.step_m + 1e-9)
+        n_cand = math.ceil(self.reach_m / self.step_m) + 2
+        cand = (k0[:, None] + np.arange(n_cand + 1)[None, :]) * self.step_m  # (r, k)
+        v_top = cand[:, -1] - gap + 1e-9
+        # The cells each row's pass can be required to cover: from the frontier to v_top.
+        i1 = np.array(
+            [
+                np.searchsorted(v_m[a:b], t, side="right") + a
+                for a, b, t in zip(starts, ends, v_top, strict=True)
+            ]
+        )
+        width = int(max(int((i1 - i0).max()), 1))
+        idx = i0[:, None] + np.arange(width)[None, :]
+        valid = idx < i1[:, None]
+        idx = np.minimum(idx, v_m.size - 1)
+        vc = v_m[idx]
+        sel = valid & uncovered[idx]
+        need = 1.0 - (1.0 - self.p2) / (1.0 - np.minimum(p[idx], self.p2 - 1e-12))
+        t = sig[:, None] * ndtri(0.5 * (1.0 + np.clip(need, 0.0, 1.0 - 1e-12)))  # (r, m)
+        delta = cand[:, :, None] - vc[:, None, :]  # (r, k, m)
+        required = (delta >= gap[:, None, None] - 1e-9) & sel[:, None, :]
+        reach = np.zeros(delta.shape, dtype=bool)
+        for a, b in self.intervals:
+            reach |= (delta >= a + t[:, None, :] - 1e-9) & (delta <= b - t[:, None, :] + 1e-9)
+        feasible = ~np.any(required & ~reach, axis=2)  # (r, k)
+        any_ok = feasible.any(axis=1)
+        last = n_cand - np.argmax(feasible[:, ::-1], axis=1)
+        out: FloatArray = np.where(any_ok, cand[np.arange(rows.size), last], f)
+        return out
+
+
+def lipschitz_envelope(u_m: FloatArray, upper_m: FloatArray, rate: float) -> FloatArray:
+    """The largest profile w with w(u_i) <= upper_i and |w(u_i) - w(u_j)| <= rate |u_i - u_j|.
+
+    That is w_i = min_j (upper_j + rate |u_i - u_j|), computed in two sweeps (a 1-D distance transform).
+
+    Args:
+        u_m: (k,) ascending sample positions (m).
+        upper_m: (k,) upper bounds; +inf where there is none.
+        rate: largest slope (m per m).
+
+    Returns:
+        (k,) the envelope; +inf everywhere when no bound is finite.
+    """
+    w = np.asarray(upper_m, dtype=np.float64).copy()
+    du = np.diff(np.asarray(u_m, dtype=np.float64)) * rate
+    for i in range(1, w.size):
+        w[i] = min(w[i], w[i - 1] + du[i - 1])
+    for i in range(w.size - 2, -1, -1):
+        w[i] = min(w[i], w[i + 1] + du[i])
+    return w
+
+
+def nominal_track_offsets(
+    rule: SpacingRule,
+    v_cells_m: FloatArray,
+    sigma_m: float,
+    eta_m: float,
+    *,
+    min_advance_m: float | None = None,
+) -> tuple[list[float], FloatArray]:
+    """Track offsets of a fixed lawnmower: the spacing rule on a 1-D profile with a fixed sigma.
+
+    Args:
+        rule: the spacing rule.
+        v_cells_m: (m,) cross-track offsets of the workspace's cells, ascending (all rows identical).
+        sigma_m: cross-track sigma assumed for every pass.
+        eta_m: path-tracking bound subtracted from each offset.
+        min_advance_m: least advance of a track over the previous one (default one cell).
+
+    Returns:
+        The offsets, and the planned profile P(W >= w_th) after all passes, (m,).
+    """
+    adv = rule.cell_m if min_advance_m is None else min_advance_m
+    p = np.zeros_like(v_cells_m, dtype=np.float64)
+    tracks: list[float] = []
+    starts = np.array([0, v_cells_m.size], dtype=np.int64)
+    sig = np.array([sigma_m])
+    while len(tracks) < MAX_LEGS:
+        unc = p < rule.p2 - COVERED_TOL
+        vstar = rule.offset(v_cells_m, p, unc, starts, sig)
+        if vstar is None:
+            break
+        v = vstar - eta_m
+        if tracks:
+            v = max(v, tracks[-1] + adv)
+        tracks.append(v)
+        p = rule.apply(v_cells_m, p, v, sigma_m)
+    return tracks, p
+
