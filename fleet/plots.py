@@ -53,17 +53,18 @@ def save_tracks_png(
     *,
     true_track: npt.NDArray[np.float64],
     estimated_track: npt.NDArray[np.float64],
-    planned: Sequence[tuple[float, float, float, float]],
+    planned: Sequence[Sequence[tuple[float, float]]],
     gps_fixes: npt.NDArray[np.float64] | None = None,
     title: str = "",
 ) -> None:
-    """True (blue), estimated (red) and planned (magenta dashed) tracks over the workspace."""
+    """True (blue), estimated (red) and planned (magenta dashed polylines) tracks over the workspace."""
     fig, ax = plt.subplots(figsize=(6.0, 6.5), dpi=110)
     poly = np.array((*workspace.polygon, workspace.polygon[0]))
     ax.fill(poly[:, 0], poly[:, 1], color="#f5e9a8", zorder=0)
     ax.plot(poly[:, 0], poly[:, 1], color="black", lw=1.0)
-    for i, (e0, n0, e1, n1) in enumerate(planned):
-        ax.plot([e0, e1], [n0, n1], "--", color="magenta", lw=0.9, label="planned" if i == 0 else None)
+    for i, leg in enumerate(planned):
+        pts = np.asarray(leg, dtype=np.float64)
+        ax.plot(pts[:, 0], pts[:, 1], "--", color="magenta", lw=0.9, label="planned" if i == 0 else None)
     if len(true_track):
         ax.plot(true_track[:, 0], true_track[:, 1], color="tab:blue", lw=0.9, label="true")
     if len(estimated_track):

@@ -186,7 +186,10 @@ def _write_pictures(run: VehicleRun, out: Path) -> None:
         title=f"{run.name} ground truth: covered {run.truth.fraction_covered():.3f}, mean conf {run.truth.mean_confidence():.3f}",
         label="true confidence",
     )
-    planned = [(leg.start_east_m, leg.start_north_m, leg.end_east_m, leg.end_north_m) for leg in run.planner.planned_tracks()]
+    planned = [
+        leg.waypoints_en_m or ((leg.start_east_m, leg.start_north_m), (leg.end_east_m, leg.end_north_m))
+        for leg in run.planner.planned_tracks()
+    ]
     save_tracks_png(
         run.workspace, out / f"{run.name}_tracks.png", true_track=run.true_track(), estimated_track=np.array(run.est_track),
         planned=planned, gps_fixes=np.array(run.fixes) if run.fixes else None,
