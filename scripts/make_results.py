@@ -70,7 +70,15 @@ def main() -> None:
             f"{fmt(p, 'truth_mean_confidence', 100, 2)} | {fmt(p, 'estimate_fraction_covered', 100, 2)} | "
             f"{tc}/{n} | {ec}/{n} |"
         )
+    misses = []
+    for p in PLANNERS:
+        for r in res:
+            v = r["vehicles"]["auv1"]
+            if r["planner"] == p and v["truth"]["fraction_covered"] <= r["criterion"]["p1"]:
+                misses.append(f"{p} seed {r['seed']}: {100 * v['truth']['fraction_covered']:.2f} %")
     lines += [
+        "",
+        "Runs below the completion criterion in truth: " + ("; ".join(misses) if misses else "none") + ".",
         "",
         "For comparison, the paper's Table 1 (field trial, one run each; its coverage figure is the grid mean of "
         "the per-cell mean confidence): adaptive + cooperative 1920 m / 99.2 %, adaptive without communication "
