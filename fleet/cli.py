@@ -2,6 +2,7 @@
 
 ``fleet run CONFIG --out DIR``      seeded, in-process simulated survey, as fast as the CPU allows
 ``fleet replay --alog FILE ...``    coverage map and metrics of a logged survey
+``fleet mavsim --config X ...``     a simulated vehicle that speaks MAVLink (see ``fleet mavsim --help``)
 
 Entry points print; errors are one line a person can act on (exit status 2), never a traceback.
 """
@@ -119,10 +120,17 @@ def _parser() -> argparse.ArgumentParser:
     q.add_argument("--png", help="write a picture of the map")
     q.add_argument("--csv", help="write the map in the authors' CSV layout")
     q.set_defaults(func=_cmd_replay, sigma=None)
+
+    sub.add_parser("mavsim", help="a simulated vehicle that speaks MAVLink (fleet mavsim --help)", add_help=False)
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["mavsim"]:  # its own argument parser (fleet.mavsim)
+        from fleet.mavsim import main as mavsim_main
+
+        return mavsim_main(argv[1:])
     args = _parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     if args.command == "replay" and args.sigma is None and args.sigma_alog is None:
