@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import json
 import math
-import platform
 import sys
 import time
 from collections import Counter
@@ -34,6 +33,7 @@ _ROOT = Path(__file__).resolve().parents[1]
 if str(_ROOT) not in sys.path:
     sys.path.insert(0, str(_ROOT))
 
+from bench.common import machine_info  # noqa: E402
 from channel_emulator.channel_model import ChannelModel, ChannelParams  # noqa: E402
 from channel_emulator.modem import MODEM_RATES  # noqa: E402
 
@@ -131,9 +131,7 @@ def main() -> None:
         )
     report = {
         "benchmark": "channel",
-        "python": platform.python_version(),
-        "machine": platform.machine(),
-        "processor": platform.processor(),
+        "machine_info": machine_info(),
         "numpy": np.__version__,
         "transmissions_per_run": TRANSMISSIONS,
         "rows": rows,

@@ -11,7 +11,6 @@ Prints a table and writes ``bench/out/codec.json``.
 from __future__ import annotations
 
 import json
-import platform
 import sys
 import time
 from pathlib import Path
@@ -23,6 +22,7 @@ _ROOT = Path(__file__).resolve().parents[1]
 if str(_ROOT) not in sys.path:
     sys.path.insert(0, str(_ROOT))
 
+from bench.common import machine_info  # noqa: E402
 from fleet.packet_codec import (  # noqa: E402
     CoopPacket,
     FixReport,
@@ -100,9 +100,7 @@ def main() -> None:
     OUT.parent.mkdir(parents=True, exist_ok=True)
     report = {
         "benchmark": "codec",
-        "python": platform.python_version(),
-        "machine": platform.machine(),
-        "processor": platform.processor(),
+        "machine_info": machine_info(),
         "numpy": np.__version__,
         "repeats": REPEATS,
         "rounds": ROUNDS,

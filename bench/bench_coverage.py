@@ -9,7 +9,6 @@ from __future__ import annotations
 import itertools
 import json
 import math
-import platform
 import sys
 import time
 import tracemalloc
@@ -21,6 +20,7 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 
+from bench.common import machine_info  # noqa: E402
 from fleet.config import CoverageConfig, EstimatorConfig  # noqa: E402
 from vehicle_agent.beliefs import Odometry, PoseBelief, PositionFix  # noqa: E402
 from vehicle_agent.coverage_estimator import CoverageEstimator  # noqa: E402
@@ -135,8 +135,7 @@ def map_memory(levels: int = 64, side_m: float = 2000.0, spacing_m: float = 40.0
 
 
 def main() -> None:
-    out: dict[str, object] = {"machine": {"python": sys.version.split()[0], "platform": platform.platform(),
-                                         "processor": platform.processor() or platform.machine()}}
+    out: dict[str, object] = {"machine": machine_info()}
     tp = [throughput(k) for k in (64, 128)]
     out["throughput"] = tp
     print("coverage update throughput (per-pass, straight 3 km pass)")

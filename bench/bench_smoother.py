@@ -19,7 +19,6 @@ from __future__ import annotations
 import importlib.metadata
 import json
 import math
-import platform
 import sys
 import time
 from pathlib import Path
@@ -33,6 +32,7 @@ if str(_ROOT) not in sys.path:
 
 import gtsam  # noqa: E402
 
+from bench.common import machine_info  # noqa: E402
 from fleet.config import EstimatorConfig  # noqa: E402
 from vehicle_agent.beliefs import Odometry, PositionFix  # noqa: E402
 from vehicle_agent.smoother import TrajectorySmoother  # noqa: E402
@@ -121,9 +121,7 @@ def main() -> None:
     OUT.parent.mkdir(parents=True, exist_ok=True)
     report = {
         "benchmark": "smoother",
-        "python": platform.python_version(),
-        "machine": platform.machine(),
-        "processor": platform.processor(),
+        "machine_info": machine_info(),
         "numpy": np.__version__,
         "gtsam": importlib.metadata.version("gtsam"),
         "step_keyframes_between_fixes": STEP,
