@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import logging
 import math
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -70,8 +69,6 @@ class VehicleRun:
     rejections: RejectionCounter = field(init=False)
     est_track: list[tuple[float, float]] = field(default_factory=list)
     fixes: list[tuple[float, float]] = field(default_factory=list)
-    cov_trace: list[tuple[float, float]] = field(default_factory=list)
-    coverage_curve: list[tuple[float, float, float]] = field(default_factory=list)
     record_events: bool = False
     events: list[tuple[Odometry, bool, PositionFix | None]] = field(default_factory=list)
 
@@ -134,10 +131,6 @@ class VehicleRun:
             self.fixes.append((fix.east_m, fix.north_m))
         b = est.belief()
         self.est_track.append((b.east_m, b.north_m))
-        self.cov_trace.append((self.t_s, float(np.trace(b.cov_en_m2))))
-        if int(self.t_s) % 30 == 0:
-            m = est.coverage.metrics()
-            self.coverage_curve.append((self.t_s, m.fraction_covered, self.truth.fraction_covered()))
 
     # ------------------------------------------------------------------------------------ results
 
@@ -197,9 +190,7 @@ def _write_pictures(run: VehicleRun, out: Path) -> None:
     )
 
 
-def run_mission(
-    cfg: Config, out: Path | None, *, progress: bool = False, on_step: Callable[[float], None] | None = None
-) -> dict[str, Any]:
+def run_mission(cfg: Config, out: Path | None, *, progress: bool = False) -> dict[str, Any]:
     """Run every vehicle to the end of its survey; write results to ``out`` (if given) and return them."""
     ss = np.random.SeedSequence(cfg.mission.seed)
     curve = build_sensor_curve(cfg)
@@ -225,8 +216,6 @@ def run_mission(
             frac = min(r.estimator.coverage.metrics().fraction_covered for r in runs)
             bar.n = min(100, int(100 * frac / cfg.coverage.p1))
             bar.set_postfix_str(f"sim {t:,.0f} s, covered {frac:.3f}")
-        if on_step is not None:
-            on_step(t)
     if bar is not None:
         bar.close()
     result: dict[str, Any] = {
