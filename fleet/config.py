@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import tomllib
 import types
 import typing
@@ -19,8 +20,10 @@ from pathlib import Path
 from typing import Any, Literal
 
 from fleet.errors import ConfigError
+from fleet.mavlink_config import MavlinkDriverConfig
 
 __all__ = [
+    "ChannelConfig",
     "Config",
     "CoverageConfig",
     "CurrentConfig",
@@ -28,6 +31,7 @@ __all__ = [
     "MissionConfig",
     "NoiseConfig",
     "PlannerConfig",
+    "RuntimeConfig",
     "SensorConfig",
     "VehicleConfig",
     "load_config",
@@ -37,6 +41,8 @@ __all__ = [
 
 PlannerKind = Literal["adaptive", "zero-error", "worst-case"]
 PassCredit = Literal["per-pass", "per-sample"]
+LossModelKind = Literal["none", "bernoulli", "gilbert", "field"]
+DriverKind = Literal["sim", "mavlink"]
 
 
 def parse_polygon(text: str, *, key: str = "workspace") -> tuple[tuple[float, float], ...]:
@@ -203,6 +209,107 @@ class PlannerConfig:
 
 
 @dataclass(frozen=True, kw_only=True)
+class ChannelConfig:
+    """The acoustic channel between vehicles (the ``[channel]`` table), applied by the channel emulator.
+
+    Attributes:
+        comms: False: vehicles never transmit (the planner baselines "without communication").
+        sound_speed_mps: iso-velocity sound speed, m/s.
+        range_sigma_m: one-way-travel-time ranging noise, m.
+        rate: WHOI Micro-Modem rate of every transmission (0: 1 x 32 B; 1, 2: 3 x 64 B; 3, 4: 2 x 256 B;
+            5: 8 x 256 B).
+        overhead_s: time on the water per packet besides the payload (preamble, detection), s.
+        tdma_slot_s: TDMA slot length, s; vehicles own slots in the order of ``[vehicles]``.
+        guard_s: end of each slot kept free for propagation, s.
+        max_range_m: acoustic horizon, m.
+        loss_model: default loss of every link: ``none``, ``bernoulli``, ``gilbert`` (bursty) or ``field``
+            (the trial's taxonomy: sync loss, complete loss with a range, per-frame loss).
+        loss_probability: probability that a packet's payload is lost, in [0, 1].
+        burst_packets: mean burst length of the ``gilbert`` model, packets.
+    """
+
+    comms: bool = True
+    sound_speed_mps: float = 1500.0
+    range_sigma_m: float = 3.0
+    rate: int = 1
+    overhead_s: float = 1.0
+    tdma_slot_s: float = 10.0
+    guard_s: float = 3.0
+    max_range_m: float = 10000.0
+    loss_model: LossModelKind = "field"
+    loss_probability: float = 0.2
+    burst_packets: float = 4.0
+
+    def problems(self) -> Iterator[tuple[str, Any, str]]:
+        if not 1000.0 <= self.sound_speed_mps <= 2000.0:
+            yield "sound_speed_mps", self.sound_speed_mps, "a sound speed in [1000, 2000] m/s"
+        if not self.range_sigma_m >= 0:
+            yield "range_sigma_m", self.range_sigma_m, "a standard deviation >= 0"
+        if not 0 <= self.rate <= 5:
+            yield "rate", self.rate, "a modem rate in [0, 5]"
+        if not self.overhead_s >= 0:
+            yield "overhead_s", self.overhead_s, "a duration >= 0"
+        if not self.tdma_slot_s > 0:
+            yield "tdma_slot_s", self.tdma_slot_s, "a slot length > 0"
+        if not 0 <= self.guard_s < self.tdma_slot_s:
+            yield "guard_s", self.guard_s, "a guard time in [0, tdma_slot_s)"
+        if not self.max_range_m > 0:
+            yield "max_range_m", self.max_range_m, "a range > 0"
+        if not 0.0 <= self.loss_probability <= 1.0:
+            yield "loss_probability", self.loss_probability, "a probability in [0, 1]"
+        if not self.burst_packets >= 1.0:
+            yield "burst_packets", self.burst_packets, "a burst length >= 1 packet"
+
+
+@dataclass(frozen=True, kw_only=True)
+class RuntimeConfig:
+    """How the distributed fleet runs (the ``[runtime]`` table): endpoints, time scale, telemetry rates.
+
+    Attributes:
+        fleet_id: key-expression namespace of this fleet (``fleet/<fleet_id>/...``).
+        router_listen: where the channel emulator's embedded Zenoh router listens.
+        router_connect: where agents, simulator and dashboard connect (default: ``router_listen``).
+        time_scale: mission seconds per wall second (simulated fleets only; a real vehicle runs at 1).
+        dashboard_host, dashboard_port: where the dashboard serves the browser.
+        map_rate_hz, graph_rate_hz, status_rate_hz: highest telemetry rates per vehicle, per wall second.
+        shared_memory: Zenoh shared memory between processes on one machine.
+    """
+
+    fleet_id: str = "default"
+    router_listen: str = "tcp/127.0.0.1:7447"
+    router_connect: str = ""
+    time_scale: float = 10.0
+    dashboard_host: str = "127.0.0.1"
+    dashboard_port: int = 8080
+    map_rate_hz: float = 1.0
+    graph_rate_hz: float = 1.0
+    status_rate_hz: float = 2.0
+    shared_memory: bool = False
+
+    @property
+    def connect_endpoint(self) -> str:
+        return self.router_connect or self.router_listen
+
+    def problems(self) -> Iterator[tuple[str, Any, str]]:
+
+
+        if not re.match(r"^[A-Za-z0-9_-]{1,64}$", self.fleet_id):
+            yield "fleet_id", self.fleet_id, "1-64 letters, digits, '_' or '-'"
+        for name in ("router_listen", "router_connect"):
+            v = getattr(self, name)
+            if (v or name == "router_listen") and not re.match(r"^(tcp|udp|tls|quic)/[^:/]+:[0-9]{1,5}$", v):
+                yield name, v, "a Zenoh endpoint such as tcp/127.0.0.1:7447"
+        if not 0 < self.time_scale <= 1000:
+            yield "time_scale", self.time_scale, "a time scale in (0, 1000]"
+        if not 0 <= self.dashboard_port <= 65535:
+            yield "dashboard_port", self.dashboard_port, "a TCP port in [0, 65535] (0: any free port)"
+        for name in ("map_rate_hz", "graph_rate_hz", "status_rate_hz"):
+            v = getattr(self, name)
+            if not 0 < v <= 50:
+                yield name, v, "a rate in (0, 50] Hz"
+
+
+@dataclass(frozen=True, kw_only=True)
 class VehicleConfig:
     """One vehicle: its workspace, start and dynamics (local frame, x east, y north, metres)."""
 
@@ -213,6 +320,8 @@ class VehicleConfig:
     speed_mps: float = 1.0
     max_turn_rate_dps: float = 10.0
     depth_m: float = 5.0
+    driver: DriverKind = "sim"
+    mavlink: MavlinkDriverConfig = field(default_factory=MavlinkDriverConfig)
 
     @property
     def polygon(self) -> tuple[tuple[float, float], ...]:
@@ -234,6 +343,8 @@ class VehicleConfig:
             yield "max_turn_rate_dps", self.max_turn_rate_dps, "a turn rate > 0"
         if self.depth_m < 0:
             yield "depth_m", self.depth_m, "a depth >= 0"
+        for name, value, expected in self.mavlink.problems():
+            yield f"mavlink.{name}", value, expected
 
 
 def _is_convex(pts: tuple[tuple[float, float], ...]) -> bool:
@@ -262,12 +373,21 @@ class Config:
     current: CurrentConfig = field(default_factory=CurrentConfig)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
+    channel: ChannelConfig = field(default_factory=ChannelConfig)
+    runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
     vehicles: Mapping[str, VehicleConfig] = field(default_factory=lambda: {"auv1": VehicleConfig()})
     base_dir: str = "."
 
     def problems(self) -> Iterator[tuple[str, Any, str]]:
         if not self.vehicles:
             yield "vehicles", {}, "at least one vehicle"
+
+
+        for name in self.vehicles:
+            if not re.match(r"^[A-Za-z0-9_-]{1,64}$", name):
+                yield f"vehicles.{name}", name, "a vehicle name of 1-64 letters, digits, '_' or '-'"
+        if len(self.vehicles) > 32:
+            yield "vehicles", len(self.vehicles), "at most 32 vehicles"
 
     def resolve(self, relative: str) -> Path:
         """A path from the config, relative to the config file's folder."""

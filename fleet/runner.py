@@ -21,15 +21,11 @@ import numpy.typing as npt
 from fleet.config import Config, VehicleConfig
 from fleet.rejections import RejectionCounter
 from fleet.simulator import GuidanceCommand, VehicleSimulator
-from vehicle_agent.beliefs import Odometry, PositionFix, yaw_from_heading
+from vehicle_agent.agent_core import VehicleCore
+from vehicle_agent.beliefs import Odometry, PositionFix
 from vehicle_agent.coverage_estimator import CoverageEstimator
-from vehicle_agent.coverage_map import CoverageMap
-from vehicle_agent.guidance import SurveyGuidance
-from vehicle_agent.odometry import OdometryBuilder
-from vehicle_agent.planner import make_planner
 from vehicle_agent.reading_model import ConfidenceLevels, SingleReadingModel
 from vehicle_agent.sensor_curve import SensorCurve
-from vehicle_agent.smoother import TrajectorySmoother
 from vehicle_agent.truth_coverage import TruthCoverage
 from vehicle_agent.workspace import Workspace
 
@@ -53,7 +49,7 @@ def build_sensor_curve(cfg: Config) -> SensorCurve:
 
 @dataclass
 class VehicleRun:
-    """One simulated vehicle and its on-board core, stepped one keyframe at a time."""
+    """One simulated vehicle (truth and sensors) and its on-board core, stepped one keyframe at a time."""
 
     name: str
     cfg: Config
@@ -61,76 +57,69 @@ class VehicleRun:
     model: SingleReadingModel
     rng: np.random.Generator
     sim: VehicleSimulator = field(init=False)
-    estimator: CoverageEstimator = field(init=False)
+    core: VehicleCore = field(init=False)
     truth: TruthCoverage = field(init=False)
-    t_s: float = 0.0
-    done: bool = False
-    gps_fixes: int = 0
     rejections: RejectionCounter = field(init=False)
-    est_track: list[tuple[float, float]] = field(default_factory=list)
-    fixes: list[tuple[float, float]] = field(default_factory=list)
     record_events: bool = False
     events: list[tuple[Odometry, bool, PositionFix | None]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         cfg, v = self.cfg, self.vehicle
-        ws = Workspace.from_polygon(v.polygon, cfg.coverage.cell_m)
         self.sim = VehicleSimulator(v, cfg.noise, cfg.current, cfg.planner.gps_fix_interval_s, self.rng)
         self.rejections = RejectionCounter(f"vehicle {self.name}")
-        heading0 = self.sim.compass_heading_rad
-        self.start_yaw_rad = yaw_from_heading(heading0)
-        self.odometry = OdometryBuilder(
-            cfg.noise, initial_heading_rad=heading0, max_turn_rate_dps=v.max_turn_rate_dps, rejections=self.rejections
+        self.core = VehicleCore(
+            self.name, cfg, self.model, initial_heading_rad=self.sim.compass_heading_rad, rejections=self.rejections
         )
-        # The vehicle starts at the surface with a known position (a GPS-quality prior) and its compass yaw.
-        smoother = TrajectorySmoother(
-            cfg.estimator, t0_s=0.0, east_m=v.start_east_m, north_m=v.start_north_m, yaw_rad=self.start_yaw_rad
-        )
-        cmap = CoverageMap(self.model, ws, cfg.coverage)
-        self.estimator = CoverageEstimator(smoother, cmap)
-        self.truth = TruthCoverage(self.model.curve, ws, cfg.coverage.w_th)
-        self.planner = make_planner(
-            cfg.mission.planner, workspace=ws, model=self.model, planner_cfg=cfg.planner, vehicle_cfg=v,
-            coverage_cfg=cfg.coverage, noise_cfg=cfg.noise, estimator_cfg=cfg.estimator,
-        )
-        self.guidance = SurveyGuidance(self.planner, cmap, planner_cfg=cfg.planner, vehicle_cfg=v)
+        self.truth = TruthCoverage(self.model.curve, self.core.workspace, cfg.coverage.w_th)
         self._prev_truth = self.sim.truth
-        self.est_track.append((v.start_east_m, v.start_north_m))
+
+    # The core's state, under the names the experiments and tests use.
+    @property
+    def estimator(self) -> CoverageEstimator:
+        return self.core.estimator
+
+    @property
+    def planner(self) -> Any:
+        return self.core.planner
 
     @property
     def workspace(self) -> Workspace:
-        return self.estimator.coverage.workspace
+        return self.core.workspace
+
+    @property
+    def t_s(self) -> float:
+        return self.core.t_s
+
+    @property
+    def done(self) -> bool:
+        return self.core.done
+
+    @property
+    def gps_fixes(self) -> int:
+        return self.core.gps_fixes
+
+    @property
+    def est_track(self) -> list[tuple[float, float]]:
+        return self.core.est_track
+
+    @property
+    def fixes(self) -> list[tuple[float, float]]:
+        return self.core.fixes
 
     def step(self) -> None:
         """Advance one keyframe: guidance, simulation, estimation, coverage."""
-        if self.done:
+        out = self.core.command()
+        if out is None:
             return
-        dt = self.cfg.estimator.keyframe_s
-        est = self.estimator
-        belief = est.belief()
-        out = self.guidance.step(self.t_s, belief, pose_cov=est.smoother.cov_pose(est.newest))
-        if out.phase == "done" or self.t_s >= self.cfg.mission.max_duration_s:
-            self.done = True
-            return
-        frame = self.sim.step(dt, GuidanceCommand(out.yaw_rad, out.speed_mps, out.surface))
-        self.t_s = frame.t_s
-        odo = self.odometry.build(frame.t_s, frame.dt_s, frame.dvl_body_mps, frame.compass_heading_rad)
-        est.add_keyframe(odo, recording=out.recording)
+        frame = self.sim.step(self.cfg.estimator.keyframe_s, GuidanceCommand(out.yaw_rad, out.speed_mps, out.surface))
+        fix = self.core.on_frame(frame)
         truth = self.sim.truth
         if out.recording:
             p = self._prev_truth
             self.truth.record_segment(p.east_m, p.north_m, p.yaw_rad, truth.east_m, truth.north_m, truth.yaw_rad)
         self._prev_truth = truth
-        fix = self.odometry.accept_fix(frame.gps)
-        if self.record_events:
-            self.events.append((odo, out.recording, fix))
-        if fix is not None:
-            est.add_position_fix(fix)
-            est.global_update()
-            self.gps_fixes += 1
-            self.fixes.append((fix.east_m, fix.north_m))
-        b = est.belief()
-        self.est_track.append((b.east_m, b.north_m))
+        if self.record_events and self.core.last_odometry is not None:
+            self.events.append((self.core.last_odometry, out.recording, fix))
 
     # ------------------------------------------------------------------------------------ results
 
@@ -139,29 +128,17 @@ class VehicleRun:
         return tr
 
     def summary(self) -> dict[str, Any]:
-        est = self.estimator
-        m = est.coverage.metrics()
         tr = self.true_track()
         path = float(np.hypot(np.diff(tr[:, 0]), np.diff(tr[:, 1])).sum())
-        b = est.belief()
+        b = self.core.belief()
         err = math.hypot(b.east_m - self.sim.truth.east_m, b.north_m - self.sim.truth.north_m)
-        windows = [u.keyframes for u in est.updates]
-        return {
-            "path_length_m": path,
-            "duration_s": self.t_s,
-            "complete": m.complete,
-            "estimate": {"fraction_covered": m.fraction_covered, "mean_confidence": m.mean_confidence},
-            "truth": {"fraction_covered": self.truth.fraction_covered(), "mean_confidence": self.truth.mean_confidence()},
-            "cells": m.cells,
-            "gps_fixes": self.gps_fixes,
-            "final_cov_trace_m2": float(np.trace(b.cov_en_m2)),
-            "final_position_error_m": err,
-            "tracks": sum(1 for leg in self.planner.planned_tracks() if not leg.projected),
-            "last_spacing_m": self.planner.spacing_m,
-            "global_updates": len(est.updates),
-            "max_window_keyframes": max(windows) if windows else est.smoother.window_size,
-            "rejected": self.rejections.as_dict(),
-        }
+        core = self.core.summary()
+        out: dict[str, Any] = {"path_length_m": path, "duration_s": core.pop("duration_s"), "complete": core.pop("complete")}
+        out["estimate"] = core.pop("estimate")
+        out["truth"] = {"fraction_covered": self.truth.fraction_covered(), "mean_confidence": self.truth.mean_confidence()}
+        out.update(core)
+        out["final_position_error_m"] = err
+        return out
 
 
 def _write_pictures(run: VehicleRun, out: Path) -> None:
@@ -179,10 +156,7 @@ def _write_pictures(run: VehicleRun, out: Path) -> None:
         title=f"{run.name} ground truth: covered {run.truth.fraction_covered():.3f}, mean conf {run.truth.mean_confidence():.3f}",
         label="true confidence",
     )
-    planned = [
-        leg.waypoints_en_m or ((leg.start_east_m, leg.start_north_m), (leg.end_east_m, leg.end_north_m))
-        for leg in run.planner.planned_tracks()
-    ]
+    planned = run.core.planned_polylines()
     save_tracks_png(
         run.workspace, out / f"{run.name}_tracks.png", true_track=run.true_track(), estimated_track=np.array(run.est_track),
         planned=planned, gps_fixes=np.array(run.fixes) if run.fixes else None,

@@ -32,10 +32,10 @@ from typing import Any, Final, Literal
 
 from fleet.errors import NonFiniteReading
 from fleet.geodetic import LocalGeodeticFrame
+from fleet.mavlink_config import DepthSource, MavlinkDriverConfig, TargetFrame
 from fleet.mavlink_transport import mavlink, mavutil
 from fleet.rejections import RejectionCounter
 from vehicle_agent.clock_sync import ClockSync
-from vehicle_agent.mavlink_config import DepthSource, MavlinkDriverConfig, TargetFrame
 
 __all__ = [
     "GRAVITY_MPS2",

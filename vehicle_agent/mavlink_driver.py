@@ -2,7 +2,7 @@
 
 The pure parts live in their own modules; this one holds the link watchdog and the I/O adapter:
 
-* :mod:`vehicle_agent.mavlink_config`: :class:`MavlinkDriverConfig` (endpoint, ids, origin, limits).
+* :mod:`fleet.mavlink_config`: :class:`MavlinkDriverConfig` (endpoint, ids, origin, limits).
 * :mod:`vehicle_agent.mavlink_decoder`: pymavlink messages -> typed readings, bad input rejected and
   counted; frame, depth and time conventions are stated there.
 * :mod:`vehicle_agent.clock_sync`: the autopilot's boot time -> the agent's clock; reboots re-anchor it.
@@ -26,9 +26,9 @@ from typing import Any, Literal
 
 from fleet.clock import Clock
 from fleet.errors import RejectedInput
+from fleet.mavlink_config import MavlinkDriverConfig
 from fleet.mavlink_transport import ByteTransport, MavlinkCodec, mavlink, open_transport
 from fleet.rejections import RejectionCounter, strict_mode
-from vehicle_agent.mavlink_config import MavlinkDriverConfig
 from vehicle_agent.mavlink_decoder import (
     Heartbeat,
     MavlinkDecoder,

@@ -9,11 +9,11 @@ from dataclasses import dataclass
 from typing import Final
 
 from fleet.errors import NonFiniteReading
+from fleet.mavlink_config import DepthSource, DvlSource
 from fleet.mavlink_transport import mavlink
 from fleet.rejections import RejectionCounter
 from fleet.simulator import SensorFrame
 from vehicle_agent.beliefs import PositionFix, wrap_angle, yaw_from_heading
-from vehicle_agent.mavlink_config import DepthSource, DvlSource
 from vehicle_agent.mavlink_decoder import (
     Attitude,
     Depth,

@@ -21,8 +21,8 @@ from pathlib import Path
 import pytest
 
 from fleet.clock import ScaledClock
+from fleet.mavlink_config import MavlinkDriverConfig
 from tests.conftest import REPO
-from vehicle_agent.mavlink_config import MavlinkDriverConfig
 from vehicle_agent.mavlink_decoder import GlobalPosition, Heartbeat
 from vehicle_agent.mavlink_driver import LinkEvent, MavlinkDriver
 from vehicle_agent.mavlink_guidance import MissionWaypoint

@@ -28,7 +28,7 @@ def test_window_matches_full_batch_on_a_mission() -> None:
     v = cfg.vehicles["auv1"]
     # Replay the very same sensor stream into a full-batch estimator (no marginalisation, full recompute).
     full_cfg = dataclasses.replace(cfg.estimator, full_batch=True)
-    sm = TrajectorySmoother(full_cfg, t0_s=0.0, east_m=v.start_east_m, north_m=v.start_north_m, yaw_rad=run.start_yaw_rad)
+    sm = TrajectorySmoother(full_cfg, t0_s=0.0, east_m=v.start_east_m, north_m=v.start_north_m, yaw_rad=run.core.start_yaw_rad)
     full = CoverageEstimator(sm, CoverageMap(model, run.workspace, cfg.coverage))
     window_starts: list[int] = []
     for odo, rec, fix in run.events:

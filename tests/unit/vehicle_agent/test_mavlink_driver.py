@@ -22,13 +22,13 @@ from fleet.clock import SimClock
 from fleet.config import Config, NoiseConfig, load_config
 from fleet.errors import ConfigError, NonFiniteReading, RejectedInput
 from fleet.geodetic import DEFAULT_SIM_ORIGIN_DEG, LocalGeodeticFrame
+from fleet.mavlink_config import MavlinkDriverConfig
 from fleet.mavlink_transport import Chunk, MavlinkCodec, mavlink, parse_endpoint
 from fleet.rejections import RejectionCounter
 from fleet.sim_autopilot import MavsimConfig, SimulatedAutopilot
 from tests.conftest import REPO
 from vehicle_agent.beliefs import wrap_angle, yaw_from_heading
 from vehicle_agent.clock_sync import ClockSync
-from vehicle_agent.mavlink_config import MavlinkDriverConfig
 from vehicle_agent.mavlink_decoder import (
     Attitude,
     CommandAck,

@@ -1,0 +1,183 @@
+"""One vehicle's on-board core, independent of where its sensor data come from.
+
+:class:`VehicleCore` couples the odometry builder, the sliding-window coverage estimator, the planner and
+the guidance of one vehicle, and (in a team) its cooperative estimator. It is a pure object: no threads, no
+I/O, no clock. The same core runs
+
+* in the deterministic in-process runner (:mod:`fleet.runner`), fed by a :class:`~fleet.simulator.VehicleSimulator`;
+* in the vehicle agent process, fed by a driver: the simulator over Zenoh, or an autopilot over MAVLink.
+
+One step of the loop, per keyframe::
+
+    out = core.command()            # what to ask of the vehicle for the next keyframe
+    ...                             # the driver moves the vehicle and measures one keyframe
+    core.on_frame(frame)            # odometry, coverage, a GPS fix and its global update
+
+In a team, between steps, the owner also calls :meth:`VehicleCore.make_packet` at the start of each of the
+vehicle's TDMA slots and :meth:`VehicleCore.on_arrival` for every acoustic arrival.
+
+Concurrency: not thread-safe; owned by the one thread that runs the vehicle.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from fleet.config import Config, VehicleConfig
+from fleet.rejections import RejectionCounter
+from fleet.simulator import SensorFrame
+from vehicle_agent.beliefs import Odometry, PoseBelief, PositionFix, yaw_from_heading
+from vehicle_agent.coverage_estimator import CoverageEstimator
+from vehicle_agent.coverage_map import CoverageMap
+from vehicle_agent.guidance import GuidanceOutput, SurveyGuidance
+from vehicle_agent.odometry import OdometryBuilder
+from vehicle_agent.planner import make_planner
+from vehicle_agent.reading_model import SingleReadingModel
+from vehicle_agent.smoother import TrajectorySmoother
+from vehicle_agent.workspace import Workspace
+
+__all__ = ["VehicleCore"]
+
+
+class VehicleCore:
+    """The estimator, coverage map, planner and guidance of one vehicle.
+
+    Args:
+        name: The vehicle's name (a key of ``cfg.vehicles``).
+        cfg: The mission.
+        model: The single-reading coverage model (shared, read-only).
+        initial_heading_rad: The compass heading at the start (clockwise from north), which starts the
+            odometry's heading and the prior's yaw.
+        rejections: Where rejected readings are counted (default: a new counter for this vehicle).
+    """
+
+    def __init__(
+        self,
+        name: str,
+        cfg: Config,
+        model: SingleReadingModel,
+        *,
+        initial_heading_rad: float,
+        rejections: RejectionCounter | None = None,
+    ) -> None:
+        v: VehicleConfig = cfg.vehicles[name]
+        self.name = name
+        self.cfg = cfg
+        self.vehicle = v
+        self.rejections = rejections if rejections is not None else RejectionCounter(f"vehicle {name}")
+        ws = Workspace.from_polygon(v.polygon, cfg.coverage.cell_m)
+        self.start_yaw_rad = yaw_from_heading(initial_heading_rad)
+        self.odometry = OdometryBuilder(
+            cfg.noise,
+            initial_heading_rad=initial_heading_rad,
+            max_turn_rate_dps=v.max_turn_rate_dps,
+            rejections=self.rejections,
+        )
+        # The vehicle starts at the surface with a known position (a GPS-quality prior) and its compass yaw.
+        smoother = TrajectorySmoother(
+            cfg.estimator, t0_s=0.0, east_m=v.start_east_m, north_m=v.start_north_m, yaw_rad=self.start_yaw_rad
+        )
+        cmap = CoverageMap(model, ws, cfg.coverage)
+        self.estimator = CoverageEstimator(smoother, cmap)
+        self.planner = make_planner(
+            cfg.mission.planner, workspace=ws, model=model, planner_cfg=cfg.planner, vehicle_cfg=v,
+            coverage_cfg=cfg.coverage, noise_cfg=cfg.noise, estimator_cfg=cfg.estimator,
+        )
+        self.guidance = SurveyGuidance(self.planner, cmap, planner_cfg=cfg.planner, vehicle_cfg=v)
+        self.t_s = 0.0
+        self.done = False
+        self.gps_fixes = 0
+        self.last_output: GuidanceOutput | None = None
+        self.last_odometry: Odometry | None = None
+        self.est_track: list[tuple[float, float]] = [(v.start_east_m, v.start_north_m)]
+        self.fixes: list[tuple[float, float]] = []
+        self.est_path_m = 0.0
+
+    # ------------------------------------------------------------------------------------ the loop
+
+    @property
+    def workspace(self) -> Workspace:
+        return self.estimator.coverage.workspace
+
+    @property
+    def coverage(self) -> CoverageMap:
+        return self.estimator.coverage
+
+    def belief(self) -> PoseBelief:
+        """The newest pose's belief."""
+        return self.estimator.belief()
+
+    def command(self) -> GuidanceOutput | None:
+        """What to ask of the vehicle over the next keyframe; None (and ``done``) when the survey is over."""
+        if self.done:
+            return None
+        est = self.estimator
+        out = self.guidance.step(self.t_s, est.belief(), pose_cov=est.smoother.cov_pose(est.newest))
+        if out.phase == "done" or self.t_s >= self.cfg.mission.max_duration_s:
+            self.done = True
+            self.last_output = out
+            return None
+        self.last_output = out
+        return out
+
+    def on_frame(self, frame: SensorFrame) -> PositionFix | None:
+        """Add one keyframe of sensor data (the interval after the last :meth:`command`).
+
+        Returns:
+            The GPS fix that was accepted with this frame (after which the global update has run), or None.
+        """
+        out = self.last_output
+        recording = bool(out.recording) if out is not None else False
+        est = self.estimator
+        self.t_s = frame.t_s
+        odo = self.odometry.build(frame.t_s, frame.dt_s, frame.dvl_body_mps, frame.compass_heading_rad)
+        est.add_keyframe(odo, recording=recording)
+        self.last_odometry = odo
+        fix = self.odometry.accept_fix(frame.gps)
+        if fix is not None:
+            est.add_position_fix(fix)
+            self.global_update()
+            self.gps_fixes += 1
+            self.fixes.append((fix.east_m, fix.north_m))
+        b = est.belief()
+        pe, pn = self.est_track[-1]
+        self.est_path_m += math.hypot(b.east_m - pe, b.north_m - pn)
+        self.est_track.append((b.east_m, b.north_m))
+        return fix
+
+    def global_update(self) -> None:
+        """Run a pending global update (re-solve the window and recompute coverage from t_sw)."""
+        self.estimator.global_update()
+
+    # ------------------------------------------------------------------------------------ results
+
+    def summary(self) -> dict[str, Any]:
+        """The estimator's own results (``result.json``'s per-vehicle fields that need no truth)."""
+        est = self.estimator
+        m = est.coverage.metrics()
+        b = est.belief()
+        windows = [u.keyframes for u in est.updates]
+        return {
+            "duration_s": self.t_s,
+            "complete": m.complete,
+            "estimate": {"fraction_covered": m.fraction_covered, "mean_confidence": m.mean_confidence},
+            "cells": m.cells,
+            "gps_fixes": self.gps_fixes,
+            "final_cov_trace_m2": float(np.trace(b.cov_en_m2)),
+            "tracks": sum(1 for leg in self.planner.planned_tracks() if not leg.projected),
+            "last_spacing_m": self.planner.spacing_m,
+            "global_updates": len(est.updates),
+            "max_window_keyframes": max(windows) if windows else est.smoother.window_size,
+            "rejected": self.rejections.as_dict(),
+        }
+
+    def planned_polylines(self) -> list[Sequence[tuple[float, float]]]:
+        """Every planned leg (flown, current and projected) as a polyline of (east, north) points."""
+        return [
+            leg.waypoints_en_m or ((leg.start_east_m, leg.start_north_m), (leg.end_east_m, leg.end_north_m))
+            for leg in self.planner.planned_tracks()
+        ]
