@@ -3,6 +3,11 @@
 ``fleet run CONFIG --out DIR``      seeded, in-process simulated survey, as fast as the CPU allows
 ``fleet replay --alog FILE ...``    coverage map and metrics of a logged survey
 ``fleet mavsim --config X ...``     a simulated vehicle that speaks MAVLink (see ``fleet mavsim --help``)
+``fleet up CONFIG``                 the whole fleet as separate processes: emulator, agents, simulator, dashboard
+``fleet emulator|agent|sim|dashboard --config X``   one piece of the fleet, for deployment
+``fleet faults set|clear|show``     change the acoustic channel of a running fleet
+
+Each subcommand after ``replay`` lives in its own module with its own ``main(argv)`` (:data:`_MODULES`).
 
 Entry points print; errors are one line a person can act on (exit status 2), never a traceback.
 """
@@ -20,6 +25,17 @@ from fleet.config import load_config, parse_polygon
 from fleet.errors import FleetError
 
 __all__ = ["main"]
+
+# Subcommands with their own argument parsers: name -> (module with ``main(argv) -> int``, one-line help).
+_MODULES: dict[str, tuple[str, str]] = {
+    "up": ("fleet.launcher", "start the whole fleet as separate processes (emulator, agents, simulator, dashboard)"),
+    "emulator": ("channel_emulator.service", "the channel emulator with the embedded Zenoh router"),
+    "agent": ("fleet.agent_process", "one vehicle agent (a Zenoh peer)"),
+    "sim": ("fleet.sim_process", "the fleet simulator over Zenoh (truth and sensors of every sim-driven vehicle)"),
+    "dashboard": ("shoreside.dashboard", "the shoreside dashboard in the browser"),
+    "faults": ("fleet.faults_cli", "set, clear or show acoustic channel faults of a running fleet"),
+    "mavsim": ("fleet.mavsim", "a simulated vehicle that speaks MAVLink"),
+}
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -121,16 +137,25 @@ def _parser() -> argparse.ArgumentParser:
     q.add_argument("--csv", help="write the map in the authors' CSV layout")
     q.set_defaults(func=_cmd_replay, sigma=None)
 
-    sub.add_parser("mavsim", help="a simulated vehicle that speaks MAVLink (fleet mavsim --help)", add_help=False)
+    for name, (_, text) in _MODULES.items():
+        sub.add_parser(name, help=f"{text} (fleet {name} --help)", add_help=False)
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv[:1] == ["mavsim"]:  # its own argument parser (fleet.mavsim)
-        from fleet.mavsim import main as mavsim_main
+    if argv[:1] and argv[0] in _MODULES:  # its own argument parser
+        import importlib
 
-        return mavsim_main(argv[1:])
+        module = importlib.import_module(_MODULES[argv[0]][0])
+        try:
+            return int(module.main(argv[1:]))
+        except FleetError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt:
+            print("interrupted", file=sys.stderr)
+            return 130
     args = _parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     if args.command == "replay" and args.sigma is None and args.sigma_alog is None:

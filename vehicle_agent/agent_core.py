@@ -30,6 +30,7 @@ import numpy as np
 from fleet.config import Config, VehicleConfig
 from fleet.rejections import RejectionCounter
 from fleet.simulator import SensorFrame
+from fleet.telemetry_codec import AcousticRx
 from vehicle_agent.beliefs import Odometry, PoseBelief, PositionFix, yaw_from_heading
 from vehicle_agent.coverage_estimator import CoverageEstimator
 from vehicle_agent.coverage_map import CoverageMap
@@ -152,6 +153,32 @@ class VehicleCore:
     def global_update(self) -> None:
         """Run a pending global update (re-solve the window and recompute coverage from t_sw)."""
         self.estimator.global_update()
+
+    # ------------------------------------------------------------------------------------ acoustic comms
+    # (filled in by the cooperative estimator; until then a vehicle sends nothing and ignores arrivals)
+
+    def slot_due(self, t_s: float) -> int | None:
+        """The index of this vehicle's TDMA slot that starts at ``t_s`` (a keyframe time), or None.
+
+        The owner calls it after each :meth:`on_frame` and, when it returns a slot, transmits
+        :meth:`make_packet` of it at that slot's start time (``epoch + slot * tdma_slot_s``).
+        """
+        return None
+
+    def make_packet(self, slot: int) -> bytes | None:
+        """The cooperative packet for ``slot`` (bit-packed, :mod:`fleet.packet_codec`); None: nothing to send."""
+        return None
+
+    def on_arrival(self, rx: AcousticRx) -> None:
+        """An acoustic arrival from a teammate (delivered, partial, or range-only), at ``rx.arrival_time_s``.
+
+        Arrivals may come before the keyframe that covers their arrival time; they are used once that
+        keyframe exists. Malformed payloads are counted in :attr:`rejections`, never raised.
+        """
+
+    def acomms_summary(self) -> dict[str, Any]:
+        """``sent``, ``received``, ``max_packet_bytes``, ``mean_packet_bytes`` (``result.json``'s ``acomms``)."""
+        return {"sent": 0, "received": 0, "max_packet_bytes": 0, "mean_packet_bytes": 0.0}
 
     # ------------------------------------------------------------------------------------ results
 
