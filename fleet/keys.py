@@ -6,7 +6,11 @@ Layout, under a fleet id (``fleet/<fleet>``)::
     vehicle/<name>/acoustic/rx          arrivals, channel emulator -> agent (at the arrival time)
     vehicle/<name>/telemetry/<topic>    telemetry for shoreside (map, graph, plan, status)
     vehicle/<name>/state/<topic>        queryable latest state (a restarted dashboard catches up)
+    vehicle/<name>/guidance             guidance setpoints, agent -> simulator (sim-driven vehicles)
     sim/truth/<name>                    simulator truth (sim only)
+    sim/frames/<name>                   sensor keyframes, simulator -> agent
+    sim/history/<name>/<first>          queryable: the keyframes from index <first> on (a late agent catches up)
+    emulator/clock                      queryable: the mission clock (epoch and time scale)
     emulator/events                     per-packet fates
     emulator/faults/set                 operator fault settings
     emulator/faults/applied             what the emulator applies
@@ -75,6 +79,42 @@ class FleetKeys:
     @property
     def all_state(self) -> str:
         return f"{self.root}/vehicle/*/state/*"
+
+    def guidance(self, name: str) -> str:
+        return f"{self._vehicle(name)}/guidance"
+
+    @property
+    def all_guidance(self) -> str:
+        return f"{self.root}/vehicle/*/guidance"
+
+    @property
+    def all_status(self) -> str:
+        return f"{self.root}/vehicle/*/telemetry/status"
+
+    def sim_frames(self, name: str) -> str:
+        return f"{self.root}/sim/frames/{validate_name(name, 'vehicle name')}"
+
+    def sim_history(self, name: str, first_index: int) -> str:
+        if isinstance(first_index, bool) or not isinstance(first_index, int) or first_index < 0:
+            raise ValueError(f"history index must be an integer >= 0, got {first_index!r}")
+        return f"{self.root}/sim/history/{validate_name(name, 'vehicle name')}/{first_index}"
+
+    def sim_history_expr(self, name: str) -> str:
+        return f"{self.root}/sim/history/{validate_name(name, 'vehicle name')}/*"
+
+    def parse_history_index(self, key: str) -> tuple[str, int] | None:
+        """``(vehicle, first_index)`` of a ``sim/history/<name>/<first>`` key of this fleet, or None."""
+        prefix = f"{self.root}/sim/history/"
+        if not key.startswith(prefix):
+            return None
+        parts = key[len(prefix) :].split("/")
+        if len(parts) != 2 or not _NAME.match(parts[0]) or not parts[1].isdigit() or len(parts[1]) > 12:
+            return None
+        return parts[0], int(parts[1])
+
+    @property
+    def clock(self) -> str:
+        return f"{self.root}/emulator/clock"
 
     def truth(self, name: str) -> str:
         return f"{self.root}/sim/truth/{validate_name(name, 'vehicle name')}"

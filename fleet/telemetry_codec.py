@@ -20,6 +20,10 @@ Which message goes on which key (``fleet.keys``)::
     emulator/faults/set          FaultCommand     operator -> emulator
     emulator/faults/applied      FaultsApplied    emulator -> everyone (and its queryable latest state)
     sim/truth/<v>                Truth            simulator -> emulator (true positions)
+    vehicle/<v>/guidance         Guidance         agent -> simulator, once per keyframe
+    sim/frames/<v>               SimFrame         simulator -> agent, once per keyframe
+    sim/history/<v>/<first>      FrameBatch       queryable reply: the keyframes from <first> on
+    emulator/clock               MissionClock     queryable reply: the shared mission clock
     vehicle/<v>/telemetry/map    MapImage         agent -> dashboard (newest wins)
     vehicle/<v>/telemetry/graph  PoseGraph
     vehicle/<v>/telemetry/plan   Plan
@@ -55,13 +59,18 @@ __all__ = [
     "FaultCommand",
     "FaultSpec",
     "FaultsApplied",
+    "FrameBatch",
+    "GpsFix",
+    "Guidance",
     "LossSpec",
     "MapImage",
     "Message",
     "MessageDecoder",
+    "MissionClock",
     "PacketEvent",
     "Plan",
     "PoseGraph",
+    "SimFrame",
     "Status",
     "TelemetryDecodeError",
     "TelemetryEncodeError",
@@ -334,6 +343,99 @@ class Truth:
     heading_rad: float = 0.0
 
 
+# ------------------------------------------------------------------------------- simulated vehicles
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class Guidance:
+    """A guidance setpoint, agent -> simulator, on the vehicle's ``guidance`` key.
+
+    Attributes:
+        vehicle: The vehicle.
+        t_s: Mission time of the keyframe it was computed at, s: it holds for the interval that starts there.
+        seq: The agent's setpoint counter.
+        yaw_rad: Desired yaw, rad, counter-clockwise from east.
+        speed_mps: Desired speed through the water, m/s.
+        surface: Ascend to (or stay at) the surface.
+        recording: The side-scan data of the interval are usable (the simulator's ground-truth map).
+        finished: The survey is over: the simulator stops the vehicle and closes its truth record.
+    """
+
+    vehicle: str
+    t_s: float
+    seq: int
+    yaw_rad: float
+    speed_mps: float
+    surface: bool
+    recording: bool
+    finished: bool = False
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class GpsFix:
+    """A GPS fix in a :class:`SimFrame` (local frame, isotropic ``sigma_m`` per axis)."""
+
+    t_s: float
+    east_m: float
+    north_m: float
+    sigma_m: float
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class SimFrame:
+    """One keyframe of simulated sensor readings, simulator -> agent (``fleet.simulator.SensorFrame``).
+
+    Attributes:
+        vehicle: The vehicle.
+        index: Keyframe index k >= 1; the interval ends at ``t_s = k * keyframe_s``.
+        t_s, dt_s: End and length of the interval, s.
+        dvl_forward_mps, dvl_left_mps: Mean velocity over ground, body frame at the interval start, m/s.
+        compass_heading_rad: Compass heading at ``t_s``, rad, clockwise from north.
+        depth_m: Measured depth, m.
+        gps: A GPS fix at ``t_s``, or None.
+    """
+
+    vehicle: str
+    index: int
+    t_s: float
+    dt_s: float
+    dvl_forward_mps: float
+    dvl_left_mps: float
+    compass_heading_rad: float
+    depth_m: float
+    gps: GpsFix | None = None
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class FrameBatch:
+    """Consecutive keyframes of one vehicle from ``first_index`` on (the simulator's history, for a late agent).
+
+    Attributes:
+        vehicle: The vehicle.
+        first_index: Index asked for.
+        frames: The frames the simulator still holds from ``first_index`` on, oldest first (at most a batch).
+        latest_index: The newest index the simulator has produced, so the caller knows whether to ask again.
+    """
+
+    vehicle: str
+    first_index: int
+    frames: tuple[SimFrame, ...]
+    latest_index: int
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class MissionClock:
+    """The fleet's shared mission clock: mission time = ``time_scale`` x (wall time - ``epoch_wall_s``).
+
+    Attributes:
+        epoch_wall_s: Wall time (Unix seconds) of mission time 0.
+        time_scale: Mission seconds per wall second.
+    """
+
+    epoch_wall_s: float
+    time_scale: float
+
+
 # ---------------------------------------------------------------------------------------- telemetry
 
 
@@ -477,6 +579,10 @@ Message: TypeAlias = (
     | FaultCommand
     | FaultsApplied
     | Truth
+    | Guidance
+    | SimFrame
+    | FrameBatch
+    | MissionClock
     | MapImage
     | PoseGraph
     | Plan
@@ -490,6 +596,10 @@ MESSAGE_TYPES: Final[tuple[type, ...]] = (
     FaultCommand,
     FaultsApplied,
     Truth,
+    Guidance,
+    SimFrame,
+    FrameBatch,
+    MissionClock,
     MapImage,
     PoseGraph,
     Plan,

@@ -21,6 +21,20 @@ def test_keys_are_built_in_one_scheme() -> None:
     assert k.parse_vehicle("fleet/other/vehicle/v1/acoustic/tx") is None
 
 
+def test_runtime_keys() -> None:
+    k = FleetKeys("trial")
+    assert k.guidance("v1") == "fleet/trial/vehicle/v1/guidance"
+    assert k.sim_frames("v1") == "fleet/trial/sim/frames/v1"
+    assert k.sim_history("v1", 12) == "fleet/trial/sim/history/v1/12"
+    assert k.parse_history_index(k.sim_history("v1", 12)) == ("v1", 12)
+    for bad in ("fleet/trial/sim/history/v1/x", "fleet/trial/sim/history/v1", "fleet/o/sim/history/v1/3"):
+        assert k.parse_history_index(bad) is None
+    with pytest.raises(ValueError):
+        k.sim_history("v1", -1)
+    assert k.clock == "fleet/trial/emulator/clock"
+    assert k.parse_vehicle(k.guidance("auv2")) == "auv2"
+
+
 @pytest.mark.parametrize("bad", ["", "a/b", "*", "v$1", "x" * 65])
 def test_bad_names_rejected(bad: str) -> None:
     with pytest.raises(ValueError):

@@ -24,6 +24,17 @@ def samples() -> list[tc.Message]:
         blackout=None,
         range_limit_m=2500.0,
     )
+    frame = tc.SimFrame(
+        vehicle="a",
+        index=4,
+        t_s=4.0,
+        dt_s=1.0,
+        dvl_forward_mps=1.01,
+        dvl_left_mps=-0.02,
+        compass_heading_rad=3.1,
+        depth_m=0.1,
+        gps=tc.GpsFix(t_s=4.0, east_m=70.5, north_m=-30.2, sigma_m=1.7),
+    )
     return [
         tc.AcousticTx(payload=bytes(range(40)), send_time_s=10.0, rate=1, seq=3),
         tc.AcousticTx(payload=b""),
@@ -73,6 +84,25 @@ def samples() -> list[tc.Message]:
         tc.FaultCommand(request_id="r2", action="clear"),
         tc.FaultsApplied(request_id="r1", ok=True, error=None, applied_at_s=11.0, active=(spec,)),
         tc.Truth(vehicle="a", t_s=1.5, east_m=-3.0, north_m=4.0, depth_m=5.0, heading_rad=0.3),
+        tc.Guidance(
+            vehicle="a", t_s=3.0, seq=3, yaw_rad=-1.5, speed_mps=1.0, surface=False, recording=True
+        ),
+        tc.Guidance(
+            vehicle="a", t_s=9.0, seq=9, yaw_rad=0.0, speed_mps=0.0, surface=True, recording=False, finished=True
+        ),
+        frame,
+        tc.SimFrame(
+            vehicle="a",
+            index=1,
+            t_s=1.0,
+            dt_s=1.0,
+            dvl_forward_mps=0.0,
+            dvl_left_mps=0.0,
+            compass_heading_rad=0.0,
+            depth_m=0.0,
+        ),
+        tc.FrameBatch(vehicle="a", first_index=4, frames=(frame, frame), latest_index=10),
+        tc.MissionClock(epoch_wall_s=1.7e9, time_scale=50.0),
         tc.MapImage(
             vehicle="a",
             t_s=2.0,
