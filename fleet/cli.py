@@ -46,6 +46,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         overrides.append(f"mission.seed={args.seed}")
     if args.planner is not None:
         overrides.append(f'mission.planner="{args.planner}"')
+    if args.comms is not None:
+        overrides.append(f"channel.comms={'true' if args.comms == 'on' else 'false'}")
     cfg = load_config(args.config, overrides)
     out = Path(args.out)
     result = run_mission(cfg, out, progress=not args.quiet)
@@ -56,6 +58,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
             f"(mean {v['estimate']['mean_confidence']:.3f}); truth covered {v['truth']['fraction_covered']:.3f} "
             f"(mean {v['truth']['mean_confidence']:.3f}); complete: {v['complete']}"
         )
+    if "traffic" in result:
+        tr = result["traffic"]
+        print(f"traffic: {tr['sent']} copies sent, {tr['delivered']} delivered, {tr['range_only']} range only, "
+              f"dropped {tr['dropped']}")
     print(f"results: {out / 'result.json'}")
     return 0
 
@@ -118,6 +124,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--out", required=True, help="output folder (created)")
     r.add_argument("--planner", choices=["adaptive", "zero-error", "worst-case"])
     r.add_argument("--seed", type=int)
+    r.add_argument("--comms", choices=["on", "off"], help="acoustic communication between vehicles (default: the config's)")
     r.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config value, e.g. coverage.levels=128")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=_cmd_run)

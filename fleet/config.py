@@ -167,8 +167,11 @@ class EstimatorConfig:
     prior_sigma_m: float = 1.0
     prior_sigma_deg: float = 2.0
     full_batch: bool = False
+    max_contact_age_s: float = 300.0
 
     def problems(self) -> Iterator[tuple[str, Any, str]]:
+        if not self.max_contact_age_s > 0:
+            yield "max_contact_age_s", self.max_contact_age_s, "a duration > 0"
         if not 0.05 <= self.keyframe_s <= 60:
             yield "keyframe_s", self.keyframe_s, "a keyframe interval in [0.05, 60] s"
         if not self.window_epsilon_nats > 0:
@@ -388,6 +391,9 @@ class Config:
                 yield f"vehicles.{name}", name, "a vehicle name of 1-64 letters, digits, '_' or '-'"
         if len(self.vehicles) > 32:
             yield "vehicles", len(self.vehicles), "at most 32 vehicles"
+        ratio = self.channel.tdma_slot_s / self.estimator.keyframe_s
+        if len(self.vehicles) > 1 and self.channel.comms and abs(ratio - round(ratio)) > 1e-9:
+            yield "channel.tdma_slot_s", self.channel.tdma_slot_s, "a whole number of estimator.keyframe_s"
 
     def resolve(self, relative: str) -> Path:
         """A path from the config, relative to the config file's folder."""

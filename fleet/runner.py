@@ -1,9 +1,13 @@
 """The deterministic in-process mission runner: simulated vehicles, seeded, as fast as the CPU allows.
 
 One :class:`VehicleRun` per vehicle couples the simulator (truth and sensors) with the vehicle's own
-pure core: odometry, the sliding-window coverage estimator, the planner and the guidance. Time is
-simulated in keyframe steps. :func:`run_mission` runs every vehicle to the end of its survey and writes
-``result.json`` and the pictures.
+pure core (:class:`~vehicle_agent.agent_core.VehicleCore`: odometry, the sliding-window coverage
+estimator, the cooperative estimator, the planner and the guidance). Time is simulated in keyframe steps,
+every vehicle in lockstep. With a team and ``channel.comms``, each vehicle transmits at the start of its
+TDMA slots through the same pure :class:`~channel_emulator.channel_model.ChannelModel` the emulator
+process uses, and arrivals are handed to the receivers at the first keyframe at or after their arrival
+time. :func:`run_mission` runs every vehicle to the end of its survey and writes ``result.json`` and the
+pictures.
 """
 
 from __future__ import annotations
@@ -18,9 +22,12 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from channel_emulator.channel_model import ChannelModel, RxEvent
+from channel_emulator.params import channel_params
 from fleet.config import Config, VehicleConfig
 from fleet.rejections import RejectionCounter
 from fleet.simulator import GuidanceCommand, VehicleSimulator
+from fleet.telemetry_codec import AcousticRx
 from vehicle_agent.agent_core import VehicleCore
 from vehicle_agent.beliefs import Odometry, PositionFix
 from vehicle_agent.coverage_estimator import CoverageEstimator
@@ -29,7 +36,7 @@ from vehicle_agent.sensor_curve import SensorCurve
 from vehicle_agent.truth_coverage import TruthCoverage
 from vehicle_agent.workspace import Workspace
 
-__all__ = ["VehicleRun", "build_sensor_curve", "run_mission"]
+__all__ = ["FleetRun", "VehicleRun", "build_sensor_curve", "run_mission"]
 
 _log = logging.getLogger(__name__)
 
@@ -62,6 +69,8 @@ class VehicleRun:
     rejections: RejectionCounter = field(init=False)
     record_events: bool = False
     events: list[tuple[Odometry, bool, PositionFix | None]] = field(default_factory=list)
+    # Per keyframe: time, position NEES of the newest (filtered) estimate, its covariance trace (m²).
+    history: list[tuple[float, float, float]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         cfg, v = self.cfg, self.vehicle
@@ -118,6 +127,7 @@ class VehicleRun:
             p = self._prev_truth
             self.truth.record_segment(p.east_m, p.north_m, p.yaw_rad, truth.east_m, truth.north_m, truth.yaw_rad)
         self._prev_truth = truth
+        self._record_history()
         if self.record_events and self.core.last_odometry is not None:
             self.events.append((self.core.last_odometry, out.recording, fix))
 
@@ -126,6 +136,17 @@ class VehicleRun:
     def true_track(self) -> npt.NDArray[np.float64]:
         tr = np.array([(self.vehicle.start_east_m, self.vehicle.start_north_m)] + [(e, n) for _, e, n, _ in self.sim.truth_track])
         return tr
+
+    def _record_history(self) -> None:
+        b = self.core.belief()
+        t = self.sim.truth
+        e = np.array([t.east_m - b.east_m, t.north_m - b.north_m])
+        nees = float(e @ np.linalg.solve(b.cov_en_m2, e))
+        self.history.append((b.t_s, nees, float(np.trace(b.cov_en_m2))))
+
+    def true_position(self) -> tuple[float, float, float]:
+        t = self.sim.truth
+        return (t.east_m, t.north_m, t.depth_m)
 
     def summary(self) -> dict[str, Any]:
         tr = self.true_track()
@@ -138,6 +159,16 @@ class VehicleRun:
         out["truth"] = {"fraction_covered": self.truth.fraction_covered(), "mean_confidence": self.truth.mean_confidence()}
         out.update(core)
         out["final_position_error_m"] = err
+        h = np.array(self.history) if self.history else np.zeros((0, 3))
+        # Position NEES (2 dof) of the filtered estimate against truth, per keyframe: the fraction inside
+        # the 95 % chi-square band [0.0506, 7.378].
+        out["nees"] = {
+            "keyframes": int(h.shape[0]),
+            "mean": float(h[:, 1].mean()) if h.size else float("nan"),
+            "inside_95": float(((h[:, 1] >= 0.0506) & (h[:, 1] <= 7.378)).mean()) if h.size else float("nan"),
+        }
+        if len(self.cfg.vehicles) > 1:
+            out["acomms"] = self.core.acomms_summary()
         return out
 
 
@@ -164,15 +195,73 @@ def _write_pictures(run: VehicleRun, out: Path) -> None:
     )
 
 
+def _to_rx(ev: RxEvent) -> AcousticRx:
+    assert ev.arrival_time_s is not None and ev.fate != "dropped"
+    return AcousticRx(
+        packet_id=ev.packet_id, sender=ev.sender, receiver=ev.receiver, fate=ev.fate, reason=ev.reason,
+        send_time_s=ev.send_time_s, arrival_time_s=ev.arrival_time_s, rate=ev.rate, n_bytes=ev.n_bytes,
+        airtime_s=ev.airtime_s, payload=ev.payload, frames=ev.frames, frame_mask=ev.frame_mask,
+    )
+
+
+class FleetRun:
+    """Every vehicle of a mission, in lockstep, with the acoustic channel between them (when on)."""
+
+    def __init__(self, cfg: Config) -> None:
+        self.cfg = cfg
+        ss = np.random.SeedSequence(cfg.mission.seed)
+        curve = build_sensor_curve(cfg)
+        model = SingleReadingModel(curve, ConfidenceLevels(cfg.coverage.levels, cfg.coverage.w_th))
+        children = ss.spawn(len(cfg.vehicles) + 1)
+        self.runs = [
+            VehicleRun(name, cfg, v, model, np.random.default_rng(child))
+            for (name, v), child in zip(cfg.vehicles.items(), children[:-1], strict=True)
+        ]
+        self.by_name = {r.name: r for r in self.runs}
+        self.channel: ChannelModel | None = None
+        if len(self.runs) > 1 and cfg.channel.comms:
+            self.channel = ChannelModel(channel_params(cfg), np.random.default_rng(children[-1]))
+        self.t_s = 0.0
+
+    @property
+    def done(self) -> bool:
+        return all(r.done for r in self.runs)
+
+    def step(self) -> None:
+        """One keyframe of every vehicle, then the slots that start now and the arrivals now due."""
+        for r in self.runs:
+            r.step()
+        self.t_s = max(r.t_s for r in self.runs)
+        if self.channel is None:
+            return
+        positions = {r.name: r.true_position() for r in self.runs}
+        for r in self.runs:
+            if r.done:
+                continue
+            slot = r.core.slot_due(r.t_s)
+            if slot is None:
+                continue
+            payload = r.core.make_packet(slot)
+            if payload is not None:
+                self.channel.transmit(r.name, r.t_s, payload, positions)
+        for ev in self.channel.due(self.t_s):
+            if ev.fate == "dropped" or ev.arrival_time_s is None:
+                continue
+            receiver = self.by_name[ev.receiver]
+            if not receiver.done:
+                receiver.core.on_arrival(_to_rx(ev))
+
+    def traffic(self) -> dict[str, Any] | None:
+        if self.channel is None:
+            return None
+        self.channel.due(math.inf)
+        return self.channel.counters.as_dict()
+
+
 def run_mission(cfg: Config, out: Path | None, *, progress: bool = False) -> dict[str, Any]:
     """Run every vehicle to the end of its survey; write results to ``out`` (if given) and return them."""
-    ss = np.random.SeedSequence(cfg.mission.seed)
-    curve = build_sensor_curve(cfg)
-    model = SingleReadingModel(curve, ConfidenceLevels(cfg.coverage.levels, cfg.coverage.w_th))
-    runs = [
-        VehicleRun(name, cfg, v, model, np.random.default_rng(child))
-        for (name, v), child in zip(cfg.vehicles.items(), ss.spawn(len(cfg.vehicles)), strict=True)
-    ]
+    fleet = FleetRun(cfg)
+    runs = fleet.runs
     bar = None
     if progress:
         from tqdm import tqdm
@@ -181,10 +270,9 @@ def run_mission(cfg: Config, out: Path | None, *, progress: bool = False) -> dic
         bar = tqdm(total=100, unit="%", desc=f"{cfg.mission.name} coverage", leave=False,
                    bar_format="{desc}: {percentage:3.0f}%|{bar}| {postfix}")
     shown_t = -1
-    while not all(r.done for r in runs):
-        for r in runs:
-            r.step()
-        t = max(r.t_s for r in runs)
+    while not fleet.done:
+        fleet.step()
+        t = fleet.t_s
         if bar is not None and int(t) // 30 != shown_t:
             shown_t = int(t) // 30
             frac = min(r.estimator.coverage.metrics().fraction_covered for r in runs)
@@ -198,8 +286,12 @@ def run_mission(cfg: Config, out: Path | None, *, progress: bool = False) -> dic
         "seed": cfg.mission.seed,
         "pass_credit": cfg.coverage.pass_credit,
         "criterion": {"w_th": cfg.coverage.w_th, "p1": cfg.coverage.p1, "p2": cfg.coverage.p2},
+        "comms": bool(len(runs) > 1 and cfg.channel.comms),
         "vehicles": {r.name: r.summary() for r in runs},
     }
+    traffic = fleet.traffic()
+    if traffic is not None:
+        result["traffic"] = traffic
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         (out / "result.json").write_text(json.dumps(result, indent=2) + "\n")

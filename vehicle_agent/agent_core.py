@@ -32,6 +32,7 @@ from fleet.rejections import RejectionCounter
 from fleet.simulator import SensorFrame
 from fleet.telemetry_codec import AcousticRx
 from vehicle_agent.beliefs import Odometry, PoseBelief, PositionFix, yaw_from_heading
+from vehicle_agent.cooperative import CooperativeEstimator
 from vehicle_agent.coverage_estimator import CoverageEstimator
 from vehicle_agent.coverage_map import CoverageMap
 from vehicle_agent.guidance import GuidanceOutput, SurveyGuidance
@@ -97,6 +98,12 @@ class VehicleCore:
         self.est_track: list[tuple[float, float]] = [(v.start_east_m, v.start_north_m)]
         self.fixes: list[tuple[float, float]] = []
         self.est_path_m = 0.0
+        self.depth_m = 0.0
+        self._arrivals: list[AcousticRx] = []
+        # Cooperative estimation when the vehicle has teammates and may talk to them.
+        self.coop: CooperativeEstimator | None = None
+        if len(cfg.vehicles) > 1 and cfg.channel.comms:
+            self.coop = CooperativeEstimator(name, cfg, smoother, self.rejections)
 
     # ------------------------------------------------------------------------------------ the loop
 
@@ -136,14 +143,22 @@ class VehicleCore:
         est = self.estimator
         self.t_s = frame.t_s
         odo = self.odometry.build(frame.t_s, frame.dt_s, frame.dvl_body_mps, frame.compass_heading_rad)
-        est.add_keyframe(odo, recording=recording)
+        k = est.add_keyframe(odo, recording=recording)
         self.last_odometry = odo
+        if math.isfinite(frame.depth_m):
+            self.depth_m = frame.depth_m
+        if self.coop is not None:
+            self.coop.on_keyframe(k, odo)
         fix = self.odometry.accept_fix(frame.gps)
         if fix is not None:
             est.add_position_fix(fix)
+            if self.coop is not None:
+                self.coop.on_fix(fix, k)
             self.global_update()
             self.gps_fixes += 1
             self.fixes.append((fix.east_m, fix.north_m))
+        if self.coop is not None and self._arrivals:
+            self._use_arrivals()
         b = est.belief()
         pe, pn = self.est_track[-1]
         self.est_path_m += math.hypot(b.east_m - pe, b.north_m - pn)
@@ -152,33 +167,60 @@ class VehicleCore:
 
     def global_update(self) -> None:
         """Run a pending global update (re-solve the window and recompute coverage from t_sw)."""
-        self.estimator.global_update()
+        bound = self.coop.max_window_start() if self.coop is not None else None
+        self.estimator.global_update(max_window_start=bound)
 
     # ------------------------------------------------------------------------------------ acoustic comms
-    # (filled in by the cooperative estimator; until then a vehicle sends nothing and ignores arrivals)
 
     def slot_due(self, t_s: float) -> int | None:
         """The index of this vehicle's TDMA slot that starts at ``t_s`` (a keyframe time), or None.
 
         The owner calls it after each :meth:`on_frame` and, when it returns a slot, transmits
-        :meth:`make_packet` of it at that slot's start time (``epoch + slot * tdma_slot_s``).
+        :meth:`make_packet` of it at that slot's start time (``slot * channel.tdma_slot_s``).
         """
-        return None
+        if self.coop is None:
+            return None
+        slot = self.coop.schedule.slot_at(t_s)
+        if slot is None or self.coop.schedule.owner(slot) != self.name:
+            return None
+        return slot
 
     def make_packet(self, slot: int) -> bytes | None:
         """The cooperative packet for ``slot`` (bit-packed, :mod:`fleet.packet_codec`); None: nothing to send."""
-        return None
+        if self.coop is None:
+            return None
+        return self.coop.make_packet(slot, self.depth_m)
 
     def on_arrival(self, rx: AcousticRx) -> None:
         """An acoustic arrival from a teammate (delivered, partial, or range-only), at ``rx.arrival_time_s``.
 
-        Arrivals may come before the keyframe that covers their arrival time; they are used once that
-        keyframe exists. Malformed payloads are counted in :attr:`rejections`, never raised.
+        Arrivals may come before the keyframe at their send time exists (a lagging driver); they are used
+        once it does. Malformed payloads are counted in :attr:`rejections`, never raised outside strict
+        mode.
         """
+        if self.coop is None:
+            return
+        self._arrivals.append(rx)
+        self._use_arrivals()
+
+    def _use_arrivals(self) -> None:
+        assert self.coop is not None
+        changed = False
+        keep: list[AcousticRx] = []
+        for rx in self._arrivals:
+            if rx.send_time_s > self.t_s + 1e-6:
+                keep.append(rx)
+                continue
+            changed |= self.coop.on_arrival(rx, self.depth_m)
+        self._arrivals = keep
+        if changed:
+            self.global_update()
 
     def acomms_summary(self) -> dict[str, Any]:
         """``sent``, ``received``, ``max_packet_bytes``, ``mean_packet_bytes`` (``result.json``'s ``acomms``)."""
-        return {"sent": 0, "received": 0, "max_packet_bytes": 0, "mean_packet_bytes": 0.0}
+        if self.coop is None:
+            return {"sent": 0, "received": 0, "max_packet_bytes": 0, "mean_packet_bytes": 0.0}
+        return self.coop.summary()
 
     # ------------------------------------------------------------------------------------ results
 

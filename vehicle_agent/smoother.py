@@ -142,9 +142,13 @@ class TrajectorySmoother:
             self._values.insert(_key(0), pose0)
         except _GTSAM_ERRORS as exc:
             raise EstimatorError(f"gtsam rejected the prior: {exc}") from exc
-        # Every factor of the window with the oldest keyframe it touches, in insertion order; marginalisation
-        # splits this list instead of querying the graph.
-        self._factors: list[tuple[int, gtsam.NonlinearFactor]] = [(0, prior)]
+        # Every factor of the window with the keys it touches, in insertion order; marginalisation splits
+        # this list instead of querying the graph.
+        self._factors: list[tuple[frozenset[int], gtsam.NonlinearFactor]] = [(frozenset([_key(0)]), prior)]
+        # Foreign nodes (teammates' poses at communication times, cooperative estimation): GTSAM key ->
+        # the own keyframe they hang on for the window (marginalised with it unless marked live).
+        self._foreign: dict[int, int] = {}
+        self._live: set[int] = set()
         self._start = 0
         # Per window keyframe (index k - window_start): time (s), mean pose, marginal covariance (3, 3) in
         # Pose2 tangent order. Covariances are the last global update's marginals, propagated for newer ones.
@@ -206,7 +210,7 @@ class TrajectorySmoother:
             ad = delta.inverse().AdjointMap()
         except _GTSAM_ERRORS as exc:
             raise EstimatorError(f"gtsam rejected odometry to keyframe {k}: {exc}") from exc
-        self._factors.append((k - 1, factor))
+        self._factors.append((frozenset([_key(k - 1), _key(k)]), factor))
         self._times.append(float(odo.t_s))
         self._poses.append(pose)
         self._covs.append(ad @ self._covs[-1] @ ad.T + q)
@@ -232,7 +236,61 @@ class TrajectorySmoother:
             self._graph.add(factor)
         except _GTSAM_ERRORS as exc:
             raise EstimatorError(f"gtsam rejected the position fix on keyframe {k}: {exc}") from exc
-        self._factors.append((k, factor))
+        self._factors.append((frozenset([_key(k)]), factor))
+        self._pending = True
+
+    # ------------------------------------------------------------------------------------------ foreign nodes
+
+    def key(self, k: int) -> int:
+        """GTSAM key of own keyframe ``k`` (for factors built outside, such as range factors)."""
+        return _key(k)
+
+    def add_foreign_node(self, key: int, pose: gtsam.Pose2, *, anchor: int) -> None:
+        """Add a teammate's pose as a variable, initialised at ``pose``, that hangs on own keyframe ``anchor``.
+
+        It is marginalised together with ``anchor`` (when the window start passes it) unless it is marked
+        live with :meth:`set_live_foreign`; then it joins the joint prior on the window start instead.
+
+        Raises:
+            ValueError: the key exists, or ``anchor`` is not in the window.
+        """
+        if key in self._foreign or self._values.exists(key):
+            raise ValueError(f"foreign node {gtsam.DefaultKeyFormatter(key)} exists")
+        self._check_in_window(anchor, "foreign node anchor")
+        try:
+            self._values.insert(key, pose)
+        except _GTSAM_ERRORS as exc:
+            raise EstimatorError(f"gtsam rejected foreign node {key}: {exc}") from exc
+        self._foreign[key] = int(anchor)
+
+    def has_node(self, key: int) -> bool:
+        """Whether ``key`` (own or foreign) is a variable of the window."""
+        return bool(self._values.exists(key))
+
+    def set_live_foreign(self, keys: set[int]) -> None:
+        """The foreign nodes later factors may still attach to; they survive marginalisation."""
+        self._live = {k for k in keys if k in self._foreign}
+
+    def foreign_pose(self, key: int) -> gtsam.Pose2:
+        """Current estimate of a foreign node."""
+        return self._values.atPose2(key)
+
+    def foreign_nodes(self) -> dict[int, gtsam.Pose2]:
+        """Every foreign node still in the window with its current estimate."""
+        return {k: self._values.atPose2(k) for k in self._foreign}
+
+    def add_factor(self, factor: gtsam.NonlinearFactor) -> None:
+        """Add a factor over own keyframes and/or foreign nodes of the window; a global update is pending.
+
+        Raises:
+            ValueError: the factor touches a key that is not in the window.
+        """
+        keys = frozenset(int(k) for k in factor.keys())
+        for k in keys:
+            if not self._values.exists(k):
+                raise ValueError(f"factor touches {gtsam.DefaultKeyFormatter(k)}, which is not in the window")
+        self._graph.add(factor)
+        self._factors.append((keys, factor))
         self._pending = True
 
     # ------------------------------------------------------------------------------------------ global update
@@ -314,37 +372,46 @@ class TrajectorySmoother:
         )
 
     def _marginalize_before(self, t_sw: int) -> None:
-        """Marginalise keyframes ``window_start .. t_sw - 1`` into a linear prior on ``t_sw``.
+        """Marginalise keyframes ``window_start .. t_sw - 1`` (and the foreign nodes hanging on them).
 
         Linearises the factors touching the dropped states at the current estimate and eliminates those
-        states (Schur complement); the remaining Gaussian factor on ``t_sw`` becomes a
-        ``LinearContainerFactor`` anchored at the current estimate of ``t_sw``.
+        states (Schur complement); what remains is one Gaussian factor over ``t_sw`` and the live foreign
+        nodes those factors reach (the joint prior over every vehicle), kept as ``LinearContainerFactor``
+        anchored at their current estimates.
         """
+        dropped = {_key(k) for k in range(self._start, t_sw)}
+        dropped |= {k for k, anchor in self._foreign.items() if anchor < t_sw and k not in self._live}
         old = gtsam.NonlinearFactorGraph()
-        kept: list[tuple[int, gtsam.NonlinearFactor]] = []
-        for kmin, factor in self._factors:
-            if kmin < t_sw:
+        kept: list[tuple[frozenset[int], gtsam.NonlinearFactor]] = []
+        frontier: set[int] = set()
+        for keys, factor in self._factors:
+            if keys & dropped:
                 old.add(factor)
+                frontier |= keys - dropped
             else:
-                kept.append((kmin, factor))
+                kept.append((keys, factor))
         try:
             linear = old.linearize(self._values)
             ordering = gtsam.Ordering()
             for k in range(self._start, t_sw):
                 ordering.push_back(_key(k))
+            for k in sorted(dropped - {_key(k) for k in range(self._start, t_sw)}):
+                ordering.push_back(k)
             _, remaining = linear.eliminatePartialMultifrontal(ordering)
             anchor = gtsam.Values()
-            anchor.insert(_key(t_sw), self._values.atPose2(_key(t_sw)))
-            priors: list[tuple[int, gtsam.NonlinearFactor]] = []
+            for k in sorted(frontier):
+                anchor.insert(k, self._values.atPose2(k))
+            priors: list[tuple[frozenset[int], gtsam.NonlinearFactor]] = []
             for i in range(remaining.size()):
                 gf = remaining.at(i)
                 if gf is not None:
-                    priors.append((t_sw, gtsam.LinearContainerFactor(gf, anchor)))
+                    lcf = gtsam.LinearContainerFactor(gf, anchor)
+                    priors.append((frozenset(int(k) for k in lcf.keys()), lcf))
             graph = gtsam.NonlinearFactorGraph()
             for _, factor in priors + kept:
                 graph.add(factor)
-            for k in range(self._start, t_sw):
-                self._values.erase(_key(k))
+            for k in dropped:
+                self._values.erase(k)
         except _GTSAM_ERRORS as exc:
             raise EstimatorError(f"marginalising keyframes {self._start}..{t_sw - 1} failed: {exc}") from exc
         if not priors:
@@ -352,6 +419,10 @@ class TrajectorySmoother:
         drop = t_sw - self._start
         self._graph = graph
         self._factors = priors + kept
+        for k in dropped:
+            self._foreign.pop(k, None)
+        for k in self._foreign:  # live nodes older than the window now hang on its start
+            self._foreign[k] = max(self._foreign[k], t_sw)
         del self._times[:drop], self._poses[:drop], self._covs[:drop]
         self._start = t_sw
 
