@@ -1,0 +1,169 @@
+"""``fleet emulator``: the channel emulator process, the fleet's Zenoh router with the acoustic channel inside.
+
+Builds the channel from ``[channel]`` (TDMA slots owned by the vehicles in config order, the loss model of
+:func:`~channel_emulator.loss_models.loss_from`), seeds its model from the mission seed, keeps mission time
+on a :class:`~fleet.clock.ScaledClock` at ``runtime.time_scale`` (epoch: ``--epoch``, else now; served to
+the fleet on ``emulator/clock``), and runs a :class:`~channel_emulator.router.ChannelRouter` listening on
+``runtime.router_listen`` (or ``--listen``). It runs until SIGINT/SIGTERM, or until every vehicle's agent
+reported its survey finished (a ``Status`` with ``done``); then it writes the traffic summary
+(``traffic.json``) into ``--out``.
+
+Concurrency: the router has its own owner thread; this module's main thread only waits. The status
+callback only records finished vehicle names (``_done_lock`` guards the set).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import threading
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from channel_emulator.channel_model import ChannelModel, ChannelParams
+from channel_emulator.loss_models import loss_from
+from channel_emulator.router import ChannelRouter
+from fleet import runtime
+from fleet.clock import ScaledClock
+from fleet.config import Config
+from fleet.keys import FleetKeys
+from fleet.telemetry_codec import MessageDecoder, MissionClock, Status, encode
+from fleet.transport import LatestState
+
+__all__ = ["channel_params", "main", "make_router"]
+
+_log = logging.getLogger(__name__)
+
+# The seed stream of the channel, apart from the vehicles' (which take SeedSequence(seed).spawn(n)).
+_CHANNEL_SEED_TAG = 0x43484E4C  # "CHNL"
+
+
+def channel_params(cfg: Config) -> ChannelParams:
+    """The channel's parameters from the config: TDMA in vehicle order, loss from ``loss_from``."""
+    c = cfg.channel
+    return ChannelParams(
+        sound_speed_mps=c.sound_speed_mps,
+        range_sigma_m=c.range_sigma_m,
+        default_rate=c.rate,
+        overhead_s=c.overhead_s,
+        tdma_slot_s=c.tdma_slot_s,
+        tdma_order=tuple(cfg.vehicles),
+        guard_s=c.guard_s,
+        max_range_m=c.max_range_m,
+        loss=loss_from(c.loss_model, c.loss_probability, burst_packets=c.burst_packets),
+    )
+
+
+def make_router(
+    cfg: Config, clock: ScaledClock, *, listen: str, summary_path: Path | None, strict: bool | None = None
+) -> ChannelRouter:
+    """The channel router of this fleet, listening on ``listen`` (not started)."""
+    rng = np.random.default_rng(np.random.SeedSequence([cfg.mission.seed, _CHANNEL_SEED_TAG]))
+    model = ChannelModel(channel_params(cfg), rng)
+    return ChannelRouter(
+        model=model,
+        vehicles=tuple(cfg.vehicles),
+        clock=clock,
+        keys=FleetKeys(cfg.runtime.fleet_id),
+        listen=listen,
+        shared_memory=cfg.runtime.shared_memory,
+        initial_positions={n: (v.start_east_m, v.start_north_m, 0.0) for n, v in cfg.vehicles.items()},
+        summary_path=summary_path,
+        # A declared send time (the slot start) is trusted for the whole slot: an agent busy with a global
+        # update publishes its packet late, but the range must come from the slot start.
+        max_send_lag_s=cfg.channel.tdma_slot_s,
+        strict=strict,
+    )
+
+
+class _DoneWatch:
+    """Records which vehicles reported their survey finished (status callback; only records)."""
+
+    def __init__(self, keys: FleetKeys, vehicles: Sequence[str]) -> None:
+        self._keys = keys
+        self._vehicles = frozenset(vehicles)
+        self._done_lock = threading.Lock()  # guards done and _decoder
+        self._decoder = MessageDecoder("emulator status watch", strict=False)
+        self.done: set[str] = set()
+        self.changed = threading.Event()
+
+    def on_status(self, key: str, payload: bytes) -> None:
+        name = self._keys.parse_vehicle(key)
+        if name not in self._vehicles:
+            return
+        with self._done_lock:
+            if name in self.done:
+                return
+            msg = self._decoder.decode(payload, Status)
+            if msg is not None and msg.done and msg.vehicle == name:
+                self.done.add(name)
+                self.changed.set()
+
+    @property
+    def all_done(self) -> bool:
+        with self._done_lock:
+            return self.done == self._vehicles
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="fleet emulator", description="The acoustic channel emulator with the fleet's Zenoh router."
+    )
+    runtime.add_common_args(p)
+    p.add_argument("--listen", help="endpoint to listen on (default runtime.router_listen), e.g. tcp/0.0.0.0:7447")
+    p.add_argument("--no-exit-when-done", action="store_true", help="keep running after every agent finished")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    runtime.setup_logging(args.verbose)
+    cfg = runtime.config_from_args(args)
+    listen = args.listen or cfg.runtime.router_listen
+    epoch = runtime.parse_epoch(args.epoch)
+    out = runtime.out_dir(args.out)
+    clock = runtime.clock_from_epoch(cfg, epoch)
+    keys = FleetKeys(cfg.runtime.fleet_id)
+    summary_path = out / "traffic.json" if out is not None else None
+    watch = _DoneWatch(keys, tuple(cfg.vehicles))
+    summary: dict[str, Any]
+    with runtime.StopOnSignal() as sig:
+        router = make_router(cfg, clock, listen=listen, summary_path=summary_path)
+        with router:
+            t = router.transport
+            served = LatestState(t, keys.clock)
+            served.update(keys.clock, encode(MissionClock(epoch_wall_s=clock.epoch_wall_s, time_scale=clock.scale)))
+            status_sub = t.subscribe(keys.all_status, watch.on_status)
+            print(
+                f"emulator: router on {listen}, {len(cfg.vehicles)} vehicles ({', '.join(cfg.vehicles)}), "
+                f"TDMA {cfg.channel.tdma_slot_s:g} s, loss {cfg.channel.loss_model} {cfg.channel.loss_probability:g}, "
+                f"{clock.scale:g}x real time",
+                flush=True,
+            )
+            try:
+                while not sig.event.is_set():
+                    if router.failure is not None:
+                        break
+                    if not args.no_exit_when_done and watch.all_done:
+                        print("emulator: every agent finished its survey", flush=True)
+                        break
+                    sig.event.wait(0.2)
+            finally:
+                status_sub.close()
+                served.close()
+        summary = router.close()
+    tr = summary["traffic"]
+    dropped = ", ".join(f"{k} {v}" for k, v in tr["dropped"].items()) or "none"
+    print(
+        f"emulator: {tr['transmitted']} transmissions, {tr['sent']} copies: delivered {tr['delivered']}, "
+        f"partial {tr['partial']}, range only {tr['range_only']}, dropped {dropped}"
+        + (f"; summary {summary_path}" if summary_path is not None else ""),
+        flush=True,
+    )
+    if summary_path is None:
+        print(json.dumps(summary["traffic"], sort_keys=True))
+    return 0

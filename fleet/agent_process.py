@@ -1,0 +1,452 @@
+"""``fleet agent``: one vehicle's agent, a Zenoh peer that runs the vehicle's core against its driver.
+
+:class:`VehicleAgent` runs the loop of :mod:`vehicle_agent.agent_core` against a
+:class:`~vehicle_agent.driver.VehicleDriver` (``sim``: :class:`~vehicle_agent.sim_driver.SimDriver`;
+``mavlink``: ``vehicle_agent.mavlink_agent_driver.MavlinkAgentDriver``)::
+
+    out = core.command()  ->  driver.command(out)
+    for each keyframe the driver measured: core.on_frame(frame); a TDMA slot due? transmit core.make_packet(slot);
+                                           out = core.command() -> driver.command(out)
+    every arrival on the vehicle's acoustic/rx key -> core.on_arrival(rx)
+
+Acoustic transmissions go out as :class:`~fleet.telemetry_codec.AcousticTx` on the vehicle's
+``acoustic/tx`` key with ``send_time_s`` = the slot's start; the emulator answers with a
+:class:`~fleet.telemetry_codec.TxReport` and delivers teammates' packets as
+:class:`~fleet.telemetry_codec.AcousticRx` on ``acoustic/rx``. Telemetry for shoreside (``MapImage``,
+``PoseGraph``, ``Plan``, ``Status``) is published best effort (newest wins) at most at the
+``runtime.*_rate_hz`` rates, and each latest copy is served on ``vehicle/<name>/state/<topic>`` so that
+a dashboard that starts late catches up. The agent announces itself on ``alive/agent/<name>``.
+
+The agent is a peer that keeps retrying its router: if the router is unreachable it keeps running its
+vehicle (with MAVLink the vehicle link does not depend on Zenoh: it keeps dead-reckoning and surveying;
+with the sim driver the simulated vehicle is on the other side of the router, so it waits for keyframes,
+see :mod:`vehicle_agent.sim_driver`), and it joins as soon as the router appears.
+
+At the end it writes ``agent_<name>.json`` (the core's summary, acomms, driver and runtime counters, the
+estimated track, GPS fixes and planned legs) and ``agent_<name>_coverage.npz`` (``prob_covered`` and
+``mean_confidence`` grids) into ``--out``.
+
+Concurrency: the owner thread (the caller of :meth:`VehicleAgent.run`) owns the core, the driver and all
+counters. Zenoh callbacks only push raw bytes onto the bounded ``_rx_inbox`` (an overflow is counted).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import json
+import logging
+import math
+import queue
+import threading
+import time
+from collections import Counter
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fleet import runtime
+from fleet.config import Config
+from fleet.errors import ConfigError, FleetError
+from fleet.keys import FleetKeys
+from fleet.rejections import RejectionCounter
+from fleet.telemetry_codec import (
+    AcousticRx,
+    AcousticTx,
+    MapImage,
+    MessageDecoder,
+    Plan,
+    PoseGraph,
+    Status,
+    TelemetryEncodeError,
+    TxReport,
+    encode,
+)
+from fleet.transport import Handle, LatestState, Transport, TransportError
+from vehicle_agent.agent_core import VehicleCore
+from vehicle_agent.driver import VehicleDriver
+from vehicle_agent.guidance import GuidanceOutput
+
+__all__ = ["VehicleAgent", "main", "make_driver"]
+
+_log = logging.getLogger(__name__)
+
+
+class VehicleAgent:
+    """One vehicle's agent: core, driver, acoustic link and telemetry; a context manager.
+
+    Concurrency: see the module docstring (one owner thread; callbacks only enqueue).
+
+    Args:
+        name: The vehicle.
+        cfg: The mission.
+        transport: The agent's session (not closed here).
+        driver: The vehicle (started and closed by the agent).
+        keys: The fleet's key expressions.
+        core: The vehicle's core (default: a new one, from the driver's initial heading).
+        router_connected: Reports whether the session reaches the router (for the status); None: always.
+        strict: Rejections raise (None: from ``FLEET_STRICT``).
+    """
+
+    def __init__(
+        self,
+        name: str,
+        cfg: Config,
+        transport: Transport,
+        driver: VehicleDriver,
+        keys: FleetKeys,
+        *,
+        core: VehicleCore | None = None,
+        router_connected: Any = None,
+        strict: bool | None = None,
+        rx_queue_size: int = 4096,
+    ) -> None:
+        self.name = name
+        self.cfg = cfg
+        self._transport = transport
+        self.driver = driver
+        self._keys = keys
+        if core is None:
+            from fleet.runner import build_sensor_curve
+            from vehicle_agent.reading_model import ConfidenceLevels, SingleReadingModel
+
+            model = SingleReadingModel(build_sensor_curve(cfg), ConfidenceLevels(cfg.coverage.levels, cfg.coverage.w_th))
+            heading = getattr(driver, "initial_heading_rad", None)
+            if heading is None:
+                heading = math.radians(cfg.vehicles[name].start_heading_deg)
+            core = VehicleCore(name, cfg, model, initial_heading_rad=float(heading))
+        self.core = core
+        self._router_connected = router_connected
+        self.rejections = RejectionCounter(f"agent {name}", strict=strict)
+        self._decoder = MessageDecoder(f"agent {name}", rejections=self.rejections)
+        self._rx_inbox: queue.Queue[bytes] = queue.Queue(maxsize=rx_queue_size)
+        self._rx_overflow = 0  # written by the callback thread only
+        self._handles: list[Handle] = []
+        self._state: dict[str, LatestState] = {}
+        self.counts: Counter[str] = Counter()
+        self._tx_seq = 0
+        self._last_pub: dict[str, float] = {}
+        self._connected: bool | None = None
+        self.done = False
+        self._out: GuidanceOutput | None = None
+
+    # --------------------------------------------------------------------------------- lifecycle
+
+    def start(self) -> VehicleAgent:
+        t = self._transport
+        self._handles.append(t.subscribe(self._keys.acoustic_rx(self.name), self._on_rx))
+        for topic in ("map", "graph", "plan", "status"):
+            self._state[topic] = LatestState(t, self._keys.state(self.name, topic))
+        self._handles.append(t.declare_liveliness(self._keys.alive("agent", self.name)))
+        self.driver.start()
+        return self
+
+    def close(self) -> None:
+        try:
+            self.driver.close()
+        finally:
+            for h in self._handles:
+                h.close()
+            self._handles.clear()
+            for s in self._state.values():
+                s.close()
+            self._state.clear()
+
+    def __enter__(self) -> VehicleAgent:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _on_rx(self, key: str, payload: bytes) -> None:
+        try:
+            self._rx_inbox.put_nowait(payload)
+        except queue.Full:
+            self._rx_overflow += 1
+
+    # --------------------------------------------------------------------------------- the loop
+
+    def run(self, stop: threading.Event, *, poll_s: float = 0.05) -> bool:
+        """Survey until the core is done or ``stop`` is set; True when the survey finished."""
+        self._out = self.core.command()
+        if self._out is None:
+            self.done = True
+        else:
+            self.driver.command(self._out)
+        while not self.done and not stop.is_set():
+            poll = self.driver.poll(poll_s)
+            for ev in poll.events:
+                _log.info("%s: vehicle link %s", self.name, ev)
+            self._drain_rx()
+            for frame in poll.frames:
+                self.core.on_frame(frame)
+                self.counts["frames"] += 1
+                self._acoustic_slot(frame.t_s)
+                self._drain_rx()
+                self._out = self.core.command()
+                if self._out is None:
+                    self.done = True
+                    break
+                self.driver.command(self._out)
+            self._check_router()
+            self._telemetry(final=False)
+        self._drain_rx()
+        if self.done:
+            self.driver.finish()
+        self._telemetry(final=True)
+        return self.done
+
+    def _check_router(self) -> None:
+        if self._router_connected is None:
+            return
+        try:
+            up = bool(self._router_connected())
+        except Exception:  # a closed session: report it as not connected
+            up = False
+        if up != self._connected:
+            if self._connected is not None or up:  # no message for "not connected" at the start
+                print(f"agent {self.name}: router {'connected' if up else 'lost'}", flush=True)
+                self.counts["router_connects" if up else "router_losses"] += 1
+            self._connected = up
+
+    # --------------------------------------------------------------------------------- acoustics
+
+    def _acoustic_slot(self, t_s: float) -> None:
+        slot = self.core.slot_due(t_s)
+        if slot is None:
+            return
+        payload = self.core.make_packet(slot)
+        if payload is None:
+            return
+        self._tx_seq += 1
+        msg = AcousticTx(payload=payload, send_time_s=slot * self.cfg.channel.tdma_slot_s, seq=self._tx_seq)
+        try:
+            self._transport.publish(self._keys.acoustic_tx(self.name), encode(msg), reliable=True)
+            self.counts["tx_published"] += 1
+        except TransportError as exc:  # the router is away: the packet is lost on the water, as it would be
+            self.counts["tx_failed"] += 1
+            _log.info("%s: transmission not published: %s", self.name, exc)
+
+    def _drain_rx(self) -> None:
+        while True:
+            try:
+                payload = self._rx_inbox.get_nowait()
+            except queue.Empty:
+                return
+            msg = self._decoder.decode(payload)
+            if msg is None:
+                continue
+            if isinstance(msg, TxReport):
+                if msg.sender != self.name:
+                    self.rejections.reject("report_not_ours", f"TxReport of {msg.sender!r}")
+                    continue
+                self.counts["tx_accepted" if msg.accepted else "tx_refused"] += 1
+            elif isinstance(msg, AcousticRx):
+                if msg.receiver != self.name or msg.sender == self.name or msg.sender not in self.cfg.vehicles:
+                    self.rejections.reject("arrival_not_ours", f"arrival {msg.sender!r} -> {msg.receiver!r}")
+                    continue
+                self.counts[f"rx_{msg.fate}"] += 1
+                self.core.on_arrival(msg)
+            else:
+                self.rejections.reject("unexpected_message", f"{type(msg).__name__} on the rx key")
+
+    # --------------------------------------------------------------------------------- telemetry
+
+    def _due(self, topic: str, rate_hz: float, final: bool) -> bool:
+        now = time.monotonic()
+        if not final and now - self._last_pub.get(topic, -math.inf) < 1.0 / rate_hz:
+            return False
+        self._last_pub[topic] = now
+        return True
+
+    def _publish(self, topic: str, msg: Any, *, reliable: bool = False) -> None:
+        try:
+            data = encode(msg)
+        except TelemetryEncodeError as exc:  # a NaN in an estimate: skip this copy, count it
+            self.counts[f"telemetry_unencodable_{topic}"] += 1
+            _log.warning("%s: %s telemetry not encodable: %s", self.name, topic, exc)
+            return
+        key = self._keys.telemetry(self.name, topic)  # type: ignore[arg-type]
+        try:
+            self._transport.publish(key, data, reliable=reliable)
+            self.counts[f"telemetry_{topic}"] += 1
+        except TransportError as exc:
+            self.counts["telemetry_failed"] += 1
+            _log.debug("%s: telemetry not published: %s", self.name, exc)
+        state = self._state.get(topic)
+        if state is not None:
+            state.update(self._keys.state(self.name, topic), data)  # type: ignore[arg-type]
+
+    def _telemetry(self, *, final: bool) -> None:
+        rt = self.cfg.runtime
+        if self._due("status", rt.status_rate_hz, final):
+            self._publish("status", self.status_message(), reliable=final)
+        if self._due("map", rt.map_rate_hz, final):
+            self._publish("map", self.map_message())
+        if self._due("graph", rt.graph_rate_hz, final):
+            self._publish("graph", self.graph_message())
+            self._publish("plan", self.plan_message())
+
+    def status_message(self) -> Status:
+        core = self.core
+        b = core.belief()
+        out = self._out if self._out is not None else core.last_output
+        m = core.coverage.metrics()
+        return Status(
+            vehicle=self.name,
+            t_s=core.t_s,
+            mode="done" if self.done else (str(out.phase) if out is not None else "start"),
+            east_m=b.east_m,
+            north_m=b.north_m,
+            heading_rad=b.yaw_rad,
+            cov_xy_m2=np.array(b.cov_en_m2, dtype=np.float64),
+            path_length_m=core.est_path_m,
+            covered_fraction=m.fraction_covered,
+            acomms_sent=self.counts["tx_published"],
+            acomms_received=self.counts["rx_delivered"] + self.counts["rx_partial"] + self.counts["rx_range_only"],
+            router_connected=bool(self._connected) if self._router_connected is not None else True,
+            done=self.done,
+        )
+
+    def map_message(self) -> MapImage:
+        cmap = self.core.coverage
+        ws = cmap.workspace
+        e0, _e1, n0, _n1 = ws.bounds_m
+        grid = np.nan_to_num(np.asarray(cmap.prob_covered_grid, dtype=np.float32), nan=0.0)
+        # The grid is (nx, ny) indexed [east, north]; the image is (rows, cols) with row 0 south.
+        image = np.ascontiguousarray((np.clip(grid, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8).T)
+        m = cmap.metrics()
+        return MapImage(
+            vehicle=self.name, t_s=self.core.t_s, origin_east_m=e0, origin_north_m=n0, cell_m=ws.cell_m,
+            image=image, covered_fraction=m.fraction_covered, mean_confidence=m.mean_confidence,
+        )
+
+    def graph_message(self) -> PoseGraph:
+        sm = self.core.estimator.smoother
+        ks = range(sm.window_start, sm.num_keyframes)
+        beliefs = [sm.belief(k) for k in ks]
+        return PoseGraph(
+            vehicle=self.name,
+            t_s=self.core.t_s,
+            times_s=np.array([b.t_s for b in beliefs], dtype=np.float64),
+            poses=np.array([(b.east_m, b.north_m, b.yaw_rad) for b in beliefs], dtype=np.float64).reshape(-1, 3),
+            cov_xy_m2=np.array([b.cov_en_m2 for b in beliefs], dtype=np.float32).reshape(-1, 2, 2),
+            t_sw_s=beliefs[0].t_s if beliefs else 0.0,
+        )
+
+    def plan_message(self) -> Plan:
+        pts = [p for leg in self.core.planned_polylines() for p in leg]
+        out = self._out if self._out is not None else self.core.last_output
+        return Plan(
+            vehicle=self.name,
+            t_s=self.core.t_s,
+            planner=self.cfg.mission.planner,
+            waypoints=np.array(pts, dtype=np.float64).reshape(-1, 2),
+            track_index=max(0, out.leg_index) if out is not None else 0,
+            spacing_m=float(self.core.planner.spacing_m),
+        )
+
+    # --------------------------------------------------------------------------------- results
+
+    def result(self) -> dict[str, Any]:
+        core = self.core
+        b = core.belief()
+        counts = dict(sorted(self.counts.items()))
+        counts["rx_queue_overflow"] = self._rx_overflow
+        return {
+            "vehicle": self.name,
+            "driver": self.cfg.vehicles[self.name].driver,
+            "finished": self.done,
+            "summary": core.summary(),
+            "acomms": core.acomms_summary(),
+            "runtime": {"counts": counts, "rejected": self.rejections.as_dict()},
+            "driver_stats": self.driver.stats(),
+            "final_belief": {"t_s": b.t_s, "east_m": b.east_m, "north_m": b.north_m},
+            "est_path_m": core.est_path_m,
+            "est_track": [list(p) for p in core.est_track],
+            "fixes": [list(p) for p in core.fixes],
+            "planned": [[list(p) for p in leg] for leg in core.planned_polylines()],
+        }
+
+    def write(self, out: Path) -> dict[str, Any]:
+        out.mkdir(parents=True, exist_ok=True)
+        res = self.result()
+        cmap = self.core.coverage
+        np.savez(
+            out / f"agent_{self.name}_coverage.npz",
+            prob_covered=np.asarray(cmap.prob_covered_grid, dtype=np.float32),
+            mean_confidence=np.asarray(cmap.mean_confidence_grid, dtype=np.float32),
+        )
+        (out / f"agent_{self.name}.json").write_text(json.dumps(res, indent=2, default=float) + "\n")
+        return res
+
+
+def make_driver(name: str, cfg: Config, transport: Transport, keys: FleetKeys, clock_factory: Any) -> VehicleDriver:
+    """The vehicle's driver from ``vehicles.<name>.driver``.
+
+    Raises:
+        FleetError: ``mavlink`` without the MAVLink agent driver installed.
+    """
+    kind = cfg.vehicles[name].driver
+    if kind == "sim":
+        from vehicle_agent.sim_driver import SimDriver
+
+        return SimDriver(name, cfg, transport, keys)
+    if importlib.util.find_spec("vehicle_agent.mavlink_agent_driver") is None:
+        raise FleetError(f"vehicles.{name}.driver is \"mavlink\" but this installation has no MAVLink agent driver")
+    module = importlib.import_module("vehicle_agent.mavlink_agent_driver")
+    driver: VehicleDriver = module.MavlinkAgentDriver(name, cfg, clock_factory())
+    return driver
+
+
+def _parser() -> argparse.ArgumentParser:
+    import os
+
+    p = argparse.ArgumentParser(prog="fleet agent", description="One vehicle's agent (a Zenoh peer).")
+    runtime.add_common_args(p)
+    p.add_argument("--vehicle", default=os.environ.get("FLEET_VEHICLE"), help="the vehicle (env FLEET_VEHICLE)")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from fleet.transport import ZenohTransport
+    from fleet.zenoh_config import agent_config
+
+    args = _parser().parse_args(argv)
+    runtime.setup_logging(args.verbose)
+    cfg = runtime.config_from_args(args)
+    name = args.vehicle
+    if not name:
+        raise ConfigError("no vehicle: give --vehicle NAME (or set FLEET_VEHICLE)")
+    if name not in cfg.vehicles:
+        raise ConfigError(f"--vehicle {name!r} is not in the config (vehicles: {', '.join(cfg.vehicles)})")
+    keys = FleetKeys(cfg.runtime.fleet_id)
+    ep = runtime.router_endpoint(cfg, args.router)
+    epoch = runtime.parse_epoch(args.epoch)
+    out = runtime.out_dir(args.out)
+    with runtime.StopOnSignal() as sig, ZenohTransport(
+        agent_config(vehicle=name, router=ep, shared_memory=cfg.runtime.shared_memory), name=f"agent-{name}"
+    ) as transport:
+
+        def clock_factory() -> Any:
+            if epoch is not None:
+                return runtime.clock_from_epoch(cfg, epoch)
+            return runtime.clock_from_epoch(cfg, None)  # a real vehicle on its own clock
+
+        driver = make_driver(name, cfg, transport, keys, clock_factory)
+        print(f"agent {name}: driver {cfg.vehicles[name].driver}, router {ep}", flush=True)
+        agent = VehicleAgent(name, cfg, transport, driver, keys, router_connected=transport.router_connected)
+        with agent:
+            finished = agent.run(sig.event)
+            res = agent.write(out) if out is not None else agent.result()
+    s = res["summary"]
+    print(
+        f"agent {name}: {'finished' if finished else 'stopped'} at {s['duration_s']:.0f} s, estimate covered "
+        f"{s['estimate']['fraction_covered']:.3f}, complete: {s['complete']}, acomms sent {res['acomms']['sent']} "
+        f"received {res['acomms']['received']}",
+        flush=True,
+    )
+    return 0

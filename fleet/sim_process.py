@@ -1,0 +1,331 @@
+"""``fleet sim``: the simulated vehicles of a distributed fleet, stepped in mission time over Zenoh.
+
+One :class:`~fleet.simulator.VehicleSimulator` per vehicle with ``driver = "sim"``, seeded exactly as the
+in-process runner seeds them (``SeedSequence(mission.seed).spawn(len(vehicles))``, one child per vehicle in
+config order). Every keyframe interval, on the shared mission clock, each vehicle is stepped under the
+newest :class:`~fleet.telemetry_codec.Guidance` its agent sent (the last setpoint is held, as an autopilot
+holds it; before the first one the vehicle waits at the surface), then its
+:class:`~fleet.telemetry_codec.SimFrame` goes to the agent and its :class:`~fleet.telemetry_codec.Truth`
+to the emulator (time of flight) and the dashboard. A setpoint computed for an earlier interval than the
+one being stepped is a missed deadline, counted per vehicle (``late_guidance``).
+
+The simulator keeps each vehicle's keyframes and serves them on ``sim/history/<name>/<first>``, so an
+agent that joins late or lost the router catches up without a gap. It records the ground-truth coverage
+(:class:`~vehicle_agent.truth_coverage.TruthCoverage`) while the agent's guidance says the sonar is
+recording, and stops a vehicle when its agent reports the survey finished. At the end (every vehicle
+finished, the mission's time limit, or SIGINT/SIGTERM) it writes into ``--out``: ``sim.json`` (per
+vehicle: path length, truth metrics, final true state, deadline counters) and ``sim_<name>.npz``
+(``truth_confidence`` (nx, ny) float32 and ``track`` (n, 3) ``[t_s, east_m, north_m]``, start included).
+
+Concurrency: one owner thread (the caller of :meth:`FleetSimulator.run`) owns the simulators and the
+truth maps. The guidance callback only replaces the newest setpoint per vehicle (``_mail_lock`` guards
+that mailbox); the history queryable reads the frame history under ``_history_lock``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import logging
+import math
+import threading
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fleet import runtime
+from fleet.clock import Clock
+from fleet.config import Config
+from fleet.keys import FleetKeys
+from fleet.rejections import RejectionCounter
+from fleet.simulator import GuidanceCommand, TruthState, VehicleSimulator
+from fleet.telemetry_codec import FrameBatch, Guidance, MessageDecoder, SimFrame, Truth, encode
+from fleet.transport import Handle, Transport, TransportError
+from vehicle_agent.sim_driver import frame_to_message
+from vehicle_agent.truth_coverage import TruthCoverage
+from vehicle_agent.workspace import Workspace
+
+__all__ = ["FleetSimulator", "main"]
+
+_log = logging.getLogger(__name__)
+
+_HISTORY_BATCH = 256  # frames per history reply (a reply stays well under Zenoh's batch sizes)
+
+
+@dataclass
+class _Vehicle:
+    name: str
+    sim: VehicleSimulator
+    truth: TruthCoverage
+    prev: TruthState
+    track: list[tuple[float, float, float]]
+    history: collections.deque[SimFrame]
+    index: int = 0
+    finished_index: int | None = None
+    stats: Counter[str] = field(default_factory=Counter)
+
+
+class FleetSimulator:
+    """Every sim-driven vehicle of the fleet, stepped on the mission clock; a context manager.
+
+    Args:
+        cfg: The mission.
+        transport: The simulator's session (a shoreside peer; not closed here).
+        keys: The fleet's key expressions.
+        clock: The shared mission clock.
+        strict: Rejections raise (None: from ``FLEET_STRICT``).
+    """
+
+    def __init__(
+        self, cfg: Config, transport: Transport, keys: FleetKeys, clock: Clock, *, strict: bool | None = None
+    ) -> None:
+        from fleet.runner import build_sensor_curve
+
+        self.cfg = cfg
+        self._transport = transport
+        self._keys = keys
+        self._clock = clock
+        self._dt_s = cfg.estimator.keyframe_s
+        curve = build_sensor_curve(cfg)
+        children = np.random.SeedSequence(cfg.mission.seed).spawn(len(cfg.vehicles))
+        max_frames = math.ceil(cfg.mission.max_duration_s / self._dt_s) + 16
+        self.vehicles: dict[str, _Vehicle] = {}
+        for (name, v), child in zip(cfg.vehicles.items(), children, strict=True):
+            if v.driver != "sim":
+                continue
+            sim = VehicleSimulator(v, cfg.noise, cfg.current, cfg.planner.gps_fix_interval_s, np.random.default_rng(child))
+            ws = Workspace.from_polygon(v.polygon, cfg.coverage.cell_m)
+            t = sim.truth
+            self.vehicles[name] = _Vehicle(
+                name=name,
+                sim=sim,
+                truth=TruthCoverage(curve, ws, cfg.coverage.w_th),
+                prev=t,
+                track=[(t.t_s, t.east_m, t.north_m)],
+                history=collections.deque(maxlen=max_frames),
+            )
+        self.rejections = RejectionCounter("simulator", strict=strict)
+        self._decoder = MessageDecoder("simulator", rejections=self.rejections)
+        self._mail_lock = threading.Lock()  # guards _mail and _inbox_bad
+        self._mail: dict[str, collections.deque[bytes]] = {n: collections.deque(maxlen=64) for n in self.vehicles}
+        self._inbox_bad: Counter[str] = Counter()
+        self._latest: dict[str, Guidance] = {}
+        self._history_lock = threading.Lock()  # guards every vehicle's history deque
+        self._handles: list[Handle] = []
+        self.stats: Counter[str] = Counter()
+
+    # --------------------------------------------------------------------------------- lifecycle
+
+    def start(self) -> FleetSimulator:
+        t = self._transport
+        self._handles.append(t.subscribe(self._keys.all_guidance, self._on_guidance))
+        for name in self.vehicles:
+            self._handles.append(t.declare_queryable(self._keys.sim_history_expr(name), self._history_reply))
+        self._handles.append(t.declare_liveliness(self._keys.alive("sim", "sim")))
+        return self
+
+    def close(self) -> None:
+        for h in self._handles:
+            h.close()
+        self._handles.clear()
+
+    def __enter__(self) -> FleetSimulator:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # --------------------------------------------------------------------------------- callbacks
+
+    def _on_guidance(self, key: str, payload: bytes) -> None:
+        name = self._keys.parse_vehicle(key)
+        with self._mail_lock:
+            box = self._mail.get(name) if name is not None else None
+            if box is None:
+                self._inbox_bad["guidance_unknown_vehicle"] += 1
+                return
+            box.append(payload)  # bounded: the owner keeps the newest by seq
+
+    def _history_reply(self, selector: str) -> list[tuple[str, bytes]]:
+        parsed = self._keys.parse_history_index(selector)
+        if parsed is None or parsed[0] not in self.vehicles:
+            return []
+        name, first = parsed
+        with self._history_lock:
+            hist = self.vehicles[name].history
+            latest = hist[-1].index if hist else 0
+            oldest = hist[0].index if hist else 1
+            start = max(0, first - oldest)
+            frames = tuple(hist[i] for i in range(start, min(len(hist), start + _HISTORY_BATCH)))
+        batch = FrameBatch(vehicle=name, first_index=first, frames=frames, latest_index=latest)
+        return [(self._keys.sim_history(name, first), encode(batch))]
+
+    # --------------------------------------------------------------------------------- stepping
+
+    def _take_guidance(self) -> None:
+        with self._mail_lock:
+            mail = [(name, p) for name, box in self._mail.items() for p in box]
+            for box in self._mail.values():
+                box.clear()
+        for name, payload in mail:
+            msg = self._decoder.decode(payload, Guidance)
+            if msg is None:
+                continue
+            if msg.vehicle != name:
+                self.rejections.reject("guidance_vehicle_mismatch", f"{msg.vehicle!r} on {name!r}'s key")
+                continue
+            old = self._latest.get(name)
+            if old is not None and (old.finished or msg.seq <= old.seq):
+                continue
+            if not all(math.isfinite(x) for x in (msg.yaw_rad, msg.speed_mps)) or not 0 <= msg.speed_mps <= 10:
+                self.rejections.reject("guidance_out_of_range", f"{msg!r}")
+                continue
+            self._latest[name] = msg
+
+    @property
+    def all_finished(self) -> bool:
+        return all(v.finished_index is not None for v in self.vehicles.values())
+
+    def step(self, k: int) -> None:
+        """Step every running vehicle over keyframe interval ``k`` (ending at ``k * keyframe_s``)."""
+        self._take_guidance()
+        t_start = (k - 1) * self._dt_s
+        for name, v in self.vehicles.items():
+            if v.finished_index is not None:
+                continue
+            g = self._latest.get(name)
+            if g is not None and g.finished:
+                v.finished_index = max(0, min(v.index, round(g.t_s / self._dt_s)))
+                continue
+            if g is None:
+                cmd = GuidanceCommand(v.prev.yaw_rad, 0.0, True)  # waiting for its agent, at the surface
+                v.stats["held_no_guidance"] += 1
+                recording = False
+            else:
+                cmd = GuidanceCommand(g.yaw_rad, g.speed_mps, g.surface)
+                recording = g.recording
+                if g.t_s < t_start - 1e-6:
+                    v.stats["late_guidance"] += 1
+            frame = v.sim.step(self._dt_s, cmd)
+            v.index = k
+            now = v.sim.truth
+            if recording:
+                p = v.prev
+                v.truth.record_segment(p.east_m, p.north_m, p.yaw_rad, now.east_m, now.north_m, now.yaw_rad)
+            v.prev = now
+            v.track.append((now.t_s, now.east_m, now.north_m))
+            msg = frame_to_message(name, k, frame)
+            with self._history_lock:
+                v.history.append(msg)
+            try:
+                self._transport.publish(self._keys.sim_frames(name), encode(msg), reliable=True)
+                truth = Truth(
+                    vehicle=name, t_s=now.t_s, east_m=now.east_m, north_m=now.north_m, depth_m=now.depth_m,
+                    heading_rad=now.yaw_rad,
+                )
+                self._transport.publish(self._keys.truth(name), encode(truth), reliable=False)
+            except TransportError as exc:  # the router is away: the history keeps the frame
+                v.stats["publish_failed"] += 1
+                _log.debug("publish for %s failed: %s", name, exc)
+            v.stats["frames"] += 1
+
+    def run(self, stop: threading.Event) -> None:
+        """Step on the mission clock until every vehicle finished, the time limit, or ``stop``."""
+        k = max(v.index for v in self.vehicles.values()) + 1 if self.vehicles else 1
+        limit = self.cfg.mission.max_duration_s + 60.0 * self._dt_s
+        while not stop.is_set() and not self.all_finished and k * self._dt_s <= limit:
+            t_k = k * self._dt_s
+            if not self._clock.sleep_until(t_k, stop):
+                break
+            if self._clock.now_s() > t_k + self._dt_s:
+                self.stats["behind_steps"] += 1
+            self.step(k)
+            k += 1
+        self._take_guidance()
+        for name, v in self.vehicles.items():  # a finish that arrived after the last step
+            g = self._latest.get(name)
+            if v.finished_index is None and g is not None and g.finished:
+                v.finished_index = max(0, min(v.index, round(g.t_s / self._dt_s)))
+
+    # --------------------------------------------------------------------------------- results
+
+    def summary(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"vehicles": {}, "stats": dict(self.stats), "rejected": self.rejections.as_dict()}
+        with self._mail_lock:
+            out["callback_drops"] = dict(self._inbox_bad)
+        for name, v in self.vehicles.items():
+            track = self._track(v)
+            path = float(np.hypot(np.diff(track[:, 1]), np.diff(track[:, 2])).sum()) if len(track) > 1 else 0.0
+            out["vehicles"][name] = {
+                "path_length_m": path,
+                "frames": v.index,
+                "finished_index": v.finished_index,
+                "truth": {"fraction_covered": v.truth.fraction_covered(), "mean_confidence": v.truth.mean_confidence()},
+                "final_truth": {"t_s": float(track[-1, 0]), "east_m": float(track[-1, 1]), "north_m": float(track[-1, 2])},
+                "stats": dict(sorted(v.stats.items())),
+            }
+        return out
+
+    def _track(self, v: _Vehicle) -> np.ndarray[Any, np.dtype[np.float64]]:
+        end = len(v.track) if v.finished_index is None else v.finished_index + 1
+        return np.asarray(v.track[:end], dtype=np.float64).reshape(-1, 3)
+
+    def write(self, out: Path) -> dict[str, Any]:
+        """Write ``sim.json`` and one ``sim_<name>.npz`` per vehicle into ``out``; the summary."""
+        out.mkdir(parents=True, exist_ok=True)
+        summary = self.summary()
+        for name, v in self.vehicles.items():
+            np.savez(out / f"sim_{name}.npz", truth_confidence=v.truth.confidence, track=self._track(v))
+        (out / "sim.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
+        return summary
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="fleet sim", description="The simulated vehicles of the fleet (truth and sensors), over Zenoh."
+    )
+    runtime.add_common_args(p)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from fleet.transport import ZenohTransport
+    from fleet.zenoh_config import shore_config
+
+    args = _parser().parse_args(argv)
+    runtime.setup_logging(args.verbose)
+    cfg = runtime.config_from_args(args)
+    keys = FleetKeys(cfg.runtime.fleet_id)
+    ep = runtime.router_endpoint(cfg, args.router)
+    epoch = runtime.parse_epoch(args.epoch)
+    out = runtime.out_dir(args.out)
+    names = [n for n, v in cfg.vehicles.items() if v.driver == "sim"]
+    if not names:
+        print("fleet sim: no vehicle of this config has driver = \"sim\"; nothing to simulate")
+        return 0
+    with runtime.StopOnSignal() as sig, ZenohTransport(
+        shore_config(router=ep, name="sim", shared_memory=cfg.runtime.shared_memory), name="sim"
+    ) as transport:
+        if epoch is None:
+            print(f"sim: waiting for the mission clock from the emulator at {ep}", flush=True)
+            clock = runtime.fetch_clock(transport, keys, sig.event)
+            if clock is None:
+                return 130
+        else:
+            clock = runtime.clock_from_epoch(cfg, epoch)
+        print(f"sim: {', '.join(names)} at {clock.scale:g}x real time, router {ep}", flush=True)
+        sim = FleetSimulator(cfg, transport, keys, clock)
+        with sim:
+            sim.run(sig.event)
+        summary = sim.write(out) if out is not None else sim.summary()
+    for name, v in summary["vehicles"].items():
+        print(
+            f"sim {name}: {v['frames']} keyframes, path {v['path_length_m']:.0f} m, truth covered "
+            f"{v['truth']['fraction_covered']:.3f}, late guidance {v['stats'].get('late_guidance', 0)}"
+        )
+    return 0
