@@ -24,8 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from channel_emulator.channel_model import ChannelModel, ChannelParams
-from channel_emulator.loss_models import loss_from
+from channel_emulator.channel_model import ChannelModel
+from channel_emulator.params import channel_params
 from channel_emulator.router import ChannelRouter
 from fleet import runtime
 from fleet.clock import ScaledClock
@@ -34,35 +34,16 @@ from fleet.keys import FleetKeys
 from fleet.telemetry_codec import MessageDecoder, MissionClock, Status, encode
 from fleet.transport import LatestState
 
-__all__ = ["channel_params", "main", "make_router"]
+__all__ = ["main", "make_router"]
 
 _log = logging.getLogger(__name__)
-
-# The seed stream of the channel, apart from the vehicles' (which take SeedSequence(seed).spawn(n)).
-_CHANNEL_SEED_TAG = 0x43484E4C  # "CHNL"
-
-
-def channel_params(cfg: Config) -> ChannelParams:
-    """The channel's parameters from the config: TDMA in vehicle order, loss from ``loss_from``."""
-    c = cfg.channel
-    return ChannelParams(
-        sound_speed_mps=c.sound_speed_mps,
-        range_sigma_m=c.range_sigma_m,
-        default_rate=c.rate,
-        overhead_s=c.overhead_s,
-        tdma_slot_s=c.tdma_slot_s,
-        tdma_order=tuple(cfg.vehicles),
-        guard_s=c.guard_s,
-        max_range_m=c.max_range_m,
-        loss=loss_from(c.loss_model, c.loss_probability, burst_packets=c.burst_packets),
-    )
-
 
 def make_router(
     cfg: Config, clock: ScaledClock, *, listen: str, summary_path: Path | None, strict: bool | None = None
 ) -> ChannelRouter:
     """The channel router of this fleet, listening on ``listen`` (not started)."""
-    rng = np.random.default_rng(np.random.SeedSequence([cfg.mission.seed, _CHANNEL_SEED_TAG]))
+    # The channel's random stream is the one after the vehicles' (as the in-process runner seeds it).
+    rng = np.random.default_rng(np.random.SeedSequence(cfg.mission.seed).spawn(len(cfg.vehicles) + 1)[-1])
     model = ChannelModel(channel_params(cfg), rng)
     return ChannelRouter(
         model=model,

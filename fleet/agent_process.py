@@ -86,7 +86,8 @@ class VehicleAgent:
         transport: The agent's session (not closed here).
         driver: The vehicle (started and closed by the agent).
         keys: The fleet's key expressions.
-        core: The vehicle's core (default: a new one, from the driver's initial heading).
+        core: The vehicle's core (default: built by :meth:`run` once the driver knows the initial heading:
+            ``wait_ready`` for a driver that has it, such as MAVLink, else ``initial_heading_rad``).
         router_connected: Reports whether the session reaches the router (for the status); None: always.
         strict: Rejections raise (None: from ``FLEET_STRICT``).
     """
@@ -109,16 +110,7 @@ class VehicleAgent:
         self._transport = transport
         self.driver = driver
         self._keys = keys
-        if core is None:
-            from fleet.runner import build_sensor_curve
-            from vehicle_agent.reading_model import ConfidenceLevels, SingleReadingModel
-
-            model = SingleReadingModel(build_sensor_curve(cfg), ConfidenceLevels(cfg.coverage.levels, cfg.coverage.w_th))
-            heading = getattr(driver, "initial_heading_rad", None)
-            if heading is None:
-                heading = math.radians(cfg.vehicles[name].start_heading_deg)
-            core = VehicleCore(name, cfg, model, initial_heading_rad=float(heading))
-        self.core = core
+        self._core = core
         self._router_connected = router_connected
         self.rejections = RejectionCounter(f"agent {name}", strict=strict)
         self._decoder = MessageDecoder(f"agent {name}", rejections=self.rejections)
@@ -132,6 +124,43 @@ class VehicleAgent:
         self._connected: bool | None = None
         self.done = False
         self._out: GuidanceOutput | None = None
+
+    @property
+    def core(self) -> VehicleCore:
+        if self._core is None:
+            raise FleetError(f"agent {self.name}: the vehicle never became ready, so there is no core yet")
+        return self._core
+
+    @property
+    def has_core(self) -> bool:
+        return self._core is not None
+
+    def _build_core(self, stop: threading.Event) -> bool:
+        """Build the core from the driver's initial heading; False if ``stop`` came first."""
+        if self._core is not None:
+            return True
+        from fleet.runner import build_sensor_curve
+        from vehicle_agent.reading_model import ConfidenceLevels, SingleReadingModel
+
+        cfg = self.cfg
+        heading: float | None = None
+        wait_ready = getattr(self.driver, "wait_ready", None)
+        if callable(wait_ready):
+            while heading is None:
+                if stop.is_set():
+                    return False
+                try:
+                    heading = float(wait_ready(1.0))
+                except FleetError as exc:  # not ready yet: keep waiting, say so once in a while
+                    self.counts["wait_ready_timeouts"] += 1
+                    if self.counts["wait_ready_timeouts"] % 30 == 1:
+                        print(f"agent {self.name}: waiting for the vehicle: {exc}", flush=True)
+        else:
+            h = getattr(self.driver, "initial_heading_rad", None)
+            heading = float(h) if h is not None else math.radians(cfg.vehicles[self.name].start_heading_deg)
+        model = SingleReadingModel(build_sensor_curve(cfg), ConfidenceLevels(cfg.coverage.levels, cfg.coverage.w_th))
+        self._core = VehicleCore(self.name, cfg, model, initial_heading_rad=heading)
+        return True
 
     # --------------------------------------------------------------------------------- lifecycle
 
@@ -171,6 +200,8 @@ class VehicleAgent:
 
     def run(self, stop: threading.Event, *, poll_s: float = 0.05) -> bool:
         """Survey until the core is done or ``stop`` is set; True when the survey finished."""
+        if not self._build_core(stop):
+            return False
         self._out = self.core.command()
         if self._out is None:
             self.done = True
@@ -441,6 +472,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         agent = VehicleAgent(name, cfg, transport, driver, keys, router_connected=transport.router_connected)
         with agent:
             finished = agent.run(sig.event)
+            if not agent.has_core:
+                print(f"agent {name}: stopped before the vehicle was ready; no results", flush=True)
+                return 130
             res = agent.write(out) if out is not None else agent.result()
     s = res["summary"]
     print(
