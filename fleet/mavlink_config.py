@@ -57,6 +57,12 @@ class MavlinkDriverConfig:
         target_tolerance_m: POSITION_TARGET_* feedback this close to the sent target confirms it (m).
         target_timeout_s: an unconfirmed target times out after this (agent s).
         queue_size: readings buffered between the reader thread and :meth:`MavlinkDriver.poll`.
+        carrot_m: how far ahead of the autopilot's position, along the commanded yaw, a GUIDED position
+            target (or a mission's waypoint) is put (m); beyond the autopilot's waypoint radius.
+        mission_yaw_tolerance_deg: with ``guidance = "mission"``, a new one-waypoint mission is uploaded
+            when the commanded yaw differs from the uploaded one by more than this (deg).
+        setup_retry_s: how long to wait for a mode change or arming to show in a heartbeat before asking
+            again (agent s).
     """
 
     endpoint: str = "udpin:0.0.0.0:14550"
@@ -82,6 +88,9 @@ class MavlinkDriverConfig:
     target_tolerance_m: float = 1.0
     target_timeout_s: float = 10.0
     queue_size: int = 4096
+    carrot_m: float = 20.0
+    mission_yaw_tolerance_deg: float = 5.0
+    setup_retry_s: float = 2.0
 
     def problems(self) -> Iterator[tuple[str, Any, str]]:
         """``(key, value, expected)`` for every invalid value (the convention of :mod:`fleet.config`)."""
@@ -103,7 +112,8 @@ class MavlinkDriverConfig:
             yield "origin_lon_deg", self.origin_lon_deg, "a longitude in [-180, 180]"
         for name in ("heartbeat_timeout_s", "surface_depth_m", "water_density_kg_m3", "surface_pressure_hpa",
                      "max_speed_mps", "max_range_m", "max_dvl_gap_s", "max_heading_age_s", "clock_tolerance_s",
-                     "target_tolerance_m", "target_timeout_s"):
+                     "target_tolerance_m", "target_timeout_s", "carrot_m", "mission_yaw_tolerance_deg",
+                     "setup_retry_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 yield name, v, "a number > 0"

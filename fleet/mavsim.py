@@ -25,6 +25,13 @@ ArduSub-like autopilot, for an agent or a ground station, as ArduPilot's SITL wo
   and MISSION_ITEM_REACHED. Disarmed, the vehicle stops its thrusters and floats up (it is buoyant).
   Depth follows the simulator: a target shallower than 0.2 m surfaces, any other dives to
   ``vehicle.depth_m``.
+* **Truth.** With ``--router tcp/HOST:PORT`` the truth is published for the channel emulator and the
+  dashboard, as the plain simulator does: a :class:`~fleet.telemetry_codec.Truth` on
+  ``FleetKeys(runtime.fleet_id).truth(NAME)`` after every step (newest wins), from a Zenoh client
+  (:func:`fleet.zenoh_config.tool_config`) that keeps retrying while the router is away. Its ``t_s`` is
+  the simulator's time, which a restart continues. With ``--truth-log PATH`` every step's truth is also
+  appended to a CSV file (``t_s,boot_s,east_m,north_m,depth_m,yaw_rad``; ``boot_s`` is the autopilot's
+  boot clock, which a restart resets).
 * **Restarts.** With ``--state-file``, the truth and the mission are saved every simulated second; a
   restarted mavsim resumes from them after drifting, thrusters off, for the time it was down, so
   killing and restarting it is an autopilot reboot on a vehicle that kept existing.
@@ -33,7 +40,8 @@ The autopilot itself (modes, guidance, mission, telemetry) is :class:`fleet.sim_
 this module adds the links, the time scale, persistence and the command line.
 
 Concurrency: one thread runs the whole simulator (:meth:`MavsimServer.run`); :meth:`MavsimServer.start`
-runs it on a thread of its own for in-process use.
+runs it on a thread of its own for in-process use. :class:`TruthPublisher` owns the Zenoh session on a
+thread of its own; the simulator thread only replaces its one-slot mailbox.
 """
 
 from __future__ import annotations
@@ -60,10 +68,119 @@ from fleet.mavlink_transport import ByteTransport, Endpoint, MavlinkCodec, open_
 from fleet.rejections import RejectionCounter
 from fleet.sim_autopilot import MavsimConfig, SimulatedAutopilot, mission_from_state
 from fleet.simulator import TruthState
+from fleet.telemetry_codec import Truth
 
-__all__ = ["MavsimConfig", "MavsimServer", "SimulatedAutopilot", "main", "resume_state"]
+__all__ = ["MavsimConfig", "MavsimServer", "SimulatedAutopilot", "TruthLog", "TruthPublisher", "main", "resume_state"]
 
 _log = logging.getLogger(__name__)
+
+
+# ---------------------------------------------------------------------------------------------- truth
+
+
+class TruthPublisher:
+    """Publishes one vehicle's truth over Zenoh from a thread of its own, newest wins.
+
+    The session is a client of the fleet's router (:func:`fleet.zenoh_config.tool_config`); while the
+    router cannot be reached, opening is retried every ``retry_s`` and truths are dropped (counted).
+    ``_lock`` guards the one-slot mailbox ``_latest`` and the counters.
+
+    Args:
+        router: the router's Zenoh endpoint (``tcp/HOST:PORT``).
+        fleet_id: the fleet's key namespace (``runtime.fleet_id``).
+        vehicle: the vehicle's name.
+        retry_s: wall seconds between attempts to reach the router.
+    """
+
+    def __init__(self, router: str, fleet_id: str, vehicle: str, *, retry_s: float = 1.0) -> None:
+        from fleet import zenoh_config
+        from fleet.keys import FleetKeys
+
+        self.key = FleetKeys(fleet_id).truth(vehicle)
+        self.vehicle = vehicle
+        self._zenoh_cfg = zenoh_config.tool_settings(router=router, timeout_ms=1000, shared_memory=False)
+        self._retry_s = retry_s
+        self._lock = threading.Lock()
+        self._latest: Truth | None = None
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.published = 0
+        self.dropped = 0
+        self.connect_failures = 0
+
+    def offer(self, truth: TruthState) -> None:
+        """Queue ``truth`` for publication, replacing any not yet published."""
+        msg = Truth(vehicle=self.vehicle, t_s=truth.t_s, east_m=truth.east_m, north_m=truth.north_m,
+                    depth_m=truth.depth_m, heading_rad=truth.yaw_rad)
+        with self._lock:
+            if self._latest is not None:
+                self.dropped += 1
+            self._latest = msg
+        self._wake.set()
+
+    def start(self) -> TruthPublisher:
+        self._thread = threading.Thread(target=self._run, name=f"truth-{self.vehicle}", daemon=True)
+        self._thread.start()
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        self._wake.set()
+        if self._thread is not None:
+            self._thread.join(timeout=10.0)
+            self._thread = None
+
+    def _run(self) -> None:
+        from fleet import zenoh_config
+        from fleet.telemetry_codec import encode
+        from fleet.transport import TransportError, ZenohTransport
+
+        while not self._stop.is_set():
+            transport = ZenohTransport(zenoh_config.build(self._zenoh_cfg), name=f"mavsim-{self.vehicle}")
+            try:
+                transport.start()
+            except TransportError as exc:
+                with self._lock:
+                    self.connect_failures += 1
+                    first = self.connect_failures == 1
+                if first:
+                    _log.warning("truth not published yet (router unreachable, retrying): %s", exc)
+                self._stop.wait(self._retry_s)
+                continue
+            try:
+                while not self._stop.is_set():
+                    self._wake.wait(0.5)
+                    self._wake.clear()
+                    with self._lock:
+                        msg, self._latest = self._latest, None
+                    if msg is not None:
+                        transport.publish(self.key, encode(msg), reliable=False)
+                        with self._lock:
+                            self.published += 1
+            except TransportError as exc:
+                _log.warning("publishing truth failed, reconnecting: %s", exc)
+            finally:
+                transport.close()
+
+
+class TruthLog:
+    """Appends every step's truth to a CSV file (``t_s,boot_s,east_m,north_m,depth_m,yaw_rad``)."""
+
+    HEADER = "t_s,boot_s,east_m,north_m,depth_m,yaw_rad\n"
+
+    def __init__(self, path: Path) -> None:
+        new = not path.exists() or path.stat().st_size == 0
+        self._f = path.open("a", encoding="utf-8", buffering=1)  # line-buffered: a kill loses no step
+        if new:
+            self._f.write(self.HEADER)
+
+    def write(self, truth: TruthState, boot_s: float) -> None:
+        self._f.write(f"{truth.t_s:.3f},{boot_s:.3f},{truth.east_m:.4f},{truth.north_m:.4f},"
+                      f"{truth.depth_m:.4f},{truth.yaw_rad:.6f}\n")
+
+    def close(self) -> None:
+        self._f.close()
 
 
 # ---------------------------------------------------------------------------------------------- server
@@ -205,6 +322,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--state-file", help="save truth and mission here; resume from it on restart")
     p.add_argument("--duration", type=float, help="stop after this many simulated seconds")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override")
+    p.add_argument("--router", help="publish the truth over Zenoh to the fleet's router, tcp/HOST:PORT")
+    p.add_argument("--truth-log", help="append every step's truth to this CSV file")
     return p
 
 
@@ -253,22 +372,38 @@ def main(argv: Sequence[str] | None = None) -> int:
             links.append(open_transport(ep, key="--out"))
         if not links:
             raise ConfigError("nothing to serve: give --listen tcp:HOST:PORT and/or --out udpout:HOST:PORT")
-    except FleetError as exc:
+        publisher = TruthPublisher(args.router, cfg.runtime.fleet_id, name) if args.router else None
+        truth_log = TruthLog(Path(args.truth_log)) if args.truth_log else None
+    except (FleetError, OSError) as exc:
         for link in links:
             link.close()
         print(f"fleet mavsim: error: {exc}", file=sys.stderr)
         return 2
-    server = MavsimServer(autopilot, links, time_scale=args.time_scale, state_file=state_file)
+
+    def on_truth(truth: TruthState) -> None:
+        if publisher is not None:
+            publisher.offer(truth)
+        if truth_log is not None:
+            truth_log.write(truth, autopilot.boot_s)
+
+    server = MavsimServer(autopilot, links, time_scale=args.time_scale, state_file=state_file,
+                          on_truth=on_truth if publisher or truth_log else None)
     where = ", ".join(_describe(link) for link in links)
     print(f"mavsim {name}: system {args.system_id}, {where}, time scale {args.time_scale:g}"
           + (" (resumed)" if resumed else ""), flush=True)
     signal.signal(signal.SIGTERM, lambda *_: server.stop())
+    if publisher is not None:
+        publisher.start()
     try:
         server.run(duration_s=args.duration)
     except KeyboardInterrupt:
         pass
     finally:
         server.close()
+        if publisher is not None:
+            publisher.close()
+        if truth_log is not None:
+            truth_log.close()
     return 0
 
 

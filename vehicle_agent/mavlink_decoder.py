@@ -283,6 +283,11 @@ class MavlinkDecoder:
             "SYSTEM_TIME": self._system_time,
         }
 
+    def clock_offset_s(self, component_id: int) -> float | None:
+        """agent time - boot time (s) of one component's boot clock, None before its first timestamp."""
+        sync = self._clocks.get((component_id, "boot"))
+        return None if sync is None else sync.offset_s
+
     # -------------------------------------------------------------------------------- entry point
 
     def decode(self, msg: Any, rx_t_s: float) -> list[Reading]:

@@ -344,6 +344,11 @@ class MavlinkDriver:
         with self._lock:
             return self._monitor.is_up
 
+    def clock_offset_s(self) -> float | None:
+        """Agent time - the autopilot's boot time (s), as the clock sync has it now; None before the first."""
+        with self._lock:
+            return self.decoder.clock_offset_s(self.config.component_id)
+
     @property
     def vehicle(self) -> Heartbeat | None:
         """The autopilot's latest heartbeat seen by :meth:`poll` (mode, armed, type), or None."""
