@@ -6,6 +6,12 @@ for why the heading error is a random walk). A NaN or infinite reading is reject
 DVL reading is replaced by the last good velocity with a large standard deviation (``fallback_dvl_sigma_mps``),
 a missing compass reading by no turn with the heading variance of a full turn-rate limit over the interval,
 so the trajectory stays connected and its uncertainty honest.
+
+Every variance comes from the interval's real length ``dt_s``, never from the nominal keyframe interval:
+a keyframe that spans a lost link (tens of seconds) gets that many seconds' worth of DVL and heading
+variance. The part of it with no DVL data at all (``dvl_gap_s``, from
+:class:`~vehicle_agent.mavlink_keyframes.Keyframe`) is unmeasured motion: it gets the fallback standard
+deviation, as a missing reading does.
 """
 
 from __future__ import annotations
@@ -52,8 +58,14 @@ class OdometryBuilder:
         """Yaw of the latest accepted compass reading."""
         return self._yaw
 
-    def build(self, t_s: float, dt_s: float, dvl_body_mps: tuple[float, float], compass_heading_rad: float) -> Odometry:
-        """Odometry over one interval ending at ``t_s``."""
+    def build(self, t_s: float, dt_s: float, dvl_body_mps: tuple[float, float], compass_heading_rad: float,
+              *, dvl_gap_s: float = 0.0) -> Odometry:
+        """Odometry over one interval of ``dt_s`` seconds ending at ``t_s``.
+
+        Args:
+            dvl_gap_s: the part of the interval with no DVL data (s, clipped to [0, dt_s]); its motion is
+                unmeasured and gets ``fallback_dvl_sigma_mps``.
+        """
         sv = self.noise.dvl_sigma_mps
         vx, vy = dvl_body_mps
         if math.isfinite(vx) and math.isfinite(vy) and abs(vx) < 20 and abs(vy) < 20:
@@ -73,7 +85,10 @@ class OdometryBuilder:
                                    error=NonFiniteReading(f"compass reading {compass_heading_rad!r} is not finite"))
             dth = 0.0
             var_th = (self._max_turn * dt_s) ** 2 + var_th
-        cov = np.diag([(sv * dt_s) ** 2, (sv * dt_s) ** 2, var_th])
+        gap = min(max(dvl_gap_s, 0.0), dt_s) if math.isfinite(dvl_gap_s) else dt_s
+        # Velocity error held over the measured part, unknown motion over the gap: their displacements add.
+        var_xy = (sv * (dt_s - gap)) ** 2 + (max(sv, self._fallback) * gap) ** 2
+        cov = np.diag([var_xy, var_xy, var_th])
         return Odometry(t_s, vx * dt_s, vy * dt_s, dth, cov)
 
     def accept_fix(self, fix: PositionFix | None) -> PositionFix | None:
