@@ -1,1 +1,12 @@
-"""shoreside."""
+"""shoreside: the operator's dashboard in the browser (viser), over the fleet's Zenoh telemetry.
+
+``state`` is the pure model of what the operator sees, ``feed`` the Zenoh subscriber side, ``app`` the
+viser rendering and fault console, ``dashboard`` the ``fleet dashboard`` entry point.
+"""
+
+from shoreside.feed import TelemetryFeed
+from shoreside.scenarios import Scenario, scenarios
+from shoreside.state import FleetState
+from shoreside.view import TopView, top_view
+
+__all__ = ["FleetState", "Scenario", "TelemetryFeed", "TopView", "scenarios", "top_view"]

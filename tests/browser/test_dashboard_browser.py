@@ -1,0 +1,210 @@
+"""The dashboard in a real browser, against a synthetic two-vehicle fleet on loopback Zenoh.
+
+The fleet is real Zenoh with the real channel emulator (``ChannelRouter``), two vehicles whose own cores
+build their coverage maps as they survey, and a simulator peer publishing the truth; the dashboard is the
+``fleet dashboard`` process; the browser is Debian's chromium. Waits are on what the page shows, each
+bounded in time; nothing asserts on wall-clock durations.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import numpy as np
+import pytest
+
+from shoreside.colormap import palette_values
+from shoreside.synthetic_fleet import SyntheticFleet
+from tests.browser.conftest import (
+    ARTEFACTS,
+    REPO,
+    TWO_VEHICLES,
+    VIEWPORT,
+    DashboardProcess,
+    dashboard_view,
+    free_port,
+    hide_notifications,
+    load,
+    screenshot,
+    workspace_pixels,
+    workspaces,
+)
+
+pytestmark = pytest.mark.timeout(300)
+TIME_SCALE = 20.0
+WAIT_S = 90.0
+
+
+def wait_for(page: Any, what: str, pred: Callable[[], Any], timeout_s: float = WAIT_S) -> Any:
+    """Poll ``pred`` every 250 ms (letting the page run) until it is truthy; fail after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        value = pred()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        page.wait_for_timeout(250)
+
+
+def mission_time(page: Any) -> float:
+    v = page.evaluate("() => document.querySelector('.fleet-mission')?.dataset.missionT ?? null")
+    return float(v) if v is not None else -1.0
+
+
+def map_times(page: Any) -> dict[str, float]:
+    rows = page.evaluate(
+        "() => [...document.querySelectorAll('tr[data-vehicle]')].map(r => [r.dataset.vehicle, r.dataset.mapT])"
+    )
+    return {v: float(t) for v, t in rows if t not in (None, "-")}
+
+
+def link_counters(page: Any) -> dict[str, tuple[int, int, int]]:
+    """Per link: (delivered, not delivered whole, total) as the page shows them."""
+    rows = page.evaluate(
+        "() => [...document.querySelectorAll('tr.fleet-link')].map(r => [r.dataset.link, r.dataset.delivered,"
+        " r.dataset.dropped, [...r.children].map(c => c.textContent)])"
+    )
+    out = {}
+    for link, delivered, dropped, cells in rows:
+        partial = int(cells[2])
+        out[link] = (int(delivered), int(dropped) + partial, int(delivered) + int(dropped) + partial)
+    return out
+
+
+def covered_fractions(shot: np.ndarray, cfg: Any) -> dict[str, tuple[float, float]]:
+    """Per vehicle, from the pixels of its workspace: (fraction on the colour scale, fraction >= 0.5)."""
+    view = dashboard_view(cfg)
+    out = {}
+    for name, ws in workspaces(cfg).items():
+        vals = palette_values(workspace_pixels(shot, view, ws))
+        on = np.isfinite(vals)
+        out[name] = (float(on.mean()), float((vals[on] >= 0.5).sum() / len(vals)))
+    return out
+
+
+@pytest.fixture(scope="module")
+def fleet_and_page(browser: Any) -> Iterator[tuple[SyntheticFleet, DashboardProcess, Any]]:
+    cfg = load()
+    with SyntheticFleet(cfg, time_scale=TIME_SCALE) as fleet:
+        dash = DashboardProcess(TWO_VEHICLES, fleet.endpoint, free_port())
+        ctx = browser.new_context(viewport=VIEWPORT)
+        page = ctx.new_page()
+        try:
+            page.goto(dash.url, timeout=WAIT_S * 1000)
+            hide_notifications(page)
+            yield fleet, dash, page
+        finally:
+            ctx.close()
+            code = dash.close()
+            assert fleet.failure is None, f"the synthetic fleet failed: {fleet.failure}"
+            assert code in (0, -15), f"dashboard exited {code}: {dash.stderr.getvalue()[-2000:]}"
+
+
+def test_page_shows_both_coverage_maps_and_the_colour_scale(fleet_and_page: tuple[Any, Any, Any]) -> None:
+    fleet, _, page = fleet_and_page
+    cfg = fleet.cfg
+    wait_for(page, "a map from both vehicles", lambda: len(map_times(page)) == 2)
+    scale = page.locator(".fleet-colour-scale")
+    assert scale.is_visible()
+    assert "P(W ≥ w_th)" in scale.inner_text()
+    bar = screenshot_of(scale)
+    assert len(np.unique(bar.reshape(-1, 3), axis=0)) > 50, "the colour bar is not a gradient"
+
+    def both_drawn() -> dict[str, tuple[float, float]] | None:
+        fr = covered_fractions(screenshot(page), cfg)
+        return fr if all(on > 0.6 for on, _ in fr.values()) else None
+
+    fr = wait_for(page, "both maps drawn in their workspaces", both_drawn)
+    assert set(fr) == set(cfg.vehicles)
+
+
+def screenshot_of(locator: Any) -> np.ndarray:
+    import io
+
+    from PIL import Image
+
+    return np.asarray(Image.open(io.BytesIO(locator.screenshot())).convert("RGB"))
+
+
+def test_covered_area_grows_between_two_screenshots(fleet_and_page: tuple[Any, Any, Any]) -> None:
+    fleet, _, page = fleet_and_page
+    cfg = fleet.cfg
+    wait_for(page, "a map from both vehicles", lambda: len(map_times(page)) == 2)
+    t0 = mission_time(page)
+    ARTEFACTS.mkdir(parents=True, exist_ok=True)
+    first = covered_fractions(screenshot(page, ARTEFACTS / "coverage_first.png"), cfg)
+    wait_for(page, "three mission minutes", lambda: min(map_times(page).values()) >= t0 + 180.0)
+    page.wait_for_timeout(1500)  # one more map period: the newest map is drawn
+    second = covered_fractions(screenshot(page, ARTEFACTS / "coverage_second.png"), cfg)
+    for name in cfg.vehicles:
+        assert second[name][1] > first[name][1] + 0.01, f"{name}: covered pixels {first[name][1]:.3f} -> {second[name][1]:.3f}"
+
+
+def test_fault_console_full_loss_stops_deliveries(fleet_and_page: tuple[Any, Any, Any]) -> None:
+    _, _, page = fleet_and_page
+    wait_for(page, "deliveries on both links", lambda: len(link_counters(page)) == 2 and all(d > 0 for d, _, _ in link_counters(page).values()))
+    page.get_by_role("button", name="100 % loss, all links").click()
+    applied = page.locator(".fleet-faults-applied")
+    wait_for(page, "the emulator to report 100 % loss applied",
+             lambda: "bernoulli (p=1)" in (applied.get_attribute("data-active") or ""))
+    assert "p=1" in applied.inner_text()
+    t_applied = mission_time(page)
+    events = page.locator(".fleet-events").inner_text()
+    assert "requested" in events and "emulator applied" in events
+    # copies already on the water when the fault was applied may still arrive: let them land
+    wait_for(page, "in-flight copies to land", lambda: mission_time(page) >= t_applied + 30.0)
+    before = link_counters(page)
+    wait_for(page, "several TDMA cycles", lambda: mission_time(page) >= t_applied + 150.0)
+    page.wait_for_timeout(1000)
+    after = link_counters(page)
+    for link in before:
+        assert after[link][0] == before[link][0], f"{link}: delivered {before[link][0]} -> {after[link][0]}"
+        assert after[link][2] > before[link][2], f"{link}: no traffic after the fault ({before[link]} -> {after[link]})"
+    page.get_by_role("button", name="clear all faults").click()
+    wait_for(page, "the faults to be cleared", lambda: applied.get_attribute("data-active") == "")
+
+
+def test_full_dashboard_screenshot_is_saved(fleet_and_page: tuple[Any, Any, Any]) -> None:
+    _, _, page = fleet_and_page
+    wait_for(page, "a map from both vehicles", lambda: len(map_times(page)) == 2)
+    ARTEFACTS.mkdir(parents=True, exist_ok=True)
+    path = ARTEFACTS / "dashboard.png"
+    shot = screenshot(page, path)
+    assert path.stat().st_size > 50_000 and shot.shape[:2] == (VIEWPORT["height"], VIEWPORT["width"])
+    if os.environ.get("FLEET_UPDATE_DOCS_SCREENSHOT") == "1":
+        shutil.copyfile(path, REPO / "docs" / "dashboard.png")
+
+
+def test_restarted_dashboard_catches_up_from_latest_state(browser: Any) -> None:
+    cfg = load()
+    with SyntheticFleet(cfg, time_scale=TIME_SCALE) as fleet:
+        deadline = time.monotonic() + WAIT_S
+        while fleet.mission_t_s < 200.0 and fleet.failure is None:
+            assert time.monotonic() < deadline, "the synthetic fleet did not reach 200 s"
+            time.sleep(0.2)
+        fleet.stop_vehicles()  # nothing is published from now on: only the latest-state queryables answer
+        last = {r.name: r.t_s for r in fleet.runs}
+        dash = DashboardProcess(TWO_VEHICLES, fleet.endpoint, free_port())
+        ctx = browser.new_context(viewport=VIEWPORT)
+        page = ctx.new_page()
+        try:
+            page.goto(dash.url, timeout=WAIT_S * 1000)
+            hide_notifications(page)
+            got = wait_for(page, "the caught-up maps", lambda: map_times(page) if len(map_times(page)) == 2 else None, 30.0)
+            for name, t in got.items():
+                assert t >= last[name] - 60.0, f"{name}: map at {t} s, the vehicle was at {last[name]} s"
+
+            def drawn() -> bool:
+                return all(on > 0.6 for on, _ in covered_fractions(screenshot(page), cfg).values())
+
+            wait_for(page, "the caught-up maps drawn", drawn, 30.0)
+            (ARTEFACTS / "catch_up.json").write_text(json.dumps({"maps_t_s": got, "vehicles_t_s": last}))
+        finally:
+            ctx.close()
+            dash.close()
