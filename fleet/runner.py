@@ -222,6 +222,7 @@ class FleetRun:
         if len(self.runs) > 1 and cfg.channel.comms:
             self.channel = ChannelModel(channel_params(cfg), np.random.default_rng(children[-1]))
         self.t_s = 0.0
+        self.after_end = 0
 
     @property
     def done(self) -> bool:
@@ -248,14 +249,20 @@ class FleetRun:
             if ev.fate == "dropped" or ev.arrival_time_s is None:
                 continue
             receiver = self.by_name[ev.receiver]
-            if not receiver.done:
+            if receiver.done:
+                self.after_end += 1
+            else:
                 receiver.core.on_arrival(_to_rx(ev))
 
     def traffic(self) -> dict[str, Any] | None:
+        """The channel's counters, after the copies still on the water at the end have landed.
+
+        ``arrivals_after_end``: copies (delivered or range-only) that reached a vehicle after its survey ended.
+        """
         if self.channel is None:
             return None
-        self.channel.due(math.inf)
-        return self.channel.counters.as_dict()
+        self.after_end += sum(1 for ev in self.channel.due(math.inf) if ev.fate != "dropped")
+        return {**self.channel.counters.as_dict(), "arrivals_after_end": self.after_end}
 
 
 def run_mission(cfg: Config, out: Path | None, *, progress: bool = False) -> dict[str, Any]:
