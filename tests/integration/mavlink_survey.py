@@ -45,14 +45,18 @@ def mavsim_args(cfg_path: Path, overrides: Sequence[str], *, port: int, scale: f
 
 
 @contextmanager
-def process(args: Sequence[str]) -> Iterator[subprocess.Popen[str]]:
-    """A child process, killed on exit; its first line of output must arrive (it started)."""
+def process(args: Sequence[str], *, first_line: Callable[[str], object] | None = None) -> Iterator[subprocess.Popen[str]]:
+    """A child process, killed on exit; its first line of output must arrive (it started) and is passed
+    to ``first_line``."""
     proc = subprocess.Popen(list(args), cwd=REPO, env=dict(os.environ, PYTHONPATH=str(REPO)),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert proc.stdout is not None
-        if not proc.stdout.readline():
+        line = proc.stdout.readline()
+        if not line:
             raise AssertionError(f"{args[2:4]} did not start: {proc.stderr.read() if proc.stderr else ''}")
+        if first_line is not None:
+            first_line(line)
         yield proc
     finally:
         if proc.poll() is None:
