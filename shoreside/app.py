@@ -86,6 +86,16 @@ def _polyline_segments(pts: npt.NDArray[np.float64], z: float) -> npt.NDArray[np
     return seg
 
 
+def _nearest_segment(wp: npt.NDArray[np.float64], p: Sequence[float]) -> int:
+    """Index ``i`` of the segment ``wp[i] -> wp[i + 1]`` nearest the point ``p``."""
+    a, b = wp[:-1], wp[1:]
+    d = b - a
+    L2 = np.maximum((d**2).sum(axis=1), 1e-9)
+    t = np.clip(((np.asarray(p) - a) * d).sum(axis=1) / L2, 0.0, 1.0)
+    dist = ((a + t[:, None] * d - np.asarray(p)) ** 2).sum(axis=1)
+    return int(np.argmin(dist))
+
+
 def _circle(e: float, n: float, r: float, z: float, k: int = 48) -> npt.NDArray[np.float32]:
     a = np.linspace(0.0, 2.0 * math.pi, k + 1)
     return _polyline_segments(np.stack([e + r * np.cos(a), n + r * np.sin(a)], axis=1), z)
@@ -502,14 +512,19 @@ class DashboardApp:
         for v in st.vehicles.values():
             p = v.plan
             c = np.array(self.color(v.name), np.uint8)
-            if p is not None and len(p.waypoints):
+            if p is not None and len(p.waypoints) >= 2:
                 wp = np.asarray(p.waypoints, dtype=np.float64)
                 est = v.estimate()
-                head = np.vstack([[est[0], est[1]], wp[:2]]) if est is not None else wp[:2]
+                i = _nearest_segment(wp, est[:2]) if est is not None else 0
+                # the plan from the vehicle to the end of the segment it is on and the next one: current;
+                # the rest: future (a Plan lists every leg, flown ones included, as one polyline)
+                head = wp[i + 1 : i + 3]
+                if est is not None:
+                    head = np.vstack([[est[0], est[1]], head])
                 s = _polyline_segments(head, Z_LINES + 0.1)
                 cur.append(s)
                 cur_c.append(np.broadcast_to(c, s.shape))
-                s = _polyline_segments(wp[1:], Z_LINES)
+                s = _polyline_segments(wp[min(i + 2, len(wp) - 1) :], Z_LINES)
                 fut.append(s)
                 fut_c.append(np.broadcast_to((c * 0.55).astype(np.uint8), s.shape))
             for _, e, n in v.surfacings[-30:]:

@@ -1,72 +1,12 @@
-"""Real-browser fixtures: Debian's chromium driven by Python playwright, a dashboard process, a fleet.
-
-Chromium is ``$FLEET_CHROMIUM`` or ``/usr/bin/chromium`` (never a browser playwright downloads). Without
-it, or without playwright, the browser tests fail under CI (``CI=true``) and are skipped elsewhere, each
-with a message saying what to install. Everything listens on loopback, on free ports.
-"""
+"""Browser fixture: Debian's chromium driven by Python playwright (see ``dashboard_helpers``)."""
 
 from __future__ import annotations
 
-import io
-import os
-import queue
-import shutil
-import socket
-import subprocess
-import sys
-import threading
-import time
-from collections.abc import Callable, Iterator
-from pathlib import Path
+from collections.abc import Iterator
 from typing import Any
 
-import numpy as np
 import pytest
-
-from fleet.config import Config, load_config
-from shoreside.app import scene_bounds
-from shoreside.view import TopView, top_view
-from vehicle_agent.workspace import Workspace
-
-REPO = Path(__file__).resolve().parents[2]
-TWO_VEHICLES = REPO / "configs" / "two_vehicles.toml"
-ARTEFACTS = Path(os.environ.get("FLEET_TEST_ARTEFACTS", REPO / "runs" / "test-artefacts"))
-VIEWPORT = {"width": 1600, "height": 900}
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-    "--use-angle=swiftshader",
-    "--enable-unsafe-swiftshader",
-]
-START_TIMEOUT_S = 60.0
-
-
-def _missing(what: str) -> None:
-    msg = f"browser tests need {what}"
-    if os.environ.get("CI") == "true":
-        pytest.fail(msg, pytrace=False)
-    pytest.skip(msg)
-
-
-def chromium_path() -> str:
-    path = os.environ.get("FLEET_CHROMIUM", "/usr/bin/chromium")
-    if not (os.path.isfile(path) and os.access(path, os.X_OK)):
-        found = shutil.which("chromium")
-        if found is None:
-            _missing(f"Debian's chromium at {path} (apt-get install -y chromium, or set FLEET_CHROMIUM)")
-        assert found is not None
-        path = found
-    return path
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+from dashboard_helpers import CHROMIUM_ARGS, START_TIMEOUT_S, chromium_path, missing
 
 
 @pytest.fixture(scope="session")
@@ -75,7 +15,7 @@ def browser() -> Iterator[Any]:
     try:
         from playwright.sync_api import sync_playwright
     except ImportError:
-        _missing("the Python playwright package (pip install -e '.[dev]')")
+        missing("the Python playwright package (pip install -e '.[dev]')")
         raise
     with sync_playwright() as pw:
         b = pw.chromium.launch(executable_path=exe, args=CHROMIUM_ARGS, timeout=START_TIMEOUT_S * 1000)
@@ -85,83 +25,3 @@ def browser() -> Iterator[Any]:
             b.close()
 
 
-class DashboardProcess:
-    """``fleet dashboard`` as a child process; ``url`` once it printed its line."""
-
-    def __init__(self, config: Path, router: str, port: int, extra: list[str] | None = None) -> None:
-        cmd = [sys.executable, "-m", "fleet.cli", "dashboard", "--config", str(config), "--router", router,
-               "--port", str(port), *(extra or [])]
-        self.proc = subprocess.Popen(
-            cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True, cwd=REPO
-        )
-        self.lines: queue.Queue[str] = queue.Queue()
-        self.stderr = io.StringIO()
-        threading.Thread(target=self._pump, args=(self.proc.stdout, self.lines.put), daemon=True).start()
-        threading.Thread(target=self._pump, args=(self.proc.stderr, self.stderr.write), daemon=True).start()
-        self.url = self._wait_url()
-
-    @staticmethod
-    def _pump(stream: Any, sink: Callable[[str], Any]) -> None:
-        for line in stream:
-            sink(line)
-
-    def _wait_url(self) -> str:
-        deadline = time.monotonic() + START_TIMEOUT_S
-        while time.monotonic() < deadline:
-            try:
-                line = self.lines.get(timeout=0.5)
-            except queue.Empty:
-                if self.proc.poll() is not None:
-                    break
-                continue
-            if line.startswith("dashboard: "):
-                return line.split(" ", 1)[1].strip()
-        self.close()
-        raise AssertionError(f"the dashboard printed no URL; stderr:\n{self.stderr.getvalue()[-3000:]}")
-
-    def close(self) -> int | None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(timeout=10)
-        return self.proc.returncode
-
-
-def workspaces(cfg: Config) -> dict[str, Workspace]:
-    return {n: Workspace.from_polygon(v.polygon, cfg.coverage.cell_m) for n, v in cfg.vehicles.items()}
-
-
-def dashboard_view(cfg: Config) -> TopView:
-    """The camera the dashboard opens with (``shoreside.app``), for the viewport of these tests."""
-    return top_view(scene_bounds(workspaces(cfg)), aspect=VIEWPORT["width"] / VIEWPORT["height"])
-
-
-def workspace_pixels(shot: np.ndarray, view: TopView, ws: Workspace, inset_px: int = 4) -> np.ndarray:
-    """The screenshot's pixels inside a workspace's box, ``(k, 3)`` uint8."""
-    h, w = shot.shape[:2]
-    e0, e1, n0, n1 = ws.bounds_m
-    x0, y0 = view.project(e0, n1, w, h)
-    x1, y1 = view.project(e1, n0, w, h)
-    xa, xb = max(int(x0) + inset_px, 0), min(int(x1) - inset_px, w)
-    ya, yb = max(int(y0) + inset_px, 0), min(int(y1) - inset_px, h)
-    assert xb > xa and yb > ya, f"workspace box {ws.bounds_m} is off screen"
-    return shot[ya:yb, xa:xb, :3].reshape(-1, 3)
-
-
-def screenshot(page: Any, path: Path | None = None) -> np.ndarray:
-    from PIL import Image
-
-    data = page.screenshot(path=str(path) if path else None)
-    return np.asarray(Image.open(io.BytesIO(data)).convert("RGB"))
-
-
-def hide_notifications(page: Any) -> None:
-    """Hide the browser-side toasts (software WebGL) so they do not cover the scene."""
-    page.add_style_tag(content=".mantine-Notification-root, .mantine-Notifications-root { display: none !important; }")
-
-
-def load(path: Path = TWO_VEHICLES) -> Config:
-    return load_config(path)

@@ -12,80 +12,33 @@ import json
 import os
 import shutil
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
 import pytest
-
-from shoreside.colormap import palette_values
-from shoreside.synthetic_fleet import SyntheticFleet
-from tests.browser.conftest import (
+from dashboard_helpers import (
     ARTEFACTS,
     REPO,
     TWO_VEHICLES,
     VIEWPORT,
     DashboardProcess,
-    dashboard_view,
+    covered_fractions,
     free_port,
     hide_notifications,
+    link_counters,
     load,
+    map_times,
+    mission_time,
     screenshot,
-    workspace_pixels,
-    workspaces,
+    wait_for,
 )
+
+from shoreside.synthetic_fleet import SyntheticFleet
 
 pytestmark = pytest.mark.timeout(300)
 TIME_SCALE = 20.0
 WAIT_S = 90.0
-
-
-def wait_for(page: Any, what: str, pred: Callable[[], Any], timeout_s: float = WAIT_S) -> Any:
-    """Poll ``pred`` every 250 ms (letting the page run) until it is truthy; fail after ``timeout_s``."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = pred()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        page.wait_for_timeout(250)
-
-
-def mission_time(page: Any) -> float:
-    v = page.evaluate("() => document.querySelector('.fleet-mission')?.dataset.missionT ?? null")
-    return float(v) if v is not None else -1.0
-
-
-def map_times(page: Any) -> dict[str, float]:
-    rows = page.evaluate(
-        "() => [...document.querySelectorAll('tr[data-vehicle]')].map(r => [r.dataset.vehicle, r.dataset.mapT])"
-    )
-    return {v: float(t) for v, t in rows if t not in (None, "-")}
-
-
-def link_counters(page: Any) -> dict[str, tuple[int, int, int]]:
-    """Per link: (delivered, not delivered whole, total) as the page shows them."""
-    rows = page.evaluate(
-        "() => [...document.querySelectorAll('tr.fleet-link')].map(r => [r.dataset.link, r.dataset.delivered,"
-        " r.dataset.dropped, [...r.children].map(c => c.textContent)])"
-    )
-    out = {}
-    for link, delivered, dropped, cells in rows:
-        partial = int(cells[2])
-        out[link] = (int(delivered), int(dropped) + partial, int(delivered) + int(dropped) + partial)
-    return out
-
-
-def covered_fractions(shot: np.ndarray, cfg: Any) -> dict[str, tuple[float, float]]:
-    """Per vehicle, from the pixels of its workspace: (fraction on the colour scale, fraction >= 0.5)."""
-    view = dashboard_view(cfg)
-    out = {}
-    for name, ws in workspaces(cfg).items():
-        vals = palette_values(workspace_pixels(shot, view, ws))
-        on = np.isfinite(vals)
-        out[name] = (float(on.mean()), float((vals[on] >= 0.5).sum() / len(vals)))
-    return out
 
 
 @pytest.fixture(scope="module")
@@ -204,6 +157,7 @@ def test_restarted_dashboard_catches_up_from_latest_state(browser: Any) -> None:
                 return all(on > 0.6 for on, _ in covered_fractions(screenshot(page), cfg).values())
 
             wait_for(page, "the caught-up maps drawn", drawn, 30.0)
+            ARTEFACTS.mkdir(parents=True, exist_ok=True)
             (ARTEFACTS / "catch_up.json").write_text(json.dumps({"maps_t_s": got, "vehicles_t_s": last}))
         finally:
             ctx.close()

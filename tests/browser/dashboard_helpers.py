@@ -1,0 +1,205 @@
+"""Real-browser test helpers: Debian's chromium driven by Python playwright, a dashboard process, a fleet.
+
+Chromium is ``$FLEET_CHROMIUM`` or ``/usr/bin/chromium`` (never a browser playwright downloads). Without
+it, or without playwright, the browser tests fail under CI (``CI=true``) and are skipped elsewhere, each
+with a message saying what to install. Everything listens on loopback, on free ports.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import queue
+import shutil
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from fleet.config import Config, load_config
+from shoreside.app import scene_bounds
+from shoreside.colormap import palette_values
+from shoreside.view import TopView, top_view
+from vehicle_agent.workspace import Workspace
+
+REPO = Path(__file__).resolve().parents[2]
+TWO_VEHICLES = REPO / "configs" / "two_vehicles.toml"
+ARTEFACTS = Path(os.environ.get("FLEET_TEST_ARTEFACTS", REPO / "runs" / "test-artefacts"))
+VIEWPORT = {"width": 1600, "height": 900}
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+]
+START_TIMEOUT_S = 60.0
+
+
+def missing(what: str) -> None:
+    msg = f"browser tests need {what}"
+    if os.environ.get("CI") == "true":
+        pytest.fail(msg, pytrace=False)
+    pytest.skip(msg)
+
+
+def chromium_path() -> str:
+    path = os.environ.get("FLEET_CHROMIUM", "/usr/bin/chromium")
+    if not (os.path.isfile(path) and os.access(path, os.X_OK)):
+        found = shutil.which("chromium")
+        if found is None:
+            missing(f"Debian's chromium at {path} (apt-get install -y chromium, or set FLEET_CHROMIUM)")
+        assert found is not None
+        path = found
+    return path
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class DashboardProcess:
+    """``fleet dashboard`` as a child process; ``url`` once it printed its line."""
+
+    def __init__(self, config: Path, router: str, port: int, extra: list[str] | None = None) -> None:
+        cmd = [sys.executable, "-m", "fleet.cli", "dashboard", "--config", str(config), "--router", router,
+               "--port", str(port), *(extra or [])]
+        self.proc = subprocess.Popen(
+            cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True, cwd=REPO
+        )
+        self.lines: queue.Queue[str] = queue.Queue()
+        self.stderr = io.StringIO()
+        threading.Thread(target=self._pump, args=(self.proc.stdout, self.lines.put), daemon=True).start()
+        threading.Thread(target=self._pump, args=(self.proc.stderr, self.stderr.write), daemon=True).start()
+        self.url = self._wait_url()
+
+    @staticmethod
+    def _pump(stream: Any, sink: Callable[[str], Any]) -> None:
+        for line in stream:
+            sink(line)
+
+    def _wait_url(self) -> str:
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while time.monotonic() < deadline:
+            try:
+                line = self.lines.get(timeout=0.5)
+            except queue.Empty:
+                if self.proc.poll() is not None:
+                    break
+                continue
+            if line.startswith("dashboard: "):
+                return line.split(" ", 1)[1].strip()
+        self.close()
+        raise AssertionError(f"the dashboard printed no URL; stderr:\n{self.stderr.getvalue()[-3000:]}")
+
+    def close(self) -> int | None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=10)
+        return self.proc.returncode
+
+
+def workspaces(cfg: Config) -> dict[str, Workspace]:
+    return {n: Workspace.from_polygon(v.polygon, cfg.coverage.cell_m) for n, v in cfg.vehicles.items()}
+
+
+def dashboard_view(cfg: Config) -> TopView:
+    """The camera the dashboard opens with (``shoreside.app``), for the viewport of these tests."""
+    return top_view(scene_bounds(workspaces(cfg)), aspect=VIEWPORT["width"] / VIEWPORT["height"])
+
+
+def workspace_pixels(shot: np.ndarray, view: TopView, ws: Workspace, inset_px: int = 4) -> np.ndarray:
+    """The screenshot's pixels inside a workspace's box, ``(k, 3)`` uint8."""
+    h, w = shot.shape[:2]
+    e0, e1, n0, n1 = ws.bounds_m
+    x0, y0 = view.project(e0, n1, w, h)
+    x1, y1 = view.project(e1, n0, w, h)
+    xa, xb = max(int(x0) + inset_px, 0), min(int(x1) - inset_px, w)
+    ya, yb = max(int(y0) + inset_px, 0), min(int(y1) - inset_px, h)
+    assert xb > xa and yb > ya, f"workspace box {ws.bounds_m} is off screen"
+    return shot[ya:yb, xa:xb, :3].reshape(-1, 3)
+
+
+def screenshot(page: Any, path: Path | None = None) -> np.ndarray:
+    from PIL import Image
+
+    data = page.screenshot(path=str(path) if path else None)
+    return np.asarray(Image.open(io.BytesIO(data)).convert("RGB"))
+
+
+def hide_notifications(page: Any) -> None:
+    """Hide the browser-side toasts (software WebGL) so they do not cover the scene."""
+    page.add_style_tag(content=".mantine-Notification-root, .mantine-Notifications-root { display: none !important; }")
+
+
+def load(path: Path = TWO_VEHICLES) -> Config:
+    return load_config(path)
+
+
+def wait_for(page: Any, what: str, pred: Callable[[], Any], timeout_s: float = 90.0) -> Any:
+    """Poll ``pred`` every 250 ms (letting the page run) until it is truthy; fail after ``timeout_s``.
+
+    On a time-out the page's screenshot is saved as ``timeout-<what>.png`` among the artefacts.
+    """
+    deadline = time.monotonic() + timeout_s
+    while True:
+        value = pred()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            ARTEFACTS.mkdir(parents=True, exist_ok=True)
+            page.screenshot(path=str(ARTEFACTS / f"timeout-{'-'.join(what.split())}.png"))
+            raise AssertionError(f"timed out waiting for {what}")
+        page.wait_for_timeout(250)
+
+
+def mission_time(page: Any) -> float:
+    v = page.evaluate("() => document.querySelector('.fleet-mission')?.dataset.missionT ?? null")
+    return float(v) if v is not None else -1.0
+
+
+def map_times(page: Any) -> dict[str, float]:
+    rows = page.evaluate(
+        "() => [...document.querySelectorAll('tr[data-vehicle]')].map(r => [r.dataset.vehicle, r.dataset.mapT])"
+    )
+    return {v: float(t) for v, t in rows if t not in (None, "-")}
+
+
+def link_counters(page: Any) -> dict[str, tuple[int, int, int]]:
+    """Per link: (delivered, not delivered whole, total) as the page shows them."""
+    rows = page.evaluate(
+        "() => [...document.querySelectorAll('tr.fleet-link')].map(r => [r.dataset.link, r.dataset.delivered,"
+        " r.dataset.dropped, [...r.children].map(c => c.textContent)])"
+    )
+    out = {}
+    for link, delivered, dropped, cells in rows:
+        partial = int(cells[2])
+        out[link] = (int(delivered), int(dropped) + partial, int(delivered) + int(dropped) + partial)
+    return out
+
+
+def covered_fractions(shot: np.ndarray, cfg: Any) -> dict[str, tuple[float, float]]:
+    """Per vehicle, from the pixels of its workspace: (fraction on the colour scale, fraction >= 0.5)."""
+    view = dashboard_view(cfg)
+    out = {}
+    for name, ws in workspaces(cfg).items():
+        vals = palette_values(workspace_pixels(shot, view, ws))
+        on = np.isfinite(vals)
+        out[name] = (float(on.mean()), float((vals[on] >= 0.5).sum() / len(vals)))
+    return out
