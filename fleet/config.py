@@ -314,7 +314,12 @@ class RuntimeConfig:
 
 @dataclass(frozen=True, kw_only=True)
 class VehicleConfig:
-    """One vehicle: its workspace, start and dynamics (local frame, x east, y north, metres)."""
+    """One vehicle: its workspace, start and dynamics (local frame, x east, y north, metres).
+
+    ``gps = false`` simulates a vehicle whose GPS never gives a fix (it still surfaces when the planner
+    says so); ``driver`` picks where its sensor data come from (``sim`` or ``mavlink`` with the
+    ``mavlink`` table).
+    """
 
     workspace: str = "50,-60:250,-60:250,-310:50,-310"
     start_east_m: float = 40.0
@@ -323,6 +328,7 @@ class VehicleConfig:
     speed_mps: float = 1.0
     max_turn_rate_dps: float = 10.0
     depth_m: float = 5.0
+    gps: bool = True
     driver: DriverKind = "sim"
     mavlink: MavlinkDriverConfig = field(default_factory=MavlinkDriverConfig)
 

@@ -12,7 +12,7 @@ from typing import Any
 from fleet.config import load_config
 from fleet.runner import run_mission
 
-__all__ = ["compare_planners", "summarize"]
+__all__ = ["compare_planners", "run_cases", "summarize", "summarize_by_label"]
 
 PLANNERS: tuple[str, ...] = ("adaptive", "zero-error", "worst-case")
 
@@ -57,9 +57,36 @@ def summarize(results: list[dict[str, Any]]) -> dict[str, dict[str, tuple[float,
                 ("truth_fraction_covered", v["truth"]["fraction_covered"]),
                 ("truth_mean_confidence", v["truth"]["mean_confidence"]),
                 ("estimate_fraction_covered", v["estimate"]["fraction_covered"]),
-                ("truth_complete", 1.0 if v["truth"]["fraction_covered"] > r["criterion"]["p1"] else 0.0),
+                ("truth_complete", 1.0 if v["truth"]["fraction_covered"] >= r["criterion"]["p1"] else 0.0),
                 ("estimate_complete", 1.0 if v["complete"] else 0.0),
                 ("duration_s", v["duration_s"]),
             ):
                 d.setdefault(key, []).append(float(val))
     return {p: {k: _mean_std(v) for k, v in d.items()} for p, d in by.items()}
+
+
+Case = tuple[str, str, int, tuple[str, ...]]  # (label, config path, seed, overrides)
+
+
+def _case(args: tuple[Case, bool]) -> dict[str, Any]:
+    (label, config, seed, overrides), history = args
+    cfg = load_config(config, [*overrides, f"mission.seed={seed}"])
+    result = run_mission(cfg, None, history=history)
+    result["label"] = label
+    return result
+
+
+def run_cases(cases: Sequence[Case], *, history: bool = False, workers: int | None = None) -> list[dict[str, Any]]:
+    """Run labelled missions (config, seed, overrides) in worker processes; results carry their ``label``."""
+    jobs = [(c, history) for c in cases]
+    n = workers or min(len(jobs), os.cpu_count() or 1)
+    if n <= 1:
+        return [_case(j) for j in jobs]
+    with ProcessPoolExecutor(max_workers=n) as pool:
+        return list(pool.map(_case, jobs))
+
+
+def summarize_by_label(results: list[dict[str, Any]]) -> dict[str, dict[str, tuple[float, float]]]:
+    """Like :func:`summarize`, keyed by each result's ``label``."""
+    relabelled = [{**r, "planner": r["label"]} for r in results]
+    return summarize(relabelled)

@@ -12,6 +12,7 @@ pictures.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
@@ -69,8 +70,11 @@ class VehicleRun:
     rejections: RejectionCounter = field(init=False)
     record_events: bool = False
     events: list[tuple[Odometry, bool, PositionFix | None]] = field(default_factory=list)
-    # Per keyframe: time, position NEES of the newest (filtered) estimate, its covariance trace (m²).
+    # Per keyframe: time, position NEES of the newest (filtered) estimate, its covariance trace (m²); and
+    # the trace as smoothed by the latest global update that still had the keyframe in its window.
     history: list[tuple[float, float, float]] = field(default_factory=list)
+    smoothed_trace: list[float] = field(default_factory=list)
+    _updates_seen: int = 0
 
     def __post_init__(self) -> None:
         cfg, v = self.cfg, self.vehicle
@@ -115,12 +119,18 @@ class VehicleRun:
     def fixes(self) -> list[tuple[float, float]]:
         return self.core.fixes
 
+    @property
+    def fix_times(self) -> list[float]:
+        return self.core.fix_times
+
     def step(self) -> None:
         """Advance one keyframe: guidance, simulation, estimation, coverage."""
         out = self.core.command()
         if out is None:
             return
         frame = self.sim.step(self.cfg.estimator.keyframe_s, GuidanceCommand(out.yaw_rad, out.speed_mps, out.surface))
+        if not self.vehicle.gps and frame.gps is not None:
+            frame = dataclasses.replace(frame, gps=None)
         fix = self.core.on_frame(frame)
         truth = self.sim.truth
         if out.recording:
@@ -142,7 +152,31 @@ class VehicleRun:
         t = self.sim.truth
         e = np.array([t.east_m - b.east_m, t.north_m - b.north_m])
         nees = float(e @ np.linalg.solve(b.cov_en_m2, e))
-        self.history.append((b.t_s, nees, float(np.trace(b.cov_en_m2))))
+        trace = float(np.trace(b.cov_en_m2))
+        self.history.append((b.t_s, nees, trace))
+        self.smoothed_trace.append(trace)
+
+    def refresh_smoothed(self) -> None:
+        """After global updates: the smoothed covariance trace of every keyframe still in the window."""
+        est = self.core.estimator
+        if len(est.updates) == self._updates_seen:
+            return
+        self._updates_seen = len(est.updates)
+        sm = est.smoother
+        for k in range(sm.window_start, sm.num_keyframes):
+            if 1 <= k <= len(self.smoothed_trace):
+                self.smoothed_trace[k - 1] = sm.trace_position_cov(k)
+
+    def history_dict(self, every_s: float = 10.0) -> dict[str, list[float]]:
+        """Filtered and smoothed covariance traces and NEES, every ``every_s`` (for plots)."""
+        step = max(1, round(every_s / self.cfg.estimator.keyframe_s))
+        h = self.history[::step]
+        return {
+            "t_s": [x[0] for x in h],
+            "nees": [x[1] for x in h],
+            "filtered_trace_m2": [x[2] for x in h],
+            "smoothed_trace_m2": self.smoothed_trace[::step],
+        }
 
     def true_position(self) -> tuple[float, float, float]:
         t = self.sim.truth
@@ -234,6 +268,8 @@ class FleetRun:
             r.step()
         self.t_s = max(r.t_s for r in self.runs)
         if self.channel is None:
+            for r in self.runs:
+                r.refresh_smoothed()
             return
         positions = {r.name: r.true_position() for r in self.runs}
         for r in self.runs:
@@ -253,6 +289,8 @@ class FleetRun:
                 self.after_end += 1
             else:
                 receiver.core.on_arrival(_to_rx(ev))
+        for r in self.runs:
+            r.refresh_smoothed()
 
     def traffic(self) -> dict[str, Any] | None:
         """The channel's counters, after the copies still on the water at the end have landed.
@@ -265,8 +303,12 @@ class FleetRun:
         return {**self.channel.counters.as_dict(), "arrivals_after_end": self.after_end}
 
 
-def run_mission(cfg: Config, out: Path | None, *, progress: bool = False) -> dict[str, Any]:
-    """Run every vehicle to the end of its survey; write results to ``out`` (if given) and return them."""
+def run_mission(cfg: Config, out: Path | None, *, progress: bool = False, history: bool = False) -> dict[str, Any]:
+    """Run every vehicle to the end of its survey; write results to ``out`` (if given) and return them.
+
+    With ``history``, each vehicle's entry also has ``history`` (:meth:`VehicleRun.history_dict`) and, in a
+    team, ``packets_used_at_s`` (times of the teammates' packets it used).
+    """
     fleet = FleetRun(cfg)
     runs = fleet.runs
     bar = None
@@ -296,6 +338,13 @@ def run_mission(cfg: Config, out: Path | None, *, progress: bool = False) -> dic
         "comms": bool(len(runs) > 1 and cfg.channel.comms),
         "vehicles": {r.name: r.summary() for r in runs},
     }
+    if history:
+        for r in runs:
+            v = result["vehicles"][r.name]
+            v["history"] = r.history_dict()
+            v["gps_fix_times_s"] = [f for f in r.fix_times]
+            if r.core.coop is not None:
+                v["packets_used_at_s"] = list(r.core.coop.used_at)
     traffic = fleet.traffic()
     if traffic is not None:
         result["traffic"] = traffic

@@ -97,6 +97,7 @@ class VehicleCore:
         self.last_odometry: Odometry | None = None
         self.est_track: list[tuple[float, float]] = [(v.start_east_m, v.start_north_m)]
         self.fixes: list[tuple[float, float]] = []
+        self.fix_times: list[float] = []
         self.est_path_m = 0.0
         self.depth_m = 0.0
         self._arrivals: list[AcousticRx] = []
@@ -157,6 +158,7 @@ class VehicleCore:
             self.global_update()
             self.gps_fixes += 1
             self.fixes.append((fix.east_m, fix.north_m))
+            self.fix_times.append(fix.t_s)
         if self.coop is not None and self._arrivals:
             self._use_arrivals()
         b = est.belief()

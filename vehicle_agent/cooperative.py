@@ -232,6 +232,7 @@ class CooperativeEstimator:
         self.stats: Counter[str] = Counter()
         self.sent_bytes: list[int] = []
         self.received = 0
+        self.used_at: list[float] = []  # send times of the teammates' packets used
 
     # ------------------------------------------------------------------------------------ own data
 
@@ -494,6 +495,7 @@ class CooperativeEstimator:
                 mate.confirmed_slot = max(mine, mate.confirmed_slot or -1)
         self._update_live()
         self.stats["packets_used"] += 1
+        self.used_at.append(t_s)
         return True
 
     def _add_range(
