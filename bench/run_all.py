@@ -4,6 +4,12 @@ from __future__ import annotations
 
 import runpy
 
-for name in ("bench.bench_coverage", "bench.bench_smoother", "bench.bench_channel", "bench.bench_codec"):
+for name in (
+    "bench.bench_coverage",
+    "bench.bench_smoother",
+    "bench.bench_channel",
+    "bench.bench_codec",
+    "bench.bench_dashboard",
+):
     print(f"==> {name}")
     runpy.run_module(name, run_name="__main__")

@@ -406,14 +406,17 @@ class DashboardApp:
                 self._clear_at_s.remove(t)
                 self._send(clear_command(prefix="timed"))
         st.expire(wall_s)
+        maps_drawn = 0
         for v in list(st.vehicles.values()):
             self.color(v.name)
-            self._draw_maps(v, wall_s)
+            maps_drawn += self._draw_maps(v, wall_s)
             self._draw_icon(v)
         self._draw_tracks()
         self._draw_traffic(wall_s)
         if self._rates["graph"].due(wall_s):
             self._draw_graph()
+        if maps_drawn:  # the mission table names each map's time: in the same pass as the map itself
+            self._html("mission", self._h_mission, self._mission_html(wall_s))
         if self._rates["table"].due(wall_s):
             self._html("mission", self._h_mission, self._mission_html(wall_s))
             self._html("links", self._h_links, self._links_html())
@@ -430,7 +433,9 @@ class DashboardApp:
 
     # ------------------------------------------------------------------------------------ maps
 
-    def _draw_maps(self, v: VehicleState, wall_s: float) -> None:
+    def _draw_maps(self, v: VehicleState, wall_s: float) -> int:
+        """Draw the vehicle's newest map and truth layer when due; the number of map images sent."""
+        sent = 0
         layer = self._layer.value
         show_est = layer != "ground truth"
         show_truth = layer != "estimate P(W ≥ w_th)"
@@ -455,6 +460,7 @@ class DashboardApp:
                     self._map_handles[v.name] = h
                 else:
                     h.image = rgba
+                sent += 1
             if h is not None and h.visible != show_est:
                 h.visible = show_est
         tm = v.truth_map
@@ -479,6 +485,7 @@ class DashboardApp:
                     h.image = rgba
             if h is not None and h.visible != show_truth:
                 h.visible = show_truth
+        return sent
 
     # ------------------------------------------------------------------------------------ vehicles
 
@@ -635,7 +642,7 @@ class DashboardApp:
         for (snd, rcv), copies in st.copies.items():
             if name not in (snd, rcv):
                 continue
-            for cf in list(copies)[-40:]:
+            for cf in [c for c in copies if c.fate == "dropped"][-8:]:
                 if cf.fate == "dropped" and cf.sender_en_m is not None and cf.receiver_en_m is not None:
                     s = np.array([[[*cf.sender_en_m, Z_LINES + 0.4], [*cf.receiver_en_m, Z_LINES + 0.4]]], np.float32)
                     lost.append(s)

@@ -49,16 +49,21 @@ def palette_values(rgb: npt.NDArray[np.uint8], max_distance: float = 12.0) -> np
         rgb: ``(..., 3)`` uint8 pixels (for example a screenshot's).
         max_distance: Largest RGB distance to the nearest palette entry that still counts as on the scale.
     """
-    px = np.asarray(rgb, dtype=np.float32).reshape(-1, 3)
-    lut = LUT.astype(np.float32)
-    out = np.full(px.shape[0], np.nan)
-    for start in range(0, px.shape[0], 65536):  # bounded memory: 64k pixels x 256 entries at a time
-        chunk = px[start : start + 65536]
-        d2 = ((chunk[:, None, :] - lut[None, :, :]) ** 2).sum(axis=2)
-        idx = d2.argmin(axis=1)
-        ok = d2[np.arange(len(idx)), idx] <= max_distance**2
-        out[start : start + len(chunk)] = np.where(ok, idx / 255.0, np.nan)
+    from scipy.spatial import cKDTree
+
+    px = np.asarray(rgb, dtype=np.float64).reshape(-1, 3)
+    dist, idx = _tree(cKDTree).query(px, distance_upper_bound=max_distance)
+    out = np.where(np.isfinite(dist), np.minimum(idx, 255) / 255.0, np.nan)
     return out.reshape(np.asarray(rgb).shape[:-1])
+
+
+_TREE: list[object] = []
+
+
+def _tree(kdtree: type) -> object:
+    if not _TREE:
+        _TREE.append(kdtree(LUT.astype(np.float64)))
+    return _TREE[0]
 
 
 def legend_html(label: str, threshold: float | None = None) -> str:

@@ -153,10 +153,16 @@ def test_restarted_dashboard_catches_up_from_latest_state(browser: Any) -> None:
             for name, t in got.items():
                 assert t >= last[name] - 60.0, f"{name}: map at {t} s, the vehicle was at {last[name]} s"
 
-            def drawn() -> bool:
-                return all(on > 0.6 for on, _ in covered_fractions(screenshot(page), cfg).values())
+            seen: list[dict[str, tuple[float, float]]] = []
 
-            wait_for(page, "the caught-up maps drawn", drawn, 30.0)
+            def drawn() -> bool:
+                seen.append(covered_fractions(screenshot(page), cfg))
+                return all(on > 0.6 for on, _ in seen[-1].values())
+
+            try:
+                wait_for(page, "the caught-up maps drawn", drawn, 30.0)
+            except AssertionError as exc:
+                raise AssertionError(f"{exc}; on-scale and covered pixel fractions seen: {seen[-3:]}") from None
             ARTEFACTS.mkdir(parents=True, exist_ok=True)
             (ARTEFACTS / "catch_up.json").write_text(json.dumps({"maps_t_s": got, "vehicles_t_s": last}))
         finally:

@@ -48,7 +48,7 @@ def test_newest_map_wins_and_every_event_is_kept() -> None:
 
 
 def test_catch_up_reads_the_latest_state() -> None:
-    bus, pub, feed = setup()
+    _bus, pub, feed = setup()
     st = LatestState(pub, KEYS.state("a", "map").rsplit("/", 1)[0] + "/*")
     st.update(KEYS.state("a", "map"), encode(map_msg("a", 42.0)))
     applied = LatestState(pub, KEYS.faults_applied)
