@@ -6,7 +6,7 @@ into RGBA for viser. The same table is what a test reads back from a screenshot 
 
 from __future__ import annotations
 
-from typing import Final
+from typing import Any, Final
 
 import numpy as np
 import numpy.typing as npt
@@ -57,10 +57,10 @@ def palette_values(rgb: npt.NDArray[np.uint8], max_distance: float = 12.0) -> np
     return out.reshape(np.asarray(rgb).shape[:-1])
 
 
-_TREE: list[object] = []
+_TREE: list[Any] = []
 
 
-def _tree(kdtree: type) -> object:
+def _tree(kdtree: type) -> Any:
     if not _TREE:
         _TREE.append(kdtree(LUT.astype(np.float64)))
     return _TREE[0]
