@@ -142,7 +142,7 @@ def send(
     Raises:
         FleetError: No router, or no answer within ``timeout_s``.
     """
-    from fleet.transport import ZenohTransport
+    from fleet.transport import TransportError, ZenohTransport
     from fleet.zenoh_config import build
 
     answers: queue.Queue[bytes] = queue.Queue(maxsize=256)
@@ -154,10 +154,17 @@ def send(
             pass
 
     decoder = MessageDecoder("fleet faults", strict=False)
-    with ZenohTransport(build(transport_settings), name="faults-cli") as t:
+    deadline = time.monotonic() + timeout_s
+    while True:  # a busy router may miss one connection attempt: try again until the deadline
+        try:
+            t = ZenohTransport(build(transport_settings), name="faults-cli").start()
+            break
+        except TransportError:
+            if time.monotonic() >= deadline:
+                raise
+    with t:
         t.subscribe(keys.faults_applied, on_applied)
         data = encode(cmd)
-        deadline = time.monotonic() + timeout_s
         next_send = 0.0
         while time.monotonic() < deadline:
             if time.monotonic() >= next_send:
@@ -185,7 +192,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     keys = FleetKeys(cfg.runtime.fleet_id)
     ep = runtime.router_endpoint(cfg, args.router)
     cmd = _command(args, tuple(cfg.vehicles))
-    settings = tool_settings(router=ep, timeout_ms=int(min(args.timeout, 10.0) * 1000), shared_memory=False)
+    settings = tool_settings(router=ep, timeout_ms=int(min(args.timeout, 2.0) * 1000), shared_memory=False)
     try:
         msg = send(settings, keys, cmd, args.timeout)
     except TransportError as exc:
