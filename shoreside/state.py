@@ -38,6 +38,7 @@ from vehicle_agent.workspace import Workspace
 __all__ = ["CopyFate", "FleetState", "History", "LinkStats", "Mark", "Ring", "SenderStats", "VehicleState"]
 
 _DELIVERED_FATES = ("delivered", "partial", "range_only")
+_SURFACE_MODES = frozenset({"surfacing", "surface"})  # the guidance's phase name, and a short form
 
 
 class History:
@@ -314,7 +315,7 @@ class FleetState:
         v.cov_trace.add(msg.t_s, float(np.trace(msg.cov_xy_m2)))
         if v.map is None:
             v.coverage.add(msg.t_s, msg.covered_fraction)
-        if msg.mode == "surface" and (prev is None or prev.mode != "surface"):
+        if msg.mode in _SURFACE_MODES and (prev is None or prev.mode not in _SURFACE_MODES):
             v.surfacings.append((msg.t_s, msg.east_m, msg.north_m))
             del v.surfacings[:-200]
             self.log(msg.t_s, f"{msg.vehicle} surfaced at ({msg.east_m:.0f}, {msg.north_m:.0f}) m")

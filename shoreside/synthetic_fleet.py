@@ -207,7 +207,7 @@ class SyntheticFleet:
             b = core.belief()
             m = core.coverage.metrics()
             out = core.last_output
-            mode = "done" if core.done else ("surface" if out is not None and out.surface else (out.phase if out else "start"))
+            mode = "done" if core.done else (str(out.phase) if out is not None else "start")
             st = Status(
                 vehicle=run.name, t_s=t_s, mode=mode, east_m=b.east_m, north_m=b.north_m, heading_rad=b.yaw_rad,
                 cov_xy_m2=np.asarray(b.cov_en_m2, dtype=np.float64), path_length_m=core.est_path_m,

@@ -136,3 +136,11 @@ def test_history_stays_bounded_and_in_time_order(ts: list[float], cap: int) -> N
         h.add(t, t)
     assert len(h) <= cap
     assert all(a < b for a, b in zip(h.t_s, h.t_s[1:], strict=False))
+
+
+def test_surfacing_is_logged_once_per_surfacing() -> None:
+    s = state()
+    for t, mode in enumerate(["leg", "surfacing", "surfacing", "leg", "surfacing"]):
+        s.ingest(Status(vehicle="a", t_s=float(t), mode=mode, east_m=1.0, north_m=2.0, heading_rad=0.0), 0.0)
+    assert len(s.vehicles["a"].surfacings) == 2
+    assert sum("surfaced" in text for _, text in s.events) == 2
