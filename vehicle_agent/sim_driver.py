@@ -123,7 +123,6 @@ class SimDriver:
         self._link_up = False
         self._seq = 0
         self._last_out: GuidanceOutput | None = None
-        self._last_t_s = 0.0
         self._stats: Counter[str] = Counter()
         self._overflow = 0  # written by the callback thread; a plain int increment is atomic enough to count
 
@@ -203,7 +202,6 @@ class SimDriver:
         while self._next_index in self._pending:
             msg = self._pending.pop(self._next_index)
             frames.append(frame_from_message(msg))
-            self._last_t_s = msg.t_s
             self._next_index += 1
             self._stats["frames"] += 1
 
@@ -247,7 +245,9 @@ class SimDriver:
 
     def _publish(self, out: GuidanceOutput | None, *, finished: bool) -> None:
         self._seq += 1
-        t_s = self._last_t_s if finished or out is None else out.t_s
+        # A finished survey ends with the keyframe that the last setpoint was for (the core has consumed it;
+        # frames the driver handed on beyond it are not the survey's).
+        t_s = (out.t_s + self._cfg.estimator.keyframe_s if finished else out.t_s) if out is not None else 0.0
         msg = Guidance(
             vehicle=self.name,
             t_s=t_s,
