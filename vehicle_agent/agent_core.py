@@ -218,6 +218,15 @@ class VehicleCore:
         if changed:
             self.global_update()
 
+    def teammate_graph(
+        self,
+    ) -> tuple[list[str], list[tuple[float, float, float, float]], list[str], list[tuple[float, float, float]]]:
+        """Teammates' poses in the local multi-vehicle graph ``(t, east, north, yaw)`` and the range factors
+        ``(own t, teammate t, range)``, each with its teammate's name (for the dashboard's pose graph)."""
+        if self.coop is None:
+            return [], [], [], []
+        return self.coop.graph()
+
     def acomms_summary(self) -> dict[str, Any]:
         """``sent``, ``received``, ``max_packet_bytes``, ``mean_packet_bytes`` (``result.json``'s ``acomms``)."""
         if self.coop is None:
