@@ -52,6 +52,20 @@ CHROMIUM_ARGS = [
 _ROW = re.compile(rb'data-vehicle="([A-Za-z0-9_-]+)" data-covered="[0-9.]+" data-map-t="([0-9.]+)"')
 
 
+def _messages(frame: bytes) -> bytes:
+    """The msgpack part of one viser websocket frame (8-byte sizes, then zstd-compressed msgpack)."""
+    import zstandard
+
+    if len(frame) < 16:
+        return b""
+    inner = int.from_bytes(frame[0:8], "little")
+    size = int.from_bytes(frame[8:16], "little")
+    try:
+        return zstandard.ZstdDecompressor().decompress(frame[16 : 16 + size], max_output_size=inner)
+    except zstandard.ZstdError:
+        return b""
+
+
 def fleet_config(n: int, tmp: Path) -> Path:
     """The two-vehicle mission widened to ``n`` vehicles side by side, each on its own 200 m x 250 m."""
     src = (_ROOT / "configs" / "two_vehicles.toml").read_text()
@@ -104,7 +118,7 @@ def measure(n: int, tmp: Path, browser: Any) -> dict[str, Any]:
                 def on_frame(payload: Any) -> None:
                     data = payload if isinstance(payload, bytes) else str(payload).encode()
                     with lock:
-                        frames.append((time.time(), len(data), data if b"data-map-t" in data else b""))
+                        frames.append((time.time(), len(data), data))
 
                 ws.on("framereceived", on_frame)
 
@@ -129,7 +143,7 @@ def measure(n: int, tmp: Path, browser: Any) -> dict[str, Any]:
     seen: set[tuple[str, float]] = set()
     lat: list[float] = []
     for wall, _, data in got:
-        for m in _ROW.finditer(data):
+        for m in _ROW.finditer(_messages(data)):
             key = (m.group(1).decode(), round(float(m.group(2)), 1))
             if key in seen or key not in published:
                 continue
