@@ -244,7 +244,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--time-scale", type=float, help="mission seconds per wall second (default runtime.time_scale)")
     p.add_argument("--no-dashboard", action="store_true", help="do not start the dashboard")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value")
-    p.add_argument("--start-delay", type=float, default=4.0, help="wall seconds from launch to mission time 0")
+    p.add_argument(
+        "--start-delay", type=float,
+        help="wall seconds from launch to mission time 0 (default 4, or 8 with the dashboard, which starts slowly)",
+    )
     p.add_argument("--timeout", type=float, help="stop the fleet after this many wall seconds")
     p.add_argument("-v", "--verbose", action="store_true", help="pieces log at INFO level")
     return p
@@ -258,6 +261,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.time_scale is not None:
         overrides.append(f"runtime.time_scale={float(args.time_scale)!r}")
     cfg = load_config(args.config, overrides)
+    if args.start_delay is None:
+        args.start_delay = 4.0 if args.no_dashboard else 8.0
     if not 0 <= args.start_delay <= 600:
         raise FleetError(f"--start-delay must be in [0, 600] s, got {args.start_delay}")
     out = runtime.out_dir(args.out)
