@@ -148,6 +148,7 @@ def _load_json(path: Path) -> dict[str, Any] | None:
 def merge_results(cfg: Config, out: Path, *, pictures: bool = True) -> dict[str, Any]:
     """``result.json`` of a distributed run from the pieces' files in ``out`` (and the pictures)."""
     from fleet.plots import save_map_png, save_tracks_png
+    from fleet.runner import result_header
     from vehicle_agent.workspace import Workspace
 
     sim = _load_json(out / "sim.json") or {"vehicles": {}}
@@ -216,12 +217,7 @@ def merge_results(cfg: Config, out: Path, *, pictures: bool = True) -> dict[str,
                 title=f"{name}: {cfg.mission.planner} planner (fleet up)",
             )
     result: dict[str, Any] = {
-        "mission": cfg.mission.name,
-        "planner": cfg.mission.planner,
-        "seed": cfg.mission.seed,
-        "pass_credit": cfg.coverage.pass_credit,
-        "criterion": {"w_th": cfg.coverage.w_th, "p1": cfg.coverage.p1, "p2": cfg.coverage.p2},
-        "comms": bool(len(cfg.vehicles) > 1 and cfg.channel.comms),
+        **result_header(cfg),
         "distributed": {"time_scale": cfg.runtime.time_scale, "missing_vehicles": missing},
         "vehicles": vehicles,
     }

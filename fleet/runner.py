@@ -37,7 +37,7 @@ from vehicle_agent.sensor_curve import SensorCurve
 from vehicle_agent.truth_coverage import TruthCoverage
 from vehicle_agent.workspace import Workspace
 
-__all__ = ["FleetRun", "VehicleRun", "build_sensor_curve", "run_mission"]
+__all__ = ["FleetRun", "VehicleRun", "build_sensor_curve", "result_header", "run_mission"]
 
 _log = logging.getLogger(__name__)
 
@@ -303,6 +303,18 @@ class FleetRun:
         return {**self.channel.counters.as_dict(), "arrivals_after_end": self.after_end}
 
 
+def result_header(cfg: Config) -> dict[str, Any]:
+    """The mission-wide fields of ``result.json`` (``fleet run`` and ``fleet up`` alike)."""
+    return {
+        "mission": cfg.mission.name,
+        "planner": cfg.mission.planner,
+        "seed": cfg.mission.seed,
+        "pass_credit": cfg.coverage.pass_credit,
+        "criterion": {"w_th": cfg.coverage.w_th, "p1": cfg.coverage.p1, "p2": cfg.coverage.p2},
+        "comms": bool(len(cfg.vehicles) > 1 and cfg.channel.comms),
+    }
+
+
 def run_mission(cfg: Config, out: Path | None, *, progress: bool = False, history: bool = False) -> dict[str, Any]:
     """Run every vehicle to the end of its survey; write results to ``out`` (if given) and return them.
 
@@ -329,15 +341,7 @@ def run_mission(cfg: Config, out: Path | None, *, progress: bool = False, histor
             bar.set_postfix_str(f"sim {t:,.0f} s, covered {frac:.3f}")
     if bar is not None:
         bar.close()
-    result: dict[str, Any] = {
-        "mission": cfg.mission.name,
-        "planner": cfg.mission.planner,
-        "seed": cfg.mission.seed,
-        "pass_credit": cfg.coverage.pass_credit,
-        "criterion": {"w_th": cfg.coverage.w_th, "p1": cfg.coverage.p1, "p2": cfg.coverage.p2},
-        "comms": bool(len(runs) > 1 and cfg.channel.comms),
-        "vehicles": {r.name: r.summary() for r in runs},
-    }
+    result: dict[str, Any] = {**result_header(cfg), "vehicles": {r.name: r.summary() for r in runs}}
     if history:
         for r in runs:
             v = result["vehicles"][r.name]
