@@ -70,6 +70,21 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def dashboard_url(lines: queue.Queue[str], proc: subprocess.Popen[str], timeout_s: float) -> str | None:
+    """The URL of the first ``dashboard: http://...`` line a process prints, or None (exited, timed out)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            line = lines.get(timeout=0.5)
+        except queue.Empty:
+            if proc.poll() is not None:
+                return None
+            continue
+        if line.startswith("dashboard: http"):
+            return line.split(" ", 1)[1].strip()
+    return None
+
+
 class DashboardProcess:
     """``fleet dashboard`` as a child process; ``url`` once it printed its line."""
 
@@ -91,16 +106,9 @@ class DashboardProcess:
             sink(line)
 
     def _wait_url(self) -> str:
-        deadline = time.monotonic() + START_TIMEOUT_S
-        while time.monotonic() < deadline:
-            try:
-                line = self.lines.get(timeout=0.5)
-            except queue.Empty:
-                if self.proc.poll() is not None:
-                    break
-                continue
-            if line.startswith("dashboard: "):
-                return line.split(" ", 1)[1].strip()
+        url = dashboard_url(self.lines, self.proc, START_TIMEOUT_S)
+        if url is not None:
+            return url
         self.close()
         raise AssertionError(f"the dashboard printed no URL; stderr:\n{self.stderr.getvalue()[-3000:]}")
 

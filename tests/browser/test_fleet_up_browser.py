@@ -27,6 +27,7 @@ from dashboard_helpers import (
     TWO_VEHICLES,
     VIEWPORT,
     covered_fractions,
+    dashboard_url,
     free_port,
     hide_notifications,
     link_counters,
@@ -69,19 +70,10 @@ class FleetUp:
             self.lines.put(line)
 
     def url(self, timeout_s: float = 90.0) -> str:
-        import time
-
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            try:
-                line = self.lines.get(timeout=0.5)
-            except queue.Empty:
-                if self.proc.poll() is not None:
-                    break
-                continue
-            if line.startswith("dashboard: http"):
-                return line.split(" ", 1)[1].strip()
-        raise AssertionError("fleet up printed no dashboard URL:\n" + "".join(self.output[-40:]))
+        url = dashboard_url(self.lines, self.proc, timeout_s)
+        if url is None:
+            raise AssertionError("fleet up printed no dashboard URL:\n" + "".join(self.output[-40:]))
+        return url
 
     def close(self) -> None:
         if self.proc.poll() is None:
