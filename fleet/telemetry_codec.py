@@ -7,7 +7,9 @@ Every message is a frozen dataclass (house style 5). On the wire::
 packed by msgpack. Fields are encoded by their declared type: ``str``, ``int``, ``float`` (finite),
 ``bool``, ``bytes``, ``X | None``, ``Literal``, ``tuple[X, ...]``, nested message dataclasses, and numpy
 arrays as ``[dtype.str, shape, raw bytes]`` (C order; numeric dtypes only). Decoding checks all of it:
-the exact set of fields, every type, finiteness, array dtype, size and dimensions. A bad message raises
+the set of fields (a field with a default may be missing: a message from an older sender decodes with the
+default; an unknown field is refused), every type, finiteness, array dtype, size and dimensions. A bad
+message raises
 :class:`TelemetryDecodeError` (a :class:`~fleet.errors.RejectedInput`) with a ``reason`` slug;
 :class:`MessageDecoder` counts them at a process's boundary and carries on (house style 8).
 
@@ -451,9 +453,11 @@ class MapImage:
         image: ``(rows, cols)`` uint8, row 0 south: P(W >= w_th) scaled to 0-255.
         covered_fraction: Fraction of workspace cells covered.
         mean_confidence: Grid mean of each cell's mean confidence.
+        mean_image: ``(rows, cols)`` uint8, same layout as ``image``: each cell's mean confidence E[W]
+            in [0.5, 1] scaled to 0-255 (``(E[W] - 0.5) / 0.5``); empty from a sender that has none.
     """
 
-    _array_ndim: ClassVar[dict[str, int]] = {"image": 2}
+    _array_ndim: ClassVar[dict[str, int]] = {"image": 2, "mean_image": 2}
 
     vehicle: str
     t_s: float
@@ -463,6 +467,7 @@ class MapImage:
     image: npt.NDArray[np.uint8] = field(default_factory=lambda: np.zeros((0, 0), dtype=np.uint8))
     covered_fraction: float = 0.0
     mean_confidence: float = 0.5
+    mean_image: npt.NDArray[np.uint8] = field(default_factory=lambda: np.zeros((0, 0), dtype=np.uint8))
 
     __eq__ = _eq_with_arrays
 
@@ -484,6 +489,14 @@ class PoseGraph:
             ``range_teammates`` naming each row's teammate.
         range_teammates: Teammate of each row of ``ranges``.
         t_sw_s: Start of the sliding window, s.
+        odometry: ``(m, 2)`` float64 ``[t_a_s, t_b_s]``: the composed odometry (change-in-pose) factors
+            the vehicle received, each joining the teammate's poses at those two times (rows of
+            ``teammate_poses``), with ``odometry_teammates`` naming each row's teammate.
+        odometry_teammates: Teammate of each row of ``odometry``.
+        range_fates: One per row of ``ranges``: ``delivered`` (measured here from the teammate's packet,
+            which arrived whole) or ``acknowledged`` (measured by the teammate from this vehicle's
+            transmission and reported back: that packet is known to have reached it). Empty from a
+            sender that has none.
     """
 
     _array_ndim: ClassVar[dict[str, int]] = {
@@ -492,6 +505,7 @@ class PoseGraph:
         "cov_xy_m2": 3,
         "teammate_poses": 2,
         "ranges": 2,
+        "odometry": 2,
     }
 
     vehicle: str
@@ -506,6 +520,9 @@ class PoseGraph:
     ranges: npt.NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3), dtype=np.float64))
     range_teammates: tuple[str, ...] = ()
     t_sw_s: float = 0.0
+    odometry: npt.NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 2), dtype=np.float64))
+    odometry_teammates: tuple[str, ...] = ()
+    range_fates: tuple[Literal["delivered", "acknowledged"], ...] = ()
 
     __eq__ = _eq_with_arrays
 
@@ -518,12 +535,15 @@ class Plan:
         vehicle: The vehicle.
         t_s: Mission time, s.
         planner: ``adaptive``, ``zero-error`` or ``worst-case``.
-        waypoints: ``(k, 2)`` float64 ``[east_m, north_m]`` of the remaining plan.
-        track_index: Index of the current track.
+        waypoints: ``(k, 2)`` float64 ``[east_m, north_m]``: the plan's legs one after the other (from an
+            agent: every leg, flown, current and projected).
+        track_index: Index of the current leg (the one approached or followed), -1 when there is none.
         spacing_m: Spacing chosen for the next track, m.
+        leg_starts: ``(L,)`` int64, ascending: the row of ``waypoints`` where each leg starts (leg ``i``
+            is ``waypoints[leg_starts[i]:leg_starts[i + 1]]``); empty from a sender that has none.
     """
 
-    _array_ndim: ClassVar[dict[str, int]] = {"waypoints": 2}
+    _array_ndim: ClassVar[dict[str, int]] = {"waypoints": 2, "leg_starts": 1}
 
     vehicle: str
     t_s: float
@@ -531,6 +551,7 @@ class Plan:
     waypoints: npt.NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 2), dtype=np.float64))
     track_index: int = 0
     spacing_m: float = 0.0
+    leg_starts: npt.NDArray[np.int64] = field(default_factory=lambda: np.zeros((0,), dtype=np.int64))
 
     __eq__ = _eq_with_arrays
 
@@ -550,6 +571,8 @@ class Status:
         acomms_sent, acomms_received: Packets sent and received.
         router_connected: Whether the agent's Zenoh session reaches the router.
         done: Mission complete.
+        recording: Whether the side-scan data are usable over the keyframe interval that starts at
+            ``t_s`` (the guidance's ``recording``); None from a sender that does not say.
     """
 
     _array_ndim: ClassVar[dict[str, int]] = {"cov_xy_m2": 2}
@@ -567,6 +590,7 @@ class Status:
     acomms_received: int = 0
     router_connected: bool = True
     done: bool = False
+    recording: bool | None = None
 
     __eq__ = _eq_with_arrays
 
@@ -815,6 +839,10 @@ def _compile_class(cls: type) -> tuple[_Enc, _Dec]:
     codecs = {n: _compile(hints[n]) for n in names}
     ndims: dict[str, int] = getattr(cls, "_array_ndim", {})
     name_set = frozenset(names)
+    required = frozenset(
+        f.name for f in dataclasses.fields(cls)
+        if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+    )
 
     def join(p: str, n: str) -> str:
         return f"{p}.{n}" if p else n
@@ -837,11 +865,13 @@ def _compile_class(cls: type) -> tuple[_Enc, _Dec]:
         if not isinstance(v, dict):
             raise _Bad("type", f"{p or cls.__name__}: expected a map of fields, got {_type_name(v)}")
         keys = set(v)
-        if keys != name_set:
-            missing, extra = sorted(name_set - keys), sorted(map(str, keys - name_set))
+        if not (required <= keys <= name_set):
+            missing, extra = sorted(required - keys), sorted(map(str, keys - name_set))
             raise _Bad("fields", f"{p or cls.__name__}: missing fields {missing}, unknown fields {extra}")
         kwargs: dict[str, Any] = {}
         for n in names:
+            if n not in v:  # an older sender's message: the field's default
+                continue
             try:
                 x = codecs[n][1](v[n], join(p, n))
             except _Bad as exc:

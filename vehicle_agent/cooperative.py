@@ -545,6 +545,16 @@ class CooperativeEstimator:
                 ranges.append(r)
         return names, poses, rnames, ranges
 
+    def segments(self) -> tuple[list[str], list[tuple[float, float]]]:
+        """The composed odometry factors between teammates' poses ``(t_a, t_b)``, by teammate (read-only)."""
+        names: list[str] = []
+        pairs: list[tuple[float, float]] = []
+        for mate in self.mates.values():
+            for ab in sorted(mate.segments):
+                names.append(mate.name)
+                pairs.append(ab)
+        return names, pairs
+
 
 def _project(r3: float, depth_a: float, depth_b: float) -> float:
     """Horizontal range from the slant range and both depths (paper eq. 51)."""

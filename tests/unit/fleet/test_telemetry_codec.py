@@ -112,6 +112,7 @@ def samples() -> list[tc.Message]:
             image=rng.integers(0, 256, (250, 200), dtype=np.uint8),
             covered_fraction=0.4,
             mean_confidence=0.7,
+            mean_image=rng.integers(0, 256, (250, 200), dtype=np.uint8),
         ),
         tc.PoseGraph(
             vehicle="a",
@@ -124,6 +125,9 @@ def samples() -> list[tc.Message]:
             ranges=np.array([[1.0, 0.5, 1500.0]]),
             range_teammates=("b",),
             t_sw_s=1.0,
+            odometry=np.array([[0.5, 1.5]]),
+            odometry_teammates=("b",),
+            range_fates=("acknowledged",),
         ),
         tc.PoseGraph(vehicle="b", t_s=0.0),  # empty arrays
         tc.Plan(
@@ -133,6 +137,7 @@ def samples() -> list[tc.Message]:
             waypoints=rng.normal(size=(7, 2)),
             track_index=2,
             spacing_m=38.0,
+            leg_starts=np.array([0, 2, 5], dtype=np.int64),
         ),
         tc.Status(
             vehicle="a",
@@ -146,6 +151,7 @@ def samples() -> list[tc.Message]:
             acomms_sent=4,
             acomms_received=3,
             router_connected=False,
+            recording=True,
         ),
     ]
 
@@ -257,6 +263,11 @@ def _array_plan(arr: object) -> bytes:
         (_array_plan(["<f8", [2], b"\x00" * 16]), "array"),  # wrong ndim
         (_array_plan(["<i8", [1, 2], b"\x00" * 16]), "array"),  # wrong dtype
         (_array_plan("x"), "array"),
+        (_envelope("Plan", {"vehicle": "a", "t_s": 0.0, "planner": "p", "leg_starts": ["<f8", [2], b"\x00" * 16]}), "array"),
+        (_envelope("Status", {"vehicle": "a", "t_s": 0.0, "mode": "m", "east_m": 0.0, "north_m": 0.0,
+                              "heading_rad": 0.0, "recording": 1}), "type"),
+        (_envelope("PoseGraph", {"vehicle": "a", "t_s": 0.0, "range_fates": ["lost?"]}), "type"),
+        (_envelope("PoseGraph", {"vehicle": "a", "t_s": 0.0, "odometry": ["<f8", [3], b"\x00" * 24]}), "array"),
     ],
 )
 def test_bad_bytes_are_rejected_with_a_reason(data: object, reason: str) -> None:
@@ -264,6 +275,47 @@ def test_bad_bytes_are_rejected_with_a_reason(data: object, reason: str) -> None
         tc.decode(data)  # type: ignore[call-overload]
     assert info.value.reason == reason
     assert isinstance(info.value, RejectedInput)
+
+
+def _without(message: tc.Message, *names: str) -> bytes:
+    """``message`` as a sender that predates the fields ``names`` encodes it."""
+    obj = msgpack.unpackb(tc.encode(message), raw=False)
+    for n in names:
+        del obj["d"][n]
+    out: bytes = msgpack.packb(obj, use_bin_type=True)
+    return out
+
+
+@pytest.mark.parametrize(
+    ("cls", "names"),
+    [
+        (tc.MapImage, ("mean_image",)),
+        (tc.PoseGraph, ("odometry", "odometry_teammates", "range_fates")),
+        (tc.Plan, ("leg_starts",)),
+        (tc.Status, ("recording",)),
+    ],
+)
+def test_older_senders_messages_decode_with_the_defaults(cls: type, names: tuple[str, ...]) -> None:
+    message = next(m for m in samples() if type(m) is cls and all(np.size(getattr(m, n)) for n in names))
+    got = tc.decode(_without(message, *names), cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for f in fields.values():
+        want = getattr(message, f.name)
+        if f.name in names:
+            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+            want = default
+        have = getattr(got, f.name)
+        if isinstance(want, np.ndarray):
+            assert have.dtype == want.dtype and have.shape == want.shape and np.array_equal(have, want)
+        else:
+            assert have == want
+    assert tc.decode(tc.encode(got), cls) == got
+
+
+def test_a_missing_field_without_a_default_is_still_refused() -> None:
+    with pytest.raises(tc.TelemetryDecodeError) as info:
+        tc.decode(_without(next(m for m in samples() if isinstance(m, tc.Status)), "mode"), tc.Status)
+    assert info.value.reason == "fields"
 
 
 def test_wrong_message_type_is_rejected() -> None:
