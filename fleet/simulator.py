@@ -16,7 +16,18 @@ tested for consistency against this simulator:
   ``noise.heading_rw_sigma_deg_per_sqrt_s`` in rad. The estimator uses only the *increments* of
   consecutive readings, whose error then has variance exactly ``q dt``. No white compass jitter is added
   on top (``noise.compass_sigma_deg`` is not used here): it would make consecutive increments correlated
-  and the estimator's diagonal odometry model inexact. ``e(t0) = 0``.
+  and the estimator's diagonal odometry model inexact. ``e(t0) = 0`` by default; with
+  ``start_compass_sigma_deg`` it is drawn from N(0, that²) instead.
+
+Initial state. By default the vehicle starts exactly at the configured pose with no compass error, which
+the estimator, starting from a prior of ``estimator.prior_sigma_m`` and ``prior_sigma_deg`` around that
+pose and the first compass reading, over-bounds: its errors on the first leg are far smaller than its
+covariance says (mean NEES about 0.65 where a consistent estimator has 3). With ``start_position_sigma_m``
+and ``start_compass_sigma_deg`` set to the estimator's prior, the true start position is the configured one
+plus N(0, σ²) per axis and the first compass reading is off the true heading by N(0, σ²): the truth is then
+a draw from the prior the estimator assumes, and the estimator is consistent from t0. These draws come from
+a generator spawned from ``rng`` (it consumes nothing of ``rng``'s own stream), so every other reading is
+the same as without them.
 * **GPS.** Only when the vehicle is at the surface (depth < 0.2 m) at the end of an interval, at most one
   fix per ``gps_fix_interval_s``; the true position plus N(0, ``noise.gps_sigma_m``^2) per axis.
 * **Depth.** True depth plus N(0, ``noise.depth_sigma_m``^2).
@@ -143,6 +154,10 @@ class VehicleSimulator:
         internal_dt_s: largest integration step inside :meth:`step` (s, > 0).
         start_depth_m: initial depth (m); the vehicle starts at the surface by default.
         start_speed_mps: initial speed through the water (m/s); at rest by default.
+        start_position_sigma_m: standard deviation per axis of the true start position around the
+            configured one (m, >= 0; 0: exactly there). Pass the estimator's ``prior_sigma_m``.
+        start_compass_sigma_deg: standard deviation of the compass error at t0 (deg, >= 0; 0: none).
+            Pass the estimator's ``prior_sigma_deg``.
     """
 
     def __init__(
@@ -157,11 +172,18 @@ class VehicleSimulator:
         internal_dt_s: float = 0.1,
         start_depth_m: float = 0.0,
         start_speed_mps: float = 0.0,
+        start_position_sigma_m: float = 0.0,
+        start_compass_sigma_deg: float = 0.0,
     ) -> None:
         for name, value in (("gps_fix_interval_s", gps_fix_interval_s), ("internal_dt_s", internal_dt_s)):
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be > 0, got {value!r}")
-        for name, value in (("start_depth_m", start_depth_m), ("start_speed_mps", start_speed_mps)):
+        for name, value in (
+            ("start_depth_m", start_depth_m),
+            ("start_speed_mps", start_speed_mps),
+            ("start_position_sigma_m", start_position_sigma_m),
+            ("start_compass_sigma_deg", start_compass_sigma_deg),
+        ):
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be >= 0, got {value!r}")
         if not math.isfinite(t0_s):
@@ -185,6 +207,13 @@ class VehicleSimulator:
         self._cur_e = current.mean_east_mps + float(c0[0])
         self._cur_n = current.mean_north_mps + float(c0[1])
         self._compass_err_rad = 0.0
+        if start_position_sigma_m > 0.0 or start_compass_sigma_deg > 0.0:
+            # A spawned generator: the truth's start is drawn without shifting the stream of every later reading.
+            w0 = rng.spawn(1)[0].standard_normal(3)
+            self._east += start_position_sigma_m * float(w0[0])
+            self._north += start_position_sigma_m * float(w0[1])
+            self._compass_err_rad = math.radians(start_compass_sigma_deg) * float(w0[2])
+        self._start_en = (self._east, self._north)
         self._last_fix_t: float | None = None
         self._faults: dict[str, int] = dict.fromkeys(_FAULT_KINDS, 0)
         self._track: list[tuple[float, float, float, float]] = []
@@ -205,6 +234,11 @@ class VehicleSimulator:
             current_north_mps=self._cur_n,
             at_surface=self._depth < AT_SURFACE_DEPTH_M,
         )
+
+    @property
+    def start_en_m(self) -> tuple[float, float]:
+        """The true start position (east, north), m: the configured one plus any drawn start error."""
+        return self._start_en
 
     @property
     def truth_track(self) -> list[tuple[float, float, float, float]]:

@@ -362,3 +362,77 @@ def test_invalid_inputs_raise() -> None:
         sim.inject_nonfinite("sonar", 1)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="count"):
         sim.inject_nonfinite("dvl", -1)
+
+
+# ---------------------------------------------------------------------------------------------- start of a mission
+
+
+def _start_nees(draw_start: bool, runs: int = 60, steps: int = 200) -> npt.NDArray[np.float64]:
+    """(runs, 3) NEES of the smoother's newest pose at keyframes 1, steps / 2 and steps, started as a mission.
+
+    The estimator starts as the vehicle core does: the prior ``estimator.prior_sigma_*`` around the
+    configured start position and the first compass reading. ``draw_start`` draws the truth from that prior.
+    """
+    from fleet.config import EstimatorConfig
+    from vehicle_agent.odometry import OdometryBuilder
+    from vehicle_agent.smoother import TrajectorySmoother
+
+    est = EstimatorConfig()
+    kw = {"start_position_sigma_m": est.prior_sigma_m, "start_compass_sigma_deg": est.prior_sigma_deg}
+    at = (1, steps // 2, steps)
+    out = np.empty((runs, len(at)))
+    for seed in range(runs):
+        sim = make_sim(
+            2000 + seed, start_speed_mps=VEHICLE.speed_mps, start_depth_m=VEHICLE.depth_m,
+            **(kw if draw_start else {}),
+        )
+        odo = OdometryBuilder(NOISE, initial_heading_rad=sim.compass_heading_rad)
+        sm = TrajectorySmoother(
+            est, t0_s=0.0, east_m=VEHICLE.start_east_m, north_m=VEHICLE.start_north_m,
+            yaw_rad=yaw_from_heading(sim.compass_heading_rad),
+        )
+        cmd = GuidanceCommand(sim.truth.yaw_rad, VEHICLE.speed_mps, surface=False)
+        j = 0
+        for k in range(1, steps + 1):
+            f = sim.step(1.0, cmd)
+            sm.add_odometry(odo.build(f.t_s, f.dt_s, f.dvl_body_mps, f.compass_heading_rad))
+            if k in at:
+                b, t = sm.belief(k), sim.truth
+                c, s = math.cos(b.yaw_rad), math.sin(b.yaw_rad)
+                g = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])  # body tangent to local frame
+                cov = g @ sm.cov_pose(k) @ g.T
+                e = np.array([t.east_m - b.east_m, t.north_m - b.north_m, wrap_angle(t.yaw_rad - b.yaw_rad)])
+                out[seed, j] = float(e @ np.linalg.solve(cov, e))
+                j += 1
+    return out
+
+
+def test_estimator_is_consistent_from_the_start_when_the_truth_is_drawn_from_its_prior() -> None:
+    from scipy.stats import chi2
+
+    runs = 60
+    nees = _start_nees(True, runs)
+    # The mean of `runs` NEES values of a 3-dof pose is chi2(3 runs) / runs: two-sided 99 % bounds.
+    lo, hi = chi2.ppf(0.005, 3 * runs) / runs, chi2.ppf(0.995, 3 * runs) / runs
+    for j, m in enumerate(nees.mean(axis=0)):
+        assert lo < m < hi, (j, m, lo, hi)
+    # Without the draw the truth sits at the prior's mean with no compass error, and the estimator's
+    # covariance over-bounds its error by far (what the draw is for).
+    assert _start_nees(False, runs).mean(axis=0).max() < lo
+
+
+def test_start_draw_leaves_every_other_reading_unchanged() -> None:
+    a = make_sim(7)
+    b = make_sim(7, start_position_sigma_m=1.0, start_compass_sigma_deg=2.0)
+    assert a.start_en_m == (VEHICLE.start_east_m, VEHICLE.start_north_m)
+    assert b.start_en_m != a.start_en_m
+    assert a.truth.yaw_rad == b.truth.yaw_rad and a.compass_heading_rad != b.compass_heading_rad
+    cmd = GuidanceCommand(0.3, 1.0, surface=False)
+    for fa, fb in zip(run(a, [cmd] * 20), run(b, [cmd] * 20), strict=True):
+        assert fa.dvl_body_mps == pytest.approx(fb.dvl_body_mps, abs=1e-9) and fa.depth_m == pytest.approx(fb.depth_m)
+        # The compass error differs by the drawn start error and its increments are the same.
+        assert wrap_angle(fb.compass_heading_rad - fa.compass_heading_rad) == pytest.approx(
+            wrap_angle(b.compass_heading_rad - a.compass_heading_rad)
+        )
+    with pytest.raises(ValueError, match="start_position_sigma_m"):
+        make_sim(start_position_sigma_m=-1.0)
