@@ -78,7 +78,7 @@ class VehicleRun:
 
     def __post_init__(self) -> None:
         cfg, v = self.cfg, self.vehicle
-        self.sim = VehicleSimulator(v, cfg.noise, cfg.current, cfg.planner.gps_fix_interval_s, self.rng)
+        self.sim = VehicleSimulator.from_config(cfg, v, self.rng)
         self.rejections = RejectionCounter(f"vehicle {self.name}")
         self.core = VehicleCore(
             self.name, cfg, self.model, initial_heading_rad=self.sim.compass_heading_rad, rejections=self.rejections
@@ -144,7 +144,7 @@ class VehicleRun:
     # ------------------------------------------------------------------------------------ results
 
     def true_track(self) -> npt.NDArray[np.float64]:
-        tr = np.array([(self.vehicle.start_east_m, self.vehicle.start_north_m)] + [(e, n) for _, e, n, _ in self.sim.truth_track])
+        tr = np.array([self.sim.start_en_m] + [(e, n) for _, e, n, _ in self.sim.truth_track])
         return tr
 
     def _record_history(self) -> None:

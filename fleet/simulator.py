@@ -52,7 +52,7 @@ from typing import Final, Literal
 
 import numpy as np
 
-from fleet.config import CurrentConfig, NoiseConfig, VehicleConfig
+from fleet.config import Config, CurrentConfig, NoiseConfig, VehicleConfig
 from vehicle_agent.beliefs import PositionFix, heading_from_yaw, wrap_angle, yaw_from_heading
 
 __all__ = [
@@ -217,6 +217,14 @@ class VehicleSimulator:
         self._last_fix_t: float | None = None
         self._faults: dict[str, int] = dict.fromkeys(_FAULT_KINDS, 0)
         self._track: list[tuple[float, float, float, float]] = []
+
+    @classmethod
+    def from_config(cls, cfg: Config, vehicle: VehicleConfig, rng: np.random.Generator) -> VehicleSimulator:
+        """The mission's simulated vehicle, its true start drawn from the estimator's prior (consistent from t0)."""
+        return cls(
+            vehicle, cfg.noise, cfg.current, cfg.planner.gps_fix_interval_s, rng,
+            start_position_sigma_m=cfg.estimator.prior_sigma_m, start_compass_sigma_deg=cfg.estimator.prior_sigma_deg,
+        )
 
     # ------------------------------------------------------------------------------------------ state
 
