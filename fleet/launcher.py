@@ -1,14 +1,17 @@
 """``fleet up``: the whole fleet as separate OS processes on this machine, then its results.
 
 Starts, each as its own process (``python -m fleet.cli <piece> ...``) in its own process group with its
-output in ``OUT/logs/<piece>.log``: the channel emulator (with the Zenoh router), one agent per vehicle,
+output in ``OUT/logs/<piece>.log``: the channel emulator (with the Zenoh router), one ``fleet mavsim`` per
+MAVLink vehicle to simulate (``mavsim = true`` in its ``mavlink`` table, or every MAVLink vehicle with
+``--mavsim``; it serves the vehicle's endpoint, which must be on this machine), one agent per vehicle,
 the simulator (when a vehicle has ``driver = "sim"``) and the dashboard (unless ``--no-dashboard``, and
 only when the dashboard is installed). Every piece gets the same config, overrides and mission epoch
-(``--epoch``: a few seconds ahead, so that all are up by mission time 0). It prints one line per process
-with where it runs.
+(``--epoch``: a few seconds ahead, so that all are up by mission time 0; a mavsim's simulated time is
+that mission time). It prints one line per process with where it runs.
 
 The mission ends when every agent has exited (each exits when its survey is finished); the simulator and
-the emulator then end by themselves, and the dashboard is stopped. Ctrl-C (or SIGTERM) stops everything
+the emulator then end by themselves, and the mavsims and the dashboard are stopped. A mavsim that exits
+before its agent is an error (its vehicle is gone), as an agent that fails is. Ctrl-C (or SIGTERM) stops everything
 early. Stopping a process: SIGINT to its group, then SIGTERM, then SIGKILL, each after a timeout. No child
 outlives the launcher even if the launcher is killed: each child asks the kernel for SIGTERM when its
 parent dies (``PR_SET_PDEATHSIG``).
@@ -16,7 +19,9 @@ parent dies (``PR_SET_PDEATHSIG``).
 Finally it writes ``OUT/result.json``, with the same per-vehicle fields as ``fleet run`` (``path_length_m``,
 ``duration_s``, ``complete``, ``estimate``, ``truth``, the core's counters, ``final_position_error_m``)
 plus ``acomms`` and a top-level ``traffic`` block from the emulator; each vehicle's pictures; and keeps
-the pieces' own files (``traffic.json``, ``sim.json``, ``agent_<name>.json``, ...).
+the pieces' own files (``traffic.json``, ``sim.json``, ``agent_<name>.json``, ``mavsim_<name>.csv``, ...).
+The ground truth of a vehicle run by ``fleet mavsim`` comes from its truth log and the recording intervals
+its agent's driver noted (:mod:`fleet.mavsim_truth`); a real vehicle has none.
 
 Concurrency: one thread; it only starts, watches and signals processes and reads their files.
 """
@@ -29,6 +34,7 @@ import json
 import math
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -41,9 +47,10 @@ import numpy as np
 
 from fleet import runtime
 from fleet.config import Config
-from fleet.errors import FleetError
+from fleet.errors import ConfigError, FleetError
+from fleet.mavlink_transport import parse_endpoint
 
-__all__ = ["Child", "main", "merge_results", "stop_all"]
+__all__ = ["Child", "main", "mavsim_args", "mavsim_vehicles", "merge_results", "stop_all"]
 
 _PR_SET_PDEATHSIG = 1
 
@@ -78,6 +85,16 @@ class Child:
             return self.log_path.read_text(errors="replace")
         except OSError:
             return ""
+
+    def last_line(self) -> str:
+        return (self.log_text().strip().splitlines() or ["(no output)"])[-1]
+
+
+def _report_exits(children: Sequence[Child]) -> bool:
+    """One error line per child that exited when it should not have; True if there was any."""
+    for c in children:
+        print(f"error: {c.label} exited with {c.proc.returncode}: {c.last_line()}", file=sys.stderr)
+    return bool(children)
 
 
 def _start(role: str, name: str, argv: list[str], logs: Path, env: dict[str, str]) -> Child:
@@ -134,6 +151,56 @@ def _wait_for_line(child: Child, prefix: str, timeout_s: float) -> str | None:
     return None
 
 
+# ------------------------------------------------------------------------------------------- mavsim
+
+
+def _local_hosts() -> set[str]:
+    hosts = {"", "0.0.0.0", "::", "localhost", "::1", socket.gethostname()}
+    try:
+        hosts.update(str(info[4][0]) for info in socket.getaddrinfo(socket.gethostname(), None))
+    except OSError:  # no resolvable host name: loopback only
+        pass
+    return {str(h) for h in hosts}
+
+
+def _is_local(host: str) -> bool:
+    return host.startswith("127.") or host in _local_hosts()
+
+
+def mavsim_vehicles(cfg: Config, *, all_mavlink: bool) -> list[str]:
+    """The MAVLink vehicles ``fleet up`` serves from a ``fleet mavsim``: those with ``mavlink.mavsim``, or
+    every MAVLink vehicle with ``all_mavlink`` (``--mavsim``).
+
+    Raises:
+        ConfigError: such a vehicle's endpoint is not on this machine.
+    """
+    names = [n for n, v in cfg.vehicles.items() if v.driver == "mavlink" and (all_mavlink or v.mavlink.mavsim)]
+    for name in names:
+        endpoint = cfg.vehicles[name].mavlink.endpoint
+        if not _is_local(parse_endpoint(endpoint).host):
+            raise ConfigError(f"vehicles.{name}.mavlink.endpoint {endpoint!r} is not on this machine: fleet mavsim "
+                              "can only simulate a vehicle whose endpoint is local (127.0.0.1, localhost, 0.0.0.0)")
+    return names
+
+
+def mavsim_args(cfg: Config, name: str) -> list[str]:
+    """``fleet mavsim`` options (besides config, epoch and overrides) that serve vehicle ``name``'s endpoint:
+    the agent's ``tcp:H:P`` is mavsim's ``--listen tcp:H:P``; the agent's ``udpin:H:P`` is mavsim's
+    ``--out udpout:H:P`` (H = 127.0.0.1 for any address); the agent's ``udpout:H:P`` is mavsim's
+    ``--listen udpin:H:P``."""
+    m = cfg.vehicles[name].mavlink
+    ep = parse_endpoint(m.endpoint)
+    if ep.kind == "tcp":
+        link = ["--listen", f"tcp:{ep.host}:{ep.port}"]
+    elif ep.kind == "udpin":
+        host = "127.0.0.1" if ep.host in ("", "0.0.0.0", "::") else ep.host
+        link = ["--listen", "none", "--out", f"udpout:{host}:{ep.port}"]
+    else:
+        link = ["--listen", f"udpin:{ep.host}:{ep.port}"]
+    return ["--vehicle", name, *link, "--time-scale", repr(cfg.runtime.time_scale), "--system-id", str(m.system_id),
+            "--origin", f"{m.origin_lat_deg!r},{m.origin_lon_deg!r}"]
+
+
 # ------------------------------------------------------------------------------------------- results
 
 
@@ -143,6 +210,23 @@ def _load_json(path: Path) -> dict[str, Any] | None:
     except (OSError, ValueError):
         return None
     return data if isinstance(data, dict) else None
+
+
+def _mavsim_truth(cfg: Config, name: str, truth_log: Path, agent: dict[str, Any]) -> Any:
+    """The ground truth of a MAVLink vehicle simulated by ``fleet mavsim`` (a :class:`MavsimTruth`), or None
+    without its truth log."""
+    from fleet.mavsim_truth import mavsim_truth
+
+    if not truth_log.exists():
+        return None
+    stats = agent.get("driver_stats") or {}
+    recording = stats.get("recording_s") if isinstance(stats, dict) else None
+    try:
+        return mavsim_truth(cfg, name, truth_log, recording if isinstance(recording, list) else [],
+                            float(agent["final_belief"]["t_s"]))
+    except OSError as exc:
+        print(f"warning: {truth_log} cannot be read: {exc}", file=sys.stderr)
+        return None
 
 
 def merge_results(cfg: Config, out: Path, *, pictures: bool = True) -> dict[str, Any]:
@@ -165,15 +249,23 @@ def merge_results(cfg: Config, out: Path, *, pictures: bool = True) -> dict[str,
         entry["estimate"] = core.pop("estimate")
         s = sim["vehicles"].get(name)
         truth_npz = out / f"sim_{name}.npz"
+        truth_log = out / f"mavsim_{name}.csv"
         track: np.ndarray[Any, Any] | None = None
         truth_grid: np.ndarray[Any, Any] | None = None
+        mavsim = _mavsim_truth(cfg, name, truth_log, agent) if v.driver == "mavlink" else None
+        fb = agent["final_belief"]
         if s is not None and truth_npz.exists():
             with np.load(truth_npz) as z:
                 track, truth_grid = z["track"], z["truth_confidence"]
             entry["path_length_m"] = s["path_length_m"]
             entry["truth"] = s["truth"]
-            fb, ft = agent["final_belief"], s["final_truth"]
+            ft = s["final_truth"]
             err = math.hypot(fb["east_m"] - ft["east_m"], fb["north_m"] - ft["north_m"])
+        elif mavsim is not None:  # simulated by fleet mavsim: its truth log
+            track, truth_grid = mavsim.track, mavsim.confidence
+            entry["path_length_m"] = mavsim.path_length_m
+            entry["truth"] = {"fraction_covered": mavsim.fraction_covered, "mean_confidence": mavsim.mean_confidence}
+            err = math.hypot(fb["east_m"] - mavsim.final_east_m, fb["north_m"] - mavsim.final_north_m)
         else:  # a real vehicle: no ground truth; the path is the estimated one
             entry["path_length_m"] = agent["est_path_m"]
             entry["truth"] = None
@@ -189,6 +281,8 @@ def merge_results(cfg: Config, out: Path, *, pictures: bool = True) -> dict[str,
             "driver_stats": agent["driver_stats"],
             "sim": s["stats"] if s is not None else None,
         }
+        if mavsim is not None:
+            entry["runtime"]["mavsim"] = {"truth_log": truth_log.name, "rows": mavsim.rows, "bad_rows": mavsim.bad_rows}
         vehicles[name] = entry
         if pictures:
             ws = Workspace.from_polygon(v.polygon, cfg.coverage.cell_m)
@@ -239,6 +333,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="runs/up", help="output folder (default runs/up)")
     p.add_argument("--time-scale", type=float, help="mission seconds per wall second (default runtime.time_scale)")
     p.add_argument("--no-dashboard", action="store_true", help="do not start the dashboard")
+    p.add_argument(
+        "--mavsim", action="store_true",
+        help="simulate every MAVLink vehicle with fleet mavsim on its endpoint (else those with mavlink.mavsim = true)",
+    )
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value")
     p.add_argument(
         "--start-delay", type=float,
@@ -257,13 +355,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.time_scale is not None:
         overrides.append(f"runtime.time_scale={float(args.time_scale)!r}")
     cfg = load_config(args.config, overrides)
+    simulated = mavsim_vehicles(cfg, all_mavlink=args.mavsim)
     if args.start_delay is None:
         args.start_delay = 4.0 if args.no_dashboard else 8.0
     if not 0 <= args.start_delay <= 600:
         raise FleetError(f"--start-delay must be in [0, 600] s, got {args.start_delay}")
     out = runtime.out_dir(args.out)
     assert out is not None
-    for stale in [*out.glob("agent_*"), *out.glob("sim*"), out / "traffic.json", out / "result.json"]:
+    for stale in [*out.glob("agent_*"), *out.glob("sim*"), *out.glob("mavsim_*"), out / "traffic.json",
+                  out / "result.json"]:
         stale.unlink(missing_ok=True)
     logs = out / "logs"
     epoch = time.time() + args.start_delay
@@ -282,6 +382,21 @@ def main(argv: Sequence[str] | None = None) -> int:
             emu = _start("emulator", "emulator", ["emulator", *common], logs, env)
             children.append(emu)
             print(f"emulator: router {rt.router_listen} (pid {emu.proc.pid}, log {emu.log_path})", flush=True)
+            mavsims: list[Child] = []
+            for name in simulated:
+                truth_log = out / f"mavsim_{name}.csv"
+                argv = ["mavsim", "--config", str(args.config), "--epoch", repr(epoch), *mavsim_args(cfg, name),
+                        "--router", runtime.router_endpoint(cfg, None), "--truth-log", str(truth_log)]
+                for o in overrides:
+                    argv += ["--set", o]
+                m = _start("mavsim", name, argv, logs, env)
+                mavsims.append(m)
+                children.append(m)
+            for m in mavsims:
+                where = _wait_for_line(m, f"mavsim {m.name}:", 30.0)
+                if where is None:
+                    raise FleetError(f"mavsim {m.name} did not start: {m.last_line()} (see {m.log_path})")
+                print(f"mavsim {m.name}: {where} (pid {m.proc.pid}, log {m.log_path})", flush=True)
             agents: list[Child] = []
             for name in cfg.vehicles:
                 a = _start("agent", name, ["agent", *common, "--vehicle", name], logs, env)
@@ -289,6 +404,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 children.append(a)
                 v = cfg.vehicles[name]
                 where = "simulated" if v.driver == "sim" else f"MAVLink {v.mavlink.endpoint}"
+                if name in simulated:
+                    where += " (fleet mavsim)"
                 print(f"agent {name}: {where} vehicle (pid {a.proc.pid}, log {a.log_path})", flush=True)
             if any(v.driver == "sim" for v in cfg.vehicles.values()):
                 s = _start("sim", "sim", ["sim", *common], logs, env)
@@ -318,11 +435,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                     print(f"error: the emulator exited ({emu.proc.returncode}); see {emu.log_path}", file=sys.stderr)
                     code = 2
                     break
-                failed = [a for a in agents if a.proc.poll() not in (None, 0)]
-                if failed:
-                    for a in failed:
-                        last = (a.log_text().strip().splitlines() or ["(no output)"])[-1]
-                        print(f"error: agent {a.name} exited with {a.proc.returncode}: {last}", file=sys.stderr)
+                # A mavsim gone before its agent finished is a vehicle gone; a failed agent a vehicle lost.
+                gone = [m for m in mavsims if m.proc.poll() is not None
+                        and any(a.proc.poll() is None for a in agents if a.name == m.name)]
+                if _report_exits(gone + [a for a in agents if a.proc.poll() not in (None, 0)]):
                     code = 2
                     break
                 if all(a.proc.poll() is not None for a in agents):

@@ -44,7 +44,8 @@ class MavlinkDriverConfig:
         depth_source: which message the depth is taken from.
         dvl_source: ``vision_position_delta`` (a DVL bridge's body-frame deltas) or
             ``vision_speed_estimate`` (world-frame velocity).
-        heartbeat_timeout_s: the link is lost after this long without an autopilot heartbeat (agent s).
+        heartbeat_timeout_s: the link is lost after this long without an autopilot heartbeat (wall s, at
+            every time scale: an autopilot's heartbeat is 1 Hz of wall time).
         surface_depth_m: a GPS fix counts only shallower than this (m; above the simulator's 0.2 m to allow
             for depth noise).
         water_density_kg_m3, surface_pressure_hpa: for depth from pressure.
@@ -63,6 +64,8 @@ class MavlinkDriverConfig:
             when the commanded yaw differs from the uploaded one by more than this (deg).
         setup_retry_s: how long to wait for a mode change or arming to show in a heartbeat before asking
             again (agent s).
+        mavsim: ``fleet up`` serves this vehicle from a ``fleet mavsim`` it starts on the endpoint (which
+            must be on this machine), as a rehearsal without the autopilot; the agent is the same.
     """
 
     endpoint: str = "udpin:0.0.0.0:14550"
@@ -91,6 +94,7 @@ class MavlinkDriverConfig:
     carrot_m: float = 20.0
     mission_yaw_tolerance_deg: float = 5.0
     setup_retry_s: float = 2.0
+    mavsim: bool = False
 
     def problems(self) -> Iterator[tuple[str, Any, str]]:
         """``(key, value, expected)`` for every invalid value (the convention of :mod:`fleet.config`)."""

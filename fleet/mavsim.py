@@ -8,9 +8,13 @@ ArduSub-like autopilot, for an agent or a ground station, as ArduPilot's SITL wo
   from the same socket). Every message goes to every link.
 * **Time.** The simulation advances in steps of ``step_s`` simulated seconds at ``time_scale`` times real
   time. The autopilot's boot clock (``time_boot_ms``, ``time_usec``) counts simulated seconds from the
-  process start: a restarted mavsim is a rebooted autopilot.
+  process start: a restarted mavsim is a rebooted autopilot. With ``--epoch UNIX_S`` (``fleet up`` gives
+  the fleet's) the simulated time is the fleet's mission time, ``time_scale`` x (wall time - epoch): the
+  vehicle waits at its start, thrusters off and sending only heartbeats, until mission time 0 (or starts
+  at the mission time it was started at), and its truth's ``t_s`` is mission time.
 * **Telemetry** (all from the simulator's truth and sensor models): HEARTBEAT (MAV_TYPE_SUBMARINE or
-  SURFACE_BOAT, MAV_AUTOPILOT_ARDUPILOTMEGA, the custom mode, armed) each ``heartbeat_period_s``;
+  SURFACE_BOAT, MAV_AUTOPILOT_ARDUPILOTMEGA, the custom mode, armed) each ``heartbeat_period_s``
+  simulated seconds and at least once a wall second, as an autopilot's 1 Hz;
   every step ATTITUDE (the compass), VISION_POSITION_DELTA (the DVL), GLOBAL_POSITION_INT and
   LOCAL_POSITION_NED (the truth, as a perfect EKF), SCALED_PRESSURE2 (depth); GPS_RAW_INT with a 3D fix
   when the simulator gives a fix (only at the surface, every ``planner.gps_fix_interval_s``), with no fix
@@ -29,7 +33,7 @@ ArduSub-like autopilot, for an agent or a ground station, as ArduPilot's SITL wo
   dashboard, as the plain simulator does: a :class:`~fleet.telemetry_codec.Truth` on
   ``FleetKeys(runtime.fleet_id).truth(NAME)`` after every step (newest wins), from a Zenoh client
   (:func:`fleet.zenoh_config.tool_config`) that keeps retrying while the router is away. Its ``t_s`` is
-  the simulator's time, which a restart continues. With ``--truth-log PATH`` every step's truth is also
+  the simulator's time (mission time with ``--epoch``), which a restart continues. With ``--truth-log PATH`` every step's truth is also
   appended to a CSV file (``t_s,boot_s,east_m,north_m,depth_m,yaw_rad``; ``boot_s`` is the autopilot's
   boot clock, which a restart resets).
 * **Restarts.** With ``--state-file``, the truth and the mission are saved every simulated second; a
@@ -61,6 +65,7 @@ from typing import Any
 
 import numpy as np
 
+from fleet import runtime
 from fleet.config import load_config
 from fleet.errors import ConfigError, FleetError
 from fleet.geodetic import DEFAULT_SIM_ORIGIN_DEG
@@ -70,7 +75,8 @@ from fleet.sim_autopilot import MavsimConfig, SimulatedAutopilot, mission_from_s
 from fleet.simulator import TruthState
 from fleet.telemetry_codec import Truth
 
-__all__ = ["MavsimConfig", "MavsimServer", "SimulatedAutopilot", "TruthLog", "TruthPublisher", "main", "resume_state"]
+__all__ = ["MavsimConfig", "MavsimServer", "SimulatedAutopilot", "TruthLog", "TruthPublisher", "main", "resume_state",
+           "start_on_mission_clock"]
 
 _log = logging.getLogger(__name__)
 
@@ -199,13 +205,16 @@ class MavsimServer:
         state_file: where to save the truth and mission every simulated second, or None.
         on_truth: called with the truth after every step (to publish it), or None.
         rejections: where broken input frames are counted.
+        epoch_wall_s: the Unix time of simulated time 0 (the fleet's mission epoch); None: the simulation
+            starts now from wherever its truth is.
     """
 
     def __init__(self, autopilot: SimulatedAutopilot, links: Sequence[ByteTransport], *, time_scale: float = 1.0,
                  state_file: Path | None = None, on_truth: Callable[[TruthState], None] | None = None,
-                 rejections: RejectionCounter | None = None) -> None:
+                 rejections: RejectionCounter | None = None, epoch_wall_s: float | None = None) -> None:
         if not (math.isfinite(time_scale) and time_scale > 0):
             raise ValueError(f"time_scale must be > 0, got {time_scale!r}")
+        self.epoch_wall_s = epoch_wall_s
         self.autopilot = autopilot
         self.links = list(links)
         self.time_scale = time_scale
@@ -217,12 +226,15 @@ class MavsimServer:
         self._thread: threading.Thread | None = None
         self.steps = 0
         self.sent = 0
+        self._last_heartbeat_wall = -math.inf
 
     def _broadcast(self, msgs: Sequence[Any]) -> None:
         if not msgs:
             return
         data = b"".join(self._codec.encode(m) for m in msgs)
         self.sent += len(msgs)
+        if any(m.get_type() == "HEARTBEAT" for m in msgs):
+            self._last_heartbeat_wall = time.monotonic()
         for link in self.links:
             link.send(data)
 
@@ -241,15 +253,19 @@ class MavsimServer:
         """Serve until :meth:`stop` (or ``duration_s`` simulated seconds)."""
         ap = self.autopilot
         dt = ap.sim_cfg.step_s
-        wall0 = time.monotonic()
+        t_start = ap.sim.truth.t_s
+        # Simulated time t is due at wall time base + t / time_scale.
+        base = self.epoch_wall_s if self.epoch_wall_s is not None else time.time() - t_start / self.time_scale
         elapsed = 0.0
         next_save = 0.0
         while not self._stop.is_set() and (duration_s is None or elapsed < duration_s - 1e-9):
-            due = wall0 + (elapsed + dt) / self.time_scale
+            due = base + (t_start + elapsed + dt) / self.time_scale
             while not self._stop.is_set():
-                left = due - time.monotonic()
+                left = due - time.time()
                 if left <= 0:
                     break
+                if time.monotonic() - self._last_heartbeat_wall >= 1.0:  # 1 Hz of wall time at the least
+                    self._broadcast([ap.heartbeat()])
                 self._receive(min(left, 0.02))
             self._broadcast(ap.step(time.monotonic()))
             elapsed += dt
@@ -324,6 +340,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override")
     p.add_argument("--router", help="publish the truth over Zenoh to the fleet's router, tcp/HOST:PORT")
     p.add_argument("--truth-log", help="append every step's truth to this CSV file")
+    p.add_argument("--epoch", help="the fleet's mission epoch (Unix s): simulated time is mission time, from 0")
     return p
 
 
@@ -354,15 +371,19 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise ConfigError(f"--time-scale must be > 0, got {args.time_scale}")
         sim_cfg = MavsimConfig(system_id=args.system_id, vehicle=args.vehicle_type, origin_lat_deg=origin[0],
                                origin_lon_deg=origin[1], keyframe_s=cfg.estimator.keyframe_s)
+        epoch = runtime.parse_epoch(args.epoch)
+        # With the fleet's epoch: start at mission time 0, or at the next step of the mission time now.
+        t0_s = 0.0 if epoch is None else start_on_mission_clock(args.time_scale * (time.time() - epoch), sim_cfg.step_s)
         state_file = Path(args.state_file) if args.state_file else None
         resumed = resume_state(state_file, time_scale=args.time_scale) if state_file else None
         seed = cfg.mission.seed if args.seed is None else args.seed
         restarts = 0 if resumed is None else 1 + int(resumed[0].t_s)  # a fresh noise stream per restart
         rng = np.random.default_rng([seed, zlib.crc32(name.encode()), restarts])
         start, mission = (resumed[0], mission_from_state(resumed[1], args.system_id, 1)) if resumed else (None, [])
-        autopilot = SimulatedAutopilot(cfg, name, sim_cfg, rng, start=start, mission=mission)
+        autopilot = SimulatedAutopilot(cfg, name, sim_cfg, rng, start=start, mission=mission, t0_s=t0_s)
         if resumed is not None:
-            autopilot.power_off_for(min(resumed[2], 3600.0))
+            down_s = resumed[2] if epoch is None else t0_s - resumed[0].t_s  # on the mission clock: exactly
+            autopilot.power_off_for(min(max(0.0, down_s), 3600.0))
         if args.listen and args.listen != "none":
             links.append(open_transport(_listen_endpoint(args.listen), key="--listen"))
         for out in args.out:
@@ -387,7 +408,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             truth_log.write(truth, autopilot.boot_s)
 
     server = MavsimServer(autopilot, links, time_scale=args.time_scale, state_file=state_file,
-                          on_truth=on_truth if publisher or truth_log else None)
+                          on_truth=on_truth if publisher or truth_log else None, epoch_wall_s=epoch)
     where = ", ".join(_describe(link) for link in links)
     print(f"mavsim {name}: system {args.system_id}, {where}, time scale {args.time_scale:g}"
           + (" (resumed)" if resumed else ""), flush=True)
@@ -405,6 +426,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         if truth_log is not None:
             truth_log.close()
     return 0
+
+
+def start_on_mission_clock(mission_now_s: float, step_s: float) -> float:
+    """Where a simulation on the mission clock starts: 0, or the first whole step after ``mission_now_s``."""
+    return 0.0 if mission_now_s <= 0 else math.ceil(mission_now_s / step_s) * step_s
 
 
 def _describe(link: ByteTransport) -> str:

@@ -113,12 +113,18 @@ class SimulatedAutopilot:
         vehicle_name: which of ``cfg.vehicles``.
         sim_cfg: the autopilot's settings.
         rng: the simulator's randomness.
-        start: truth to resume from (a restart), else the vehicle's configured start.
+        start: truth to resume from (a restart), else the vehicle's configured start, the true position and
+            compass error drawn from the estimator's prior as the in-process runner draws them
+            (:meth:`VehicleSimulator.from_config`).
         mission: stored mission items to resume with (MISSION_ITEM_INT messages).
+        t0_s: the simulated time of a fresh start (s; a resumed one continues ``start.t_s``).
+        start_error: draw a fresh start's true position and compass error from the estimator's prior
+            (False: exactly the configured start and no compass error at t0).
     """
 
     def __init__(self, cfg: Config, vehicle_name: str, sim_cfg: MavsimConfig, rng: np.random.Generator, *,
-                 start: TruthState | None = None, mission: Sequence[Any] = ()) -> None:
+                 start: TruthState | None = None, mission: Sequence[Any] = (), t0_s: float = 0.0,
+                 start_error: bool = True) -> None:
         if vehicle_name not in cfg.vehicles:
             raise ConfigError(f"vehicle {vehicle_name!r} is not in the config (vehicles: {', '.join(cfg.vehicles)})")
         self.cfg = cfg
@@ -126,7 +132,10 @@ class SimulatedAutopilot:
         self.name = vehicle_name
         self.frame = LocalGeodeticFrame(sim_cfg.origin_lat_deg, sim_cfg.origin_lon_deg)
         vehicle = cfg.vehicles[vehicle_name]
-        kwargs: dict[str, float] = {}
+        kwargs: dict[str, float] = {"t0_s": t0_s}
+        if start_error:
+            kwargs |= {"start_position_sigma_m": cfg.estimator.prior_sigma_m,
+                       "start_compass_sigma_deg": cfg.estimator.prior_sigma_deg}
         if start is not None:
             vehicle = dataclasses.replace(vehicle, start_east_m=start.east_m, start_north_m=start.north_m,
                                           start_heading_deg=math.degrees(heading_from_yaw(start.yaw_rad)))
@@ -391,7 +400,7 @@ class SimulatedAutopilot:
         heading = frame.compass_heading_rad
         if tr.t_s >= self._next_heartbeat - 1e-9:
             self._next_heartbeat += cfg.heartbeat_period_s
-            out.append(self._heartbeat())
+            out.append(self.heartbeat())
         # NED yaw is the compass heading, in (-pi, pi]; its rate is clockwise-positive.
         out.append(mavlink.MAVLink_attitude_message(ms, 0.0, 0.0, wrap_angle(heading), 0.0, 0.0, -d_yaw / dt))
         # The DVL reading is in the body frame at the step's start; MAVLink wants it in the frame at the end,
@@ -412,7 +421,7 @@ class SimulatedAutopilot:
         out.append(mavlink.MAVLink_local_position_ned_message(ms, tr.north_m, tr.east_m, tr.depth_m, vn, ve, 0.0))
         press = cfg.surface_pressure_hpa + cfg.water_density_kg_m3 * _GRAVITY_MPS2 * frame.depth_m / 100.0
         out.append(mavlink.MAVLink_scaled_pressure2_message(ms, press, 0.0, 1500, 0))
-        if frame.gps is not None:
+        if frame.gps is not None and self.vehicle.gps:  # a vehicle without GPS (gps = false) never has a fix
             glat, glon = self.frame.to_geodetic(frame.gps.east_m, frame.gps.north_m)
             out.append(self._gps(us, mavlink.GPS_FIX_TYPE_3D_FIX, glat, glon, math.hypot(ve, vn), 12))
         if tr.t_s >= self._next_slow - 1e-9:
@@ -433,7 +442,8 @@ class SimulatedAutopilot:
             us, fix, round(lat * 1e7), round(lon * 1e7), 0, 100 if fix >= 3 else 9999, 65535,
             min(round(speed_mps * 100), 65534), 65535, sats, 0, h_acc, 0, 0, 0, 0)
 
-    def _heartbeat(self) -> Any:
+    def heartbeat(self) -> Any:
+        """A HEARTBEAT now (the mode, armed state and vehicle type)."""
         base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
         if self.armed:
             base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED

@@ -76,12 +76,25 @@ class MavlinkAgentDriver:
     heartbeat shows them (again after a reboot: ArduPilot comes back disarmed in its default mode), and
     DO_CHANGE_SPEED follows the commanded speed.
 
+    **Recording.** The driver notes when the core's guidance switches the sonar's recording on and off, on
+    the agent's clock (the end of the newest keyframe handed out when the command came, so to within the
+    keyframes of one :meth:`poll`): ``stats()["recording_s"]``, a list of ``[start, end]`` intervals, from
+    which ``fleet up`` computes the ground-truth coverage of a simulated MAVLink vehicle (``fleet mavsim``'s
+    true track through the sensor curve while recording, as the simulator records it for ``driver = "sim"``).
+
     **Link health.** While the heartbeat watchdog says the link is lost, nothing is sent and
     :meth:`poll` reports ``link_up = False``; ``lost``, ``recovered`` and ``reboot`` events are passed on.
     No keyframes arrive then; when the link returns, the time without DVL data becomes one keyframe of
     its own (zero motion, its real length), so the chain stays consecutive. Frames the accumulator
     dropped (non-finite values, counted) are bridged the same way: each frame's ``t_s - dt_s`` is the
     previous frame's ``t_s``. Nothing non-finite is ever returned.
+
+    **Start.** The chain starts where the core does, at time 0 of the agent's clock (the core's prior
+    is the vehicle's start at t = 0): keyframes that end at or before 0 (an autopilot streaming before
+    the fleet's mission time 0) are dropped, counted ``frames_before_start``, and the first keyframe is
+    stretched back to 0 (counted ``frames_bridged``), so the motion the agent did not see (it connected
+    late) is in the first keyframe's length. :meth:`wait_ready` returns the compass heading at the start
+    of the first keyframe handed out.
 
     Concurrency: the underlying driver has one reader thread; everything here belongs to the agent's
     owner thread (house style 10).
@@ -111,7 +124,8 @@ class MavlinkAgentDriver:
             rejections=self.rejections)
         self._frames: list[SensorFrame] = []  # measured, not yet handed out
         self._events: list[str] = []
-        self._last_t: float | None = None  # end of the last frame handed to the accumulator chain
+        self._last_t: float | None = None  # end of the last frame in the chain (None: the chain starts at 0)
+        self._start_heading: float | None = None  # compass heading at 0 when frames before it were dropped
         self._position: GlobalPosition | None = None
         self._depth_m = math.nan
         self._counts: Counter[str] = Counter()
@@ -124,6 +138,9 @@ class MavlinkAgentDriver:
         self._mission_acked = False
         self._uploading = False
         self._finished = False
+        self._handed_t: float | None = None  # end of the newest keyframe handed out by poll()
+        self._recording_since: float | None = None
+        self._recording: list[tuple[float, float]] = []
 
     # -------------------------------------------------------------------------------- lifecycle
 
@@ -157,7 +174,8 @@ class MavlinkAgentDriver:
         deadline = time.monotonic() + timeout_s
         while True:
             self._pump(0.05)
-            heading = self.driver.accumulator.start_heading_rad
+            heading = self._start_heading if self._start_heading is not None \
+                else self.driver.accumulator.start_heading_rad
             if heading is not None and self._frames:
                 return heading
             if time.monotonic() >= deadline:
@@ -177,6 +195,8 @@ class MavlinkAgentDriver:
                 break
         frames, self._frames = self._frames, []
         events, self._events = self._events, []
+        if frames:
+            self._handed_t = frames[-1].t_s
         return DriverPoll(frames=frames, link_up=self.driver.link_up, events=events, depth_m=self._depth_m)
 
     def _pump(self, timeout_s: float) -> None:
@@ -208,6 +228,12 @@ class MavlinkAgentDriver:
         if not _finite_frame(f):  # the accumulator never lets one out; this is the last line of defence
             self.rejections.reject("frame_nonfinite", f"keyframe ending at {f.t_s!r}")
             return
+        if self._last_t is None:
+            if f.t_s <= _CHAIN_EPS_S:  # before the core's start
+                self._counts["frames_before_start"] += 1
+                self._start_heading = f.compass_heading_rad
+                return
+            self._last_t = 0.0
         t0 = f.t_s - f.dt_s
         if self._last_t is not None:
             if f.t_s <= self._last_t + _CHAIN_EPS_S:
@@ -274,6 +300,7 @@ class MavlinkAgentDriver:
         if not (math.isfinite(out.yaw_rad) and math.isfinite(out.speed_mps)):
             self.rejections.reject("guidance_nonfinite", f"guidance {out!r}")
             return
+        self._note_recording(bool(out.recording))
         if not self.driver.link_up:
             self._counts["guidance_suppressed"] += 1
             return
@@ -325,11 +352,38 @@ class MavlinkAgentDriver:
             self._counts[f"missions_{state}"] += 1
             self._mission_wp = None  # try again at the next command
 
+    def _command_time(self) -> float:
+        """Where a command takes effect on the agent's clock: the end of the newest keyframe handed out
+        (before the first: the start of the first keyframe, or now)."""
+        if self._handed_t is not None:
+            return self._handed_t
+        if self._frames:
+            return self._frames[0].t_s - self._frames[0].dt_s
+        return self.clock.now_s()
+
+    def _note_recording(self, recording: bool) -> None:
+        if recording and self._recording_since is None:
+            self._recording_since = self._command_time()
+        elif not recording and self._recording_since is not None:
+            t0, self._recording_since = self._recording_since, None
+            t1 = self._command_time()
+            if t1 > t0:
+                self._recording.append((t0, t1))
+
+    def recording_intervals(self) -> list[tuple[float, float]]:
+        """``(start, end)`` on the agent's clock of every interval the guidance recorded (the open one up to
+        the newest keyframe)."""
+        out = list(self._recording)
+        if self._recording_since is not None and self._handed_t is not None and self._handed_t > self._recording_since:
+            out.append((self._recording_since, self._handed_t))
+        return out
+
     def finish(self) -> None:
         """The survey is over: a submarine surfaces where it is, a boat holds there (GUIDED target)."""
         if self._finished:
             return
         self._finished = True
+        self._note_recording(False)
         p = self._position
         if not self.driver.link_up or p is None:
             self._counts["finish_not_sent"] += 1
@@ -341,11 +395,12 @@ class MavlinkAgentDriver:
     # -------------------------------------------------------------------------------- results
 
     def stats(self) -> dict[str, Any]:
-        """The link's counters (see :meth:`MavlinkDriver.stats`) and ``agent``: frames handed out, bridged
+        """The link's counters (see :meth:`MavlinkDriver.stats`), ``agent``: frames handed out, bridged
         and gap frames, guidance sent, suppressed and confirmed, missions sent and accepted, mode and arming
-        requests, link events."""
+        requests, link events; and ``recording_s`` (:meth:`recording_intervals`)."""
         out = self.driver.stats()
         agent = dict(sorted(self._counts.items()))
         agent["targets_confirmed"] = self.driver.targets.accepted_count
         out["agent"] = agent
+        out["recording_s"] = [[t0, t1] for t0, t1 in self.recording_intervals()]
         return out

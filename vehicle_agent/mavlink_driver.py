@@ -20,7 +20,7 @@ import math
 import threading
 import time
 from collections import Counter, deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -80,6 +80,9 @@ class LinkMonitor:
                                                                           ^                      |
                                                                           +------- timeout ------+
 
+    Its times are whatever clock the caller gives it; :class:`MavlinkDriver` gives it wall seconds (an
+    autopilot's heartbeat is 1 Hz of wall time, whatever the mission's time scale).
+
     Not thread-safe: the driver calls it under its lock.
     """
 
@@ -87,6 +90,7 @@ class LinkMonitor:
         self.timeout_s = heartbeat_timeout_s
         self.state: LinkState = "waiting"
         self.last_heartbeat_s: float | None = None
+        self._lost_at_s: float | None = None
         self.heartbeats = 0
         self.losses = 0
         self.reboots = 0
@@ -96,24 +100,30 @@ class LinkMonitor:
         """Connected or recovered."""
         return self.state in ("connected", "recovered")
 
-    def heartbeat(self, t_s: float) -> LinkEvent | None:
-        """An autopilot heartbeat arrived at ``t_s``."""
+    def heartbeat(self, t_s: float, *, event_t_s: float | None = None) -> LinkEvent | None:
+        """An autopilot heartbeat arrived at ``t_s`` (the watchdog's clock); events are stamped
+        ``event_t_s`` (default ``t_s``)."""
         self.heartbeats += 1
         self.last_heartbeat_s = t_s if self.last_heartbeat_s is None else max(self.last_heartbeat_s, t_s)
+        stamp = t_s if event_t_s is None else event_t_s
         if self.state == "waiting":
             self.state = "connected"
-            return LinkEvent(t_s, "connected")
+            return LinkEvent(stamp, "connected")
         if self.state == "lost":
             self.state = "recovered"
-            return LinkEvent(t_s, "recovered", f"loss {self.losses}")
+            down = f", down {t_s - self._lost_at_s:.1f} s" if self._lost_at_s is not None else ""
+            return LinkEvent(stamp, "recovered", f"loss {self.losses}{down}")
         return None
 
-    def check(self, t_s: float) -> LinkEvent | None:
-        """The watchdog at ``t_s``: a ``lost`` event when the last heartbeat is too old."""
+    def check(self, t_s: float, *, event_t_s: float | None = None) -> LinkEvent | None:
+        """The watchdog at ``t_s``: a ``lost`` event (stamped ``event_t_s``, default ``t_s``) when the last
+        heartbeat is older than the timeout."""
         if self.is_up and self.last_heartbeat_s is not None and t_s - self.last_heartbeat_s > self.timeout_s:
             self.state = "lost"
             self.losses += 1
-            return LinkEvent(t_s, "lost", f"no heartbeat for {t_s - self.last_heartbeat_s:.1f} s")
+            self._lost_at_s = t_s
+            return LinkEvent(t_s if event_t_s is None else event_t_s, "lost",
+                             f"no heartbeat for {t_s - self.last_heartbeat_s:.1f} s")
         return None
 
     def reboot(self, t_s: float, detail: str = "") -> LinkEvent:
@@ -138,7 +148,10 @@ class MavlinkDriver:
     runs the heartbeat watchdog and pushes readings and link events onto a bounded deque (the oldest
     reading is dropped, and counted, when it is full; link events are never dropped); every second it
     also sends our own HEARTBEAT, so a ``udpout`` peer learns where we are and ArduPilot's GCS failsafe
-    is fed. Everything else (:meth:`poll`, the keyframe accumulator, guidance, the mission upload)
+    is fed. The watchdog counts wall seconds (``wall_clock``), not mission seconds: an autopilot sends its
+    heartbeat at 1 Hz of wall time, so ``heartbeat_timeout_s`` means the same at every time scale, and a
+    busy machine at 20x real time does not see a link loss in every 0.15 s stall; events are stamped
+    with the agent's (mission) time. Everything else (:meth:`poll`, the keyframe accumulator, guidance, the mission upload)
     belongs to the one thread that owns the driver. ``_lock`` guards the deque, the event list, the
     decoder's counters and the link monitor; ``_send_lock`` guards the codec's sequence number and the
     transport's send side.
@@ -157,6 +170,7 @@ class MavlinkDriver:
         min_fix_interval_s: minimum time between fixes passed on (s).
         transport: a ready transport (tests); by default one is opened for ``config.endpoint``.
         rejections: where bad input is counted.
+        wall_clock: monotonic wall seconds for the heartbeat watchdog (tests give their own).
     """
 
     def __init__(
@@ -169,9 +183,11 @@ class MavlinkDriver:
         min_fix_interval_s: float = 0.0,
         transport: ByteTransport | None = None,
         rejections: RejectionCounter | None = None,
+        wall_clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.config = config.validated()
         self.clock = clock
+        self.wall_clock = wall_clock
         self.rejections = rejections if rejections is not None else RejectionCounter("mavlink driver")
         self.decoder = MavlinkDecoder(self.config, rejections=self.rejections)
         self.accumulator = KeyframeAccumulator(
@@ -243,13 +259,14 @@ class MavlinkDriver:
             try:
                 chunks = transport.recv(0.05)
                 t = self.clock.now_s()
+                wall = self.wall_clock()
                 msgs = [m for c in chunks for m in self._codec.parse(c)]
                 with self._lock:
                     for m in msgs:
                         self._stats["messages"] += 1
                         for r in self.decoder.decode(m, t):
-                            self._push(r)
-                    ev = self._monitor.check(t)
+                            self._push(r, wall)
+                    ev = self._monitor.check(wall, event_t_s=t)
                     if ev is not None:
                         self._events.append(ev)
                         _log.warning("MAVLink link to system %s lost: %s", self.config.system_id, ev.detail)
@@ -274,10 +291,10 @@ class MavlinkDriver:
                     _log.exception("MAVLink reader error; further ones of this kind are only counted")
                 self._stop.wait(0.05)  # no busy loop on a persistent failure
 
-    def _push(self, r: Reading) -> None:
-        """Under ``_lock``."""
+    def _push(self, r: Reading, wall_s: float) -> None:
+        """Under ``_lock``; ``wall_s``: when it was received (the watchdog's clock)."""
         if isinstance(r, Heartbeat) and r.component_id == self.config.component_id:
-            ev = self._monitor.heartbeat(r.t_s)
+            ev = self._monitor.heartbeat(wall_s, event_t_s=r.t_s)
             if ev is not None:
                 self._events.append(ev)
                 _log.info("MAVLink link to system %s %s", self.config.system_id, ev.kind)

@@ -27,6 +27,7 @@ from vehicle_agent.mavlink_decoder import (
 __all__ = ["Keyframe", "KeyframeAccumulator"]
 
 _TWO_PI: Final = 2.0 * math.pi
+_TIME_EPS_S: Final = 1e-6  # times this close are the same instant (mapped times are good to milliseconds)
 _SURFACE_TYPES: Final = frozenset({mavlink.MAV_TYPE_SURFACE_BOAT, mavlink.MAV_TYPE_GROUND_ROVER})
 
 
@@ -56,9 +57,17 @@ class KeyframeAccumulator:
     Each DVL displacement is rotated into the local frame with the compass heading at its end (the frame
     MAVLink gives it in), summed, and at the end of the keyframe rotated back into the body frame at the
     keyframe's start, so ``dvl_body_mps * dt_s`` is the Pose2 between-translation the estimator's odometry
-    model expects (see :mod:`fleet.simulator`). A keyframe closes when the DVL data cover ``keyframe_s``
-    and a compass reading within ``max_heading_age_s`` of its end and a depth are known; its compass
-    heading is interpolated at its end. A gap in the DVL data (a lost message) is filled with the last
+    model expects (see :mod:`fleet.simulator`).
+
+    Keyframes end on whole multiples of ``keyframe_s`` of the owner's clock (the mission clock), as the
+    simulator's do: the DVL interval that straddles such a time is split there in proportion to time, and
+    the keyframe closes at it, with its compass heading interpolated there, once a compass reading within
+    ``max_heading_age_s`` and a depth are known. So the keyframes land on the TDMA slot starts (whole
+    multiples of ``keyframe_s`` too), which is where the cooperative estimator sends its packets. The first
+    keyframe runs from the first DVL interval's start to the grid time 0.5 to 1.5 ``keyframe_s`` later.
+    A keyframe that waited past its grid time for a compass reading or a depth closes at the end of the
+    DVL data when they come, off the grid; so do the keyframes around a long gap (below); the next one is
+    back on the grid. A gap in the DVL data (a lost message) is filled with the last
     velocity and reported in :attr:`Keyframe.dvl_gap_s`. A gap longer than ``max_dvl_gap_s`` (a lost link,
     a reboot) is filled with no motion and closes the keyframe at its end, so it is not smeared into the
     next keyframe: the owner must give such a keyframe the uncertainty of unknown motion (its DVL variance
@@ -115,12 +124,12 @@ class KeyframeAccumulator:
         self._t0: float | None = None
         self._h0 = 0.0
         self._t_last = 0.0
+        self._k_end = 0  # the open keyframe ends at grid time _k_end * keyframe_s
         self._disp_e = 0.0
         self._disp_n = 0.0
         self._gap_s = 0.0
         self._samples = 0
         self._vel_en = (0.0, 0.0)
-        self._last_dt = 0.0  # length of the last DVL interval (s)
         self._prev_vel: tuple[float, float, float] | None = None  # (t_s, east, north) of the last speed estimate
 
     @property
@@ -186,24 +195,57 @@ class KeyframeAccumulator:
             self.stats["dvl_before_heading"] += 1
             return False
         self._t0, self._h0, self._t_last = t_s, h, t_s
+        self._set_end(t_s)
         self._disp_e = self._disp_n = self._gap_s = 0.0
         self._samples = 0
         if self._start_heading is None:
             self._start_heading = h
         return True
 
-    def _fill_gap(self, t_start: float, vel_en: tuple[float, float]) -> bool:
+    def _set_end(self, t0: float) -> None:
+        """The grid time a keyframe starting at ``t0`` ends at: 0.5 to 1.5 ``keyframe_s`` later (exactly one
+        when ``t0`` is on the grid)."""
+        self._k_end = math.floor(t0 / self.keyframe_s + 0.5) + 1
+
+    @property
+    def _t_end(self) -> float:
+        return self._k_end * self.keyframe_s
+
+    def _accumulate(self, t_from: float, t_to: float, de: float, dn: float) -> list[Keyframe]:
+        """Add the displacement ``(de, dn)`` (local east, north, m) made from ``t_from`` to ``t_to`` (the open
+        keyframe's ``_t_last``) and close the keyframes whose grid times it reaches, splitting it there in
+        proportion to time."""
+        out: list[Keyframe] = []
+        while True:
+            t_end = self._t_end
+            if t_to > t_end + _TIME_EPS_S and t_from < t_end - _TIME_EPS_S and self._t_last < t_end - _TIME_EPS_S:
+                frac = (t_end - t_from) / (t_to - t_from)
+                self._disp_e += frac * de
+                self._disp_n += frac * dn
+                self._t_last = t_end
+                closed = self._try_close()
+                de, dn = (1.0 - frac) * de, (1.0 - frac) * dn
+                t_from = t_end
+                if closed:
+                    out.extend(closed)
+                    continue
+            self._disp_e += de
+            self._disp_n += dn
+            self._t_last = t_to
+            out.extend(self._try_close())
+            return out
+
+    def _fill_gap(self, t_start: float, vel_en: tuple[float, float]) -> tuple[bool, list[Keyframe]]:
         """Fill the open keyframe up to ``t_start`` at ``vel_en`` (or not at all when the gap is longer than
-        ``max_dvl_gap_s``); True when it was."""
+        ``max_dvl_gap_s``); (whether the gap was long, the keyframes it closed)."""
         gap = t_start - self._t_last
         long_gap = gap > self.max_dvl_gap_s
-        if not long_gap:  # a long gap's motion is unknown: no motion is the owner's prior to widen
-            self._disp_e += vel_en[0] * gap
-            self._disp_n += vel_en[1] * gap
         self._gap_s += gap
-        self._t_last = t_start
         self.stats["dvl_gap_long" if long_gap else "dvl_gap_filled"] += 1
-        return long_gap
+        if long_gap:  # a long gap's motion is unknown: no motion is the owner's prior to widen
+            self._t_last = t_start
+            return True, []
+        return False, self._accumulate(self._t_last, t_start, vel_en[0] * gap, vel_en[1] * gap)
 
     def _add_delta(self, d: DvlDelta) -> list[Keyframe]:
         t_start = d.t_s - d.dt_s
@@ -221,7 +263,9 @@ class KeyframeAccumulator:
             # the uncertainty it deserves (Keyframe.dvl_gap_s).
             if t_start - self._t_last > self.max_dvl_gap_s:
                 out.extend(self._try_close(force=True))  # what came before the gap
-            if self._fill_gap(t_start, self._vel_en):
+            long_gap, closed = self._fill_gap(t_start, self._vel_en)
+            out.extend(closed)
+            if long_gap:
                 out.extend(self._try_close(force=True))
         elif t_start < self._t_last - slack:  # overlaps what is already counted: take the new part only
             self.stats["dvl_overlap"] += 1
@@ -232,13 +276,9 @@ class KeyframeAccumulator:
         # Body frame at the delta's end (x forward, y left) -> local east, north.
         de = c * d.forward_m - s * d.left_m
         dn = s * d.forward_m + c * d.left_m
-        self._disp_e += share * de
-        self._disp_n += share * dn
         self._vel_en = (de / d.dt_s, dn / d.dt_s)
-        self._t_last = d.t_s
-        self._last_dt = d.dt_s
         self._samples += 1
-        out.extend(self._try_close())
+        out.extend(self._accumulate(self._t_last, d.t_s, share * de, share * dn))
         return out
 
     def _add_velocity(self, v: DvlVelocity) -> list[Keyframe]:
@@ -255,19 +295,15 @@ class KeyframeAccumulator:
         t_from = max(t_prev, self._t_last)
         if v.t_s - t_from > self.max_dvl_gap_s:  # too long between estimates to interpolate
             out.extend(self._try_close(force=True))  # what came before the gap
-            self._fill_gap(v.t_s, (e_prev, n_prev))
+            out.extend(self._fill_gap(v.t_s, (e_prev, n_prev))[1])
             self._samples += 1
             out.extend(self._try_close(force=True))
             return out
         dt = v.t_s - t_from
         ve, vn = 0.5 * (e_prev + v.east_mps), 0.5 * (n_prev + v.north_mps)  # trapezoid
-        self._disp_e += ve * dt
-        self._disp_n += vn * dt
         self._vel_en = (ve, vn)
-        self._t_last = v.t_s
-        self._last_dt = dt
         self._samples += 1
-        out.extend(self._try_close())
+        out.extend(self._accumulate(t_from, v.t_s, ve * dt, vn * dt))
         return out
 
     def _add_gps(self, g: GpsReading) -> None:
@@ -288,9 +324,10 @@ class KeyframeAccumulator:
     def _try_close(self, *, force: bool = False) -> list[Keyframe]:
         if self._t0 is None or self._t_last - self._t0 <= 1e-9:
             return []
-        # Close at the DVL boundary nearest to keyframe_s: mapped times jitter by the clock offset's updates.
-        if not force and self._t_last - self._t0 + 0.5 * self._last_dt < self.keyframe_s:
+        if not force and self._t_last < self._t_end - _TIME_EPS_S:
             return []
+        if abs(self._t_last - self._t_end) <= _TIME_EPS_S:
+            self._t_last = self._t_end  # exactly on the grid
         if self.heading_at(self._t_last) is None:
             self.stats["keyframe_waits_heading"] += 1
             return []
@@ -312,6 +349,7 @@ class KeyframeAccumulator:
         fix = self._take_fix(self._t0, t_end, self._disp_e / dt, self._disp_n / dt)
         gap, samples = self._gap_s, self._samples
         self._t0, self._h0 = t_end, h_end if h_end is not None else self._h0
+        self._set_end(t_end)
         self._disp_e = self._disp_n = self._gap_s = 0.0
         self._samples = 0
         values = [dt, v_fwd, v_left, depth] + ([fix.east_m, fix.north_m] if fix else [])

@@ -2,8 +2,9 @@
 
 * The survey completes, and its ground-truth coverage (mavsim's true track through the sensor curve)
   matches the in-process sim runner's over a few seeds.
-* Killing mavsim for 30 simulated seconds: the driver reports the loss and sends nothing, the core keeps
-  its map, and the survey finishes after the restarted (rebooted) autopilot comes back.
+* Killing mavsim for 30 simulated seconds: the driver reports the loss after its heartbeat timeout (wall
+  seconds, whatever the time scale) and sends nothing, the core keeps its map, and the survey finishes
+  after the restarted (rebooted) autopilot comes back.
 """
 
 from __future__ import annotations
@@ -29,6 +30,9 @@ from tests.integration.mavlink_survey import (
 from vehicle_agent.agent_core import VehicleCore
 
 SCALE = 20.0  # simulated seconds per wall second, mavsim and agent clock alike
+# The link-loss survey: 30 simulated seconds down are 3 wall s at 10x, three times its heartbeat timeout.
+LOSS_SCALE = 10.0
+LOSS_TIMEOUT_S = 1.0  # wall s
 SEEDS = (1, 2, 3, 4)
 DRIVER = ["vehicles.auv1.mavlink.endpoint=\"udpin:127.0.0.1:0\"", "vehicles.auv1.mavlink.queue_size=200000"]
 
@@ -100,15 +104,16 @@ def test_survey_over_mavlink_with_mission_uploads(tmp_path: Path) -> None:
 
 
 def test_link_loss_for_30_simulated_seconds(tmp_path: Path) -> None:
-    path, overrides, cfg = survey_config([*DRIVER, "mission.seed=3"])
+    path, overrides, cfg = survey_config([*DRIVER, "mission.seed=3",
+                                          f"vehicles.auv1.mavlink.heartbeat_timeout_s={LOSS_TIMEOUT_S}"])
     state, truth_log = tmp_path / "auv1.state.json", tmp_path / "auv1.truth.csv"
     log = SurveyLog()
     down_s = 30.0
     seen: dict[str, float] = {}
-    with start_driver(cfg, SCALE) as drv, contextlib.ExitStack() as stack:
+    with start_driver(cfg, LOSS_SCALE) as drv, contextlib.ExitStack() as stack:
         port = drv.local_port
         assert port
-        args = mavsim_args(path, overrides, port=port, scale=SCALE, state=state, truth_log=truth_log, seed=3)
+        args = mavsim_args(path, overrides, port=port, scale=LOSS_SCALE, state=state, truth_log=truth_log, seed=3)
         first = stack.enter_context(process(args))
         core = VehicleCore("auv1", cfg, model_of(cfg), initial_heading_rad=drv.wait_ready(20.0))
 
@@ -128,7 +133,7 @@ def test_link_loss_for_30_simulated_seconds(tmp_path: Path) -> None:
                     log.intervals.append((f.t_s - f.dt_s, f.t_s, False))
                 if not p.link_up and any(e.startswith("lost") for e in p.events):
                     seen["lost"] = drv.clock.now_s()
-                assert drv.clock.now_s() < t_kill + 10.0, "the loss was not reported"
+                assert drv.clock.now_s() < t_kill + 3 * LOSS_TIMEOUT_S * LOSS_SCALE, "the loss was not reported"
             seen["covered_before"] = core.coverage.metrics().fraction_covered
             while drv.clock.now_s() < t_kill + down_s:
                 p = drv.poll(0.05)
@@ -140,13 +145,16 @@ def test_link_loss_for_30_simulated_seconds(tmp_path: Path) -> None:
             seen["suppressed"] = drv.stats()["agent"].get("guidance_suppressed", 0)
             stack.enter_context(process(args))
 
-        fly(drv, core, log, wall_timeout_s=300.0, on_frame=fault)
+        fly(drv, core, log, wall_timeout_s=400.0, on_frame=fault)
         stats = drv.stats()
     summary = core.summary()
     kinds = [e.split(":")[0] for _, e in log.events]
     print(f"\nlink loss: {seen}; events {log.events}; estimate {summary['estimate']}, {summary['duration_s']:.0f} s; "
           f"agent {stats['agent']}; link {stats['link']}")
-    assert seen["lost"] - seen["killed"] <= 3.0 + 1.0  # the heartbeat timeout, plus the reader's check interval
+    # The heartbeat timeout in wall seconds (less the heartbeat period, 1 simulated s, before the kill; plus
+    # the reader's check interval and a loaded machine's slack), whatever the time scale.
+    lost_after_wall_s = (seen["lost"] - seen["killed"]) / LOSS_SCALE
+    assert LOSS_TIMEOUT_S - 1.0 / LOSS_SCALE - 0.05 <= lost_after_wall_s <= LOSS_TIMEOUT_S + 0.5
     assert seen["covered_during"] == seen["covered_before"]  # the map is kept
     assert seen["suppressed"] > 0
     assert "recovered" in kinds and "reboot" in kinds and kinds.index("lost") < kinds.index("recovered")

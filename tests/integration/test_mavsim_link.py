@@ -30,7 +30,7 @@ from vehicle_agent.mavlink_keyframes import Keyframe
 
 CONFIG = REPO / "configs" / "single_auv.toml"
 SCALE = 5.0  # simulated seconds per wall second, for mavsim and the agent's clock alike
-HEARTBEAT_TIMEOUT_S = 3.0  # agent (simulated) seconds
+HEARTBEAT_TIMEOUT_S = 3.0  # wall seconds (the default), whatever the time scale
 
 
 @contextmanager
@@ -124,7 +124,10 @@ def kill_and_restart(drv: MavlinkDriver, log: Log, proc: subprocess.Popen[str], 
     n_events = len(log.events)
     pump(drv, log, lambda: any(e.kind == "lost" for e in log.events[n_events:]), timeout_s=10, what="link lost")
     lost = next(e for e in log.events[n_events:] if e.kind == "lost")
-    assert lost.t_s - t_kill <= HEARTBEAT_TIMEOUT_S + 0.6  # watchdog period plus the reader's check interval
+    # The watchdog counts wall seconds: the timeout (less one heartbeat period, 1 simulated s, before the
+    # kill), plus the reader's check interval; the event is stamped on the agent's (mission) clock.
+    lost_after_wall_s = (lost.t_s - t_kill) / SCALE
+    assert HEARTBEAT_TIMEOUT_S - 1.0 / SCALE - 0.05 <= lost_after_wall_s <= HEARTBEAT_TIMEOUT_S + 0.6
     assert not drv.send_position_target(0.0, 0.0, 5.0)  # no guidance while the link is lost
     n_frames = len(log.keyframes)
     restart()

@@ -6,6 +6,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+import time
 from pathlib import Path
 from typing import Any
 
@@ -16,7 +17,7 @@ from fleet.config import load_config
 from fleet.errors import ConfigError
 from fleet.geodetic import DEFAULT_SIM_ORIGIN_DEG, LocalGeodeticFrame
 from fleet.mavlink_transport import Chunk, MavlinkCodec, mavlink, parse_endpoint
-from fleet.mavsim import main, resume_state
+from fleet.mavsim import MavsimServer, main, resume_state, start_on_mission_clock
 from fleet.sim_autopilot import MavsimConfig, SimulatedAutopilot, mission_from_state
 from fleet.simulator import TruthState
 from tests.conftest import REPO
@@ -168,3 +169,57 @@ def test_geodetic_frame_round_trips_and_validates() -> None:
     assert all(math.isnan(v) for v in f.to_local(math.nan, 0.0))
     with pytest.raises(ValueError, match="origin_lat_deg"):
         LocalGeodeticFrame(95.0, 0.0)
+
+
+class MemoryLink:
+    """An in-memory ByteTransport that records what was sent, and when (Unix s)."""
+
+    def __init__(self) -> None:
+        self.sent: list[tuple[float, bytes]] = []
+
+    def recv(self, timeout_s: float) -> list[Chunk]:
+        time.sleep(timeout_s)
+        return []
+
+    def send(self, data: bytes) -> None:
+        self.sent.append((time.time(), data))
+
+    @property
+    def connected(self) -> bool:
+        return True
+
+    def close(self) -> None:
+        pass
+
+    def types(self, until_unix_s: float = math.inf) -> list[str]:
+        codec = MavlinkCodec(255, 191)
+        return [m.get_type() for t, d in self.sent if t < until_unix_s for m in codec.parse(Chunk(d, 0))]
+
+
+def test_on_the_fleets_epoch_the_vehicle_waits_for_mission_time_0_and_its_truth_is_mission_time() -> None:
+    scale = 10.0
+    link = MemoryLink()
+    truths: list[tuple[float, float]] = []  # (truth t_s, mission time when it was offered)
+    epoch = time.time() + 0.4
+    server = MavsimServer(autopilot(), [link], time_scale=scale, epoch_wall_s=epoch,
+                          on_truth=lambda tr: truths.append((tr.t_s, scale * (time.time() - epoch))))
+    server.run(duration_s=3.0)
+    assert set(link.types(until_unix_s=epoch)) == {"HEARTBEAT"}  # powered, not stepping, before mission time 0
+    assert truths[0][0] == pytest.approx(0.2) and truths[-1][0] == pytest.approx(3.0) and len(truths) == 15
+    assert all(mission >= t - 1e-3 for t, mission in truths)  # never ahead of the mission clock
+    assert all(mission <= t + 1.0 for t, mission in truths)  # nor far behind it on an idle test
+    # Started late, it starts at the first whole step after the mission time now.
+    assert start_on_mission_clock(-3.0, 0.2) == 0.0 and start_on_mission_clock(12.31, 0.2) == pytest.approx(12.4)
+
+
+def test_heartbeats_are_at_least_1_hz_of_wall_time_at_any_time_scale() -> None:
+    link = MemoryLink()
+    server = MavsimServer(autopilot(), [link], time_scale=0.1).start()  # a simulated second is 10 wall s
+    try:
+        deadline = time.monotonic() + 5.0
+        while link.types().count("HEARTBEAT") < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
+    finally:
+        server.close()
+    sent = [t for t, _ in link.sent]
+    assert link.types().count("HEARTBEAT") >= 2 and sent[1] - sent[0] == pytest.approx(1.0, abs=0.2)

@@ -366,7 +366,8 @@ def fly_autopilot(seconds: float, *, seed: int = 4, target: tuple[float, float, 
                                                       MavlinkDecoder, KeyframeAccumulator]:
     """Step a simulated autopilot, send its telemetry through pymavlink, decode and accumulate it."""
     cfg = small_config()
-    ap = SimulatedAutopilot(cfg, "auv1", MavsimConfig(), np.random.default_rng(seed))
+    # The true start exactly where configured (no start error drawn): the odometry is checked against truth.
+    ap = SimulatedAutopilot(cfg, "auv1", MavsimConfig(), np.random.default_rng(seed), start_error=False)
     ap.armed = True
     ap.mode = "GUIDED"
     if target is not None:
@@ -486,6 +487,37 @@ def test_a_lost_dvl_message_is_filled_and_a_long_gap_is_its_own_keyframe() -> No
     assert gap[0].frame.dvl_body_mps == pytest.approx((0.0, 0.0))  # unknown motion: none, for the owner to widen
     assert sum(kf.frame.dt_s for kf in kfs) == pytest.approx(kfs[-1].frame.t_s - kfs[0].frame.t_s + kfs[0].frame.dt_s)
     assert all(kf.frame.dvl_body_mps == pytest.approx((1.0, 0.0)) for kf in kfs if kf.dvl_gap_s == 0.0)
+
+
+def test_keyframes_end_on_whole_keyframe_times_of_the_agents_clock() -> None:
+    """Mapped times carry the clock offset and jitter; keyframes still end on k * keyframe_s exactly, where the
+    TDMA slots start, and the DVL interval across such a time is split there."""
+    keyframes, *_ = fly_autopilot(60.0)
+    ends = [kf.frame.t_s for kf in keyframes]
+    assert ends == [float(round(t)) for t in ends]
+    assert all(kf.frame.dt_s == 1.0 for kf in keyframes[1:])
+    assert 0.5 <= keyframes[0].frame.dt_s < 1.5
+    # Deltas of 0.3 s starting 0.37 s into the clock: the straddling ones are split in proportion to time.
+    acc = KeyframeAccumulator(keyframe_s=2.0, gps_sigma_m=1.7)
+    readings: list[Reading] = [Depth(t_s=0.0, depth_m=5.0, source="global_position")]
+    for k in range(1, 60):
+        t = 0.37 + 0.3 * k
+        readings.append(Attitude(t_s=t, heading_rad=math.pi / 2, roll_rad=0.0, pitch_rad=0.0))
+        readings.append(DvlDelta(t_s=t, dt_s=0.3, forward_m=0.45, left_m=0.0, down_m=0.0, confidence_pct=100.0))
+    kfs = feed(acc, readings)
+    assert [kf.frame.t_s for kf in kfs] == [2.0 * k for k in range(1, len(kfs) + 1)]
+    assert kfs[0].frame.dt_s == pytest.approx(2.0 - 0.37)
+    assert all(kf.frame.dvl_body_mps == pytest.approx((1.5, 0.0), abs=1e-9) for kf in kfs)  # 0.45 m per 0.3 s
+    # Speed estimates too.
+    acc = KeyframeAccumulator(keyframe_s=1.0, gps_sigma_m=1.7, dvl_source="vision_speed_estimate")
+    readings = [Depth(t_s=0.0, depth_m=5.0, source="global_position")]
+    for k in range(0, 40):
+        t = 0.013 + 0.15 * k
+        readings.append(Attitude(t_s=t, heading_rad=0.0, roll_rad=0.0, pitch_rad=0.0))
+        readings.append(DvlVelocity(t_s=t, east_mps=0.0, north_mps=0.5, down_mps=0.0))
+    kfs = feed(acc, readings)
+    assert [kf.frame.t_s for kf in kfs] == [1.0 * k for k in range(1, len(kfs) + 1)] and len(kfs) == 5
+    assert all(kf.frame.dvl_body_mps == pytest.approx((0.5, 0.0), abs=1e-9) for kf in kfs)
 
 
 def test_a_turn_is_rotated_into_the_keyframe_start_frame() -> None:
@@ -733,13 +765,24 @@ def wait_for(cond: Callable[[], bool], timeout_s: float = 5.0, *, step: Callable
         time.sleep(0.005)
 
 
+class FakeWall:
+    """A wall clock the test moves (the watchdog's clock)."""
+
+    def __init__(self, t_s: float = 1000.0) -> None:
+        self.t_s = t_s
+
+    def __call__(self) -> float:
+        return self.t_s
+
+
 def test_driver_stops_guidance_while_the_link_is_lost_and_recovers() -> None:
     clock = SimClock(100.0)
+    wall = FakeWall()
     link = MemoryTransport()
     tx = MavlinkCodec(1, 1)
     hb = mavlink.MAVLink_heartbeat_message(12, 3, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 4, 3)
     drv = MavlinkDriver(MavlinkDriverConfig(heartbeat_timeout_s=3.0), clock=clock, keyframe_s=1.0, gps_sigma_m=1.7,
-                        transport=link)
+                        transport=link, wall_clock=wall)
     events: list[LinkEvent] = []
     with drv:
         assert drv.link_state == "waiting"
@@ -750,16 +793,22 @@ def test_driver_stops_guidance_while_the_link_is_lost_and_recovers() -> None:
         assert drv.link_state == "connected" and drv.vehicle is not None and drv.vehicle.mode == "GUIDED"
         assert drv.send_position_target(10.0, 20.0, 5.0) and drv.target_status == "pending"
         assert drv.set_mode("AUTO") and drv.arm(True)
-        clock.advance_to(104.0)  # 4 s without a heartbeat
+        clock.advance_to(160.0)  # a minute of mission time (3 wall s at 20x) is not a lost link...
+        wall.t_s += 2.5
+        time.sleep(0.2)
+        assert drv.link_state == "connected"
+        wall.t_s += 1.0  # ...3.5 wall s without a heartbeat is
         wait_for(lambda: drv.link_state == "lost")
         events += drv.poll().events
+        assert events[-1].kind == "lost" and events[-1].t_s >= 160.0  # stamped on the agent's clock
         assert not drv.send_position_target(10.0, 20.0, 5.0) and not drv.arm(True)
-        clock.advance_to(110.0)
+        clock.advance_to(170.0)
+        wall.t_s += 5.0
         link.push(tx.encode(hb))
         wait_for(lambda: drv.link_state == "recovered")
         # The autopilot rebooted meanwhile: its boot clock restarted.
         for k in range(4):
-            clock.advance_to(110.1 + 0.1 * k)
+            clock.advance_to(170.1 + 0.1 * k)
             link.push(tx.encode(attitude(200 + 100 * k)))
             time.sleep(0.02)
         wait_for(lambda: any(e.kind == "reboot" for e in events), step=collect)
