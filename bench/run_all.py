@@ -10,6 +10,7 @@ for name in (
     "bench.bench_channel",
     "bench.bench_codec",
     "bench.bench_dashboard",
+    "bench.bench_runtime",
 ):
     print(f"==> {name}")
     runpy.run_module(name, run_name="__main__")

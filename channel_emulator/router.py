@@ -22,12 +22,19 @@ that is at most ``max_send_lag_s`` old and not before anything the model has alr
 of processing, counted): at a time scale of 10, 1 ms of Zenoh latency would otherwise bias every range by
 15 m. Faults apply to transmissions taken after them.
 
+Lateness: an arrival released after its due time is late by ``now - due`` (``lateness_s`` in the
+summary, mission s: mean, p95, max). Part of that is not the router's: a transmission that reaches it
+late (its sender published after its slot start) can make an arrival due before the router ever saw
+it. ``scheduling_lateness_s`` counts only what is the router's own, from ``max(due, time it took the
+transmission)``, and ``stats.arrival_due_on_receipt`` counts the copies that were already due then.
+
 With ``threaded=False`` nothing runs by itself: the caller owns the model and calls :meth:`poll` (unit
 tests with a manual clock).
 """
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import json
 import logging
@@ -78,6 +85,13 @@ Position = tuple[float, float, float]
 
 class RouterError(FleetError):
     """The router's owner thread failed (the original error is the cause)."""
+
+
+def _p95(samples: Sequence[float]) -> float:
+    if not samples:
+        return 0.0
+    ordered = sorted(samples)
+    return ordered[min(len(ordered) - 1, math.ceil(0.95 * len(ordered)) - 1)]
 
 
 def _loss_spec(model: LossModel) -> LossSpec:
@@ -189,8 +203,13 @@ class ChannelRouter:
         self._last_now_s = -math.inf
         self._floor_s = -math.inf  # latest transmit stamp or released arrival: stamps never go below it
         self._stats: Counter[str] = Counter()
+        self._lateness: collections.deque[float] = collections.deque(maxlen=100_000)
+        self._sched_lateness: collections.deque[float] = collections.deque(maxlen=100_000)
         self._lateness_max_s = 0.0
         self._lateness_sum_s = 0.0
+        self._sched_max_s = 0.0
+        self._sched_sum_s = 0.0
+        self._taken_at: dict[int, float] = {}  # packet id -> mission time the router took its transmission
 
         self._handles: list[Handle] = []
         self._applied: LatestState | None = None
@@ -455,6 +474,11 @@ class ChannelRouter:
         t = self._stamp(msg.send_time_s, now)
         tx = self._model.transmit(sender, t, msg.payload, self._positions, rate=msg.rate)
         self._floor_s = max(self._floor_s, t)
+        if tx.accepted and tx.receivers:
+            self._taken_at[tx.packet_id] = now
+            if len(self._taken_at) > 20_000:  # far older than any copy still on the water
+                for pid in list(self._taken_at)[:10_000]:
+                    del self._taken_at[pid]
         self._stats["tx_processed"] += 1
         report = TxReport(
             seq=msg.seq,
@@ -495,6 +519,14 @@ class ChannelRouter:
             late = max(0.0, now - ev.due_time_s)
             self._lateness_max_s = max(self._lateness_max_s, late)
             self._lateness_sum_s += late
+            self._lateness.append(late)
+            taken = self._taken_at.get(ev.packet_id, -math.inf)
+            if taken > ev.due_time_s:
+                self._stats["arrival_due_on_receipt"] += 1
+            sched = max(0.0, now - max(ev.due_time_s, taken))
+            self._sched_max_s = max(self._sched_max_s, sched)
+            self._sched_sum_s += sched
+            self._sched_lateness.append(sched)
             self._stats["arrivals_released"] += 1
             if ev.fate != "dropped":
                 self._publish_arrival(ev)
@@ -572,6 +604,12 @@ class ChannelRouter:
                 "lateness_s": {
                     "max": self._lateness_max_s,
                     "mean": self._lateness_sum_s / released if released else 0.0,
+                    "p95": _p95(self._lateness),
+                },
+                "scheduling_lateness_s": {
+                    "max": self._sched_max_s,
+                    "mean": self._sched_sum_s / released if released else 0.0,
+                    "p95": _p95(self._sched_lateness),
                 },
                 "faults_active": [dataclasses.asdict(_fault_spec(s)) for s in self._model.faults],
             },

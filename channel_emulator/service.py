@@ -5,11 +5,13 @@ Builds the channel from ``[channel]`` (TDMA slots owned by the vehicles in confi
 on a :class:`~fleet.clock.ScaledClock` at ``runtime.time_scale`` (epoch: ``--epoch``, else now; served to
 the fleet on ``emulator/clock``), and runs a :class:`~channel_emulator.router.ChannelRouter` listening on
 ``runtime.router_listen`` (or ``--listen``). It runs until SIGINT/SIGTERM, or until every vehicle's agent
-reported its survey finished (a ``Status`` with ``done``); then it writes the traffic summary
-(``traffic.json``) into ``--out``.
+reported its survey finished (a ``Status`` with ``done``) and has left (its liveliness token is gone:
+the agent still writes its results and closes its session after its last status, through this router;
+at most ``_LEAVE_GRACE_S`` is waited for that); then it writes the traffic summary (``traffic.json``)
+into ``--out``.
 
-Concurrency: the router has its own owner thread; this module's main thread only waits. The status
-callback only records finished vehicle names (``_done_lock`` guards the set).
+Concurrency: the router has its own owner thread; this module's main thread only waits. The status and
+liveliness callbacks only record vehicle names (``_done_lock`` guards the sets).
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import argparse
 import json
 import logging
 import threading
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -61,16 +64,38 @@ def make_router(
     )
 
 
+_LEAVE_GRACE_S = 10.0  # wall s an agent may take from its last status to leaving
+
+
 class _DoneWatch:
-    """Records which vehicles reported their survey finished (status callback; only records)."""
+    """Records which vehicles reported their survey finished and whose agents are up (callbacks only record)."""
 
     def __init__(self, keys: FleetKeys, vehicles: Sequence[str]) -> None:
         self._keys = keys
         self._vehicles = frozenset(vehicles)
-        self._done_lock = threading.Lock()  # guards done and _decoder
+        self._agent_keys = {keys.alive("agent", v): v for v in vehicles}
+        self._done_lock = threading.Lock()  # guards done, alive and _decoder
         self._decoder = MessageDecoder("emulator status watch", strict=False)
         self.done: set[str] = set()
+        self.alive: set[str] = set()
         self.changed = threading.Event()
+
+    def on_join(self, key: str) -> None:
+        name = self._agent_keys.get(key)
+        if name is not None:
+            with self._done_lock:
+                self.alive.add(name)
+
+    def on_leave(self, key: str) -> None:
+        name = self._agent_keys.get(key)
+        if name is not None:
+            with self._done_lock:
+                self.alive.discard(name)
+
+    @property
+    def all_left(self) -> bool:
+        with self._done_lock:
+            return not self.alive
 
     def on_status(self, key: str, payload: bytes) -> None:
         name = self._keys.parse_vehicle(key)
@@ -119,21 +144,27 @@ def main(argv: Sequence[str] | None = None) -> int:
             served = LatestState(t, keys.clock)
             served.update(keys.clock, encode(MissionClock(epoch_wall_s=clock.epoch_wall_s, time_scale=clock.scale)))
             status_sub = t.subscribe(keys.all_status, watch.on_status)
+            alive_sub = t.liveliness_subscribe(keys.all_alive, watch.on_join, watch.on_leave)
             print(
                 f"emulator: router on {listen}, {len(cfg.vehicles)} vehicles ({', '.join(cfg.vehicles)}), "
                 f"TDMA {cfg.channel.tdma_slot_s:g} s, loss {cfg.channel.loss_model} {cfg.channel.loss_probability:g}, "
                 f"{clock.scale:g}x real time",
                 flush=True,
             )
+            all_done_at: float | None = None
             try:
                 while not sig.event.is_set():
                     if router.failure is not None:
                         break
                     if not args.no_exit_when_done and watch.all_done:
-                        print("emulator: every agent finished its survey", flush=True)
-                        break
-                    sig.event.wait(0.2)
+                        if all_done_at is None:
+                            all_done_at = time.monotonic()
+                            print("emulator: every agent finished its survey", flush=True)
+                        if watch.all_left or time.monotonic() - all_done_at > _LEAVE_GRACE_S:
+                            break
+                    sig.event.wait(0.05 if all_done_at is not None else 0.2)
             finally:
+                alive_sub.close()
                 status_sub.close()
                 served.close()
         summary = router.close()

@@ -5,9 +5,17 @@
 ``mavlink``: ``vehicle_agent.mavlink_agent_driver.MavlinkAgentDriver``)::
 
     out = core.command()  ->  driver.command(out)
-    for each keyframe the driver measured: core.on_frame(frame); a TDMA slot due? transmit core.make_packet(slot);
-                                           out = core.command() -> driver.command(out)
-    every arrival on the vehicle's acoustic/rx key -> core.on_arrival(rx)
+    for each keyframe the driver measured: core.on_frame(frame); out = core.command() -> driver.command(out);
+                                           a TDMA slot due? transmit core.make_packet(slot);
+                                           every arrival up to the frame's time -> core.on_arrival(rx)
+    then at most one telemetry message
+
+The guidance for the next keyframe goes out before anything that can take long: an arrival's global
+update (window re-solve and coverage recompute) or telemetry encoding. The simulator steps the next
+keyframe one keyframe interval (``1 / runtime.time_scale`` wall s) after it published this one, so that
+is the agent's whole budget. The estimator sees exactly the in-process runner's sequence (an arrival is
+handed over at the first keyframe at or after its arrival time, after that keyframe and its slot); only
+the guidance sees an arrival's update one keyframe later than in process.
 
 Acoustic transmissions go out as :class:`~fleet.telemetry_codec.AcousticTx` on the vehicle's
 ``acoustic/tx`` key with ``send_time_s`` = the slot's start; the emulator answers with a
@@ -25,6 +33,13 @@ see :mod:`vehicle_agent.sim_driver`), and it joins as soon as the router appears
 At the end it writes ``agent_<name>.json`` (the core's summary, acomms, driver and runtime counters, the
 estimated track, GPS fixes and planned legs) and ``agent_<name>_coverage.npz`` (``prob_covered`` and
 ``mean_confidence`` grids) into ``--out``.
+
+Telemetry is coalesced: each topic keeps its rate, and one pass of the loop publishes at most one of
+them (the most overdue), so the topics never pile up between two keyframes.
+
+The agent times its own work per keyframe (``runtime.timing_ms`` in its results: frame, command, slot,
+arrivals, telemetry per topic; count, mean, max, and for the response from a frame's hand-over to its
+guidance p50/p95/p99).
 
 Concurrency: the owner thread (the caller of :meth:`VehicleAgent.run`) owns the core, the driver and all
 counters. Zenoh callbacks only push raw bytes onto the bounded ``_rx_inbox`` (an overflow is counted).
@@ -124,6 +139,8 @@ class VehicleAgent:
         self._connected: bool | None = None
         self.done = False
         self._out: GuidanceOutput | None = None
+        self._arrivals: list[AcousticRx] = []  # decoded, waiting for the keyframe at their arrival time
+        self.timing = runtime.Durations()
 
     @property
     def core(self) -> VehicleCore:
@@ -207,28 +224,71 @@ class VehicleAgent:
             self.done = True
         else:
             self.driver.command(self._out)
+        clock = time.perf_counter
         while not self.done and not stop.is_set():
             poll = self.driver.poll(poll_s)
             for ev in poll.events:
                 _log.info("%s: vehicle link %s", self.name, ev)
             self._drain_rx()
             for frame in poll.frames:
+                t0 = clock()
                 self.core.on_frame(frame)
                 self.counts["frames"] += 1
-                self._acoustic_slot(frame.t_s)
-                self._drain_rx()
+                t1 = clock()
                 self._out = self.core.command()
                 if self._out is None:
                     self.done = True
+                else:
+                    self.driver.command(self._out)  # first: the simulator steps the next keyframe on time
+                t2 = clock()
+                self._acoustic_slot(frame.t_s)
+                t3 = clock()
+                self._drain_rx()
+                used = self._use_arrivals(frame.t_s)
+                t4 = clock()
+                self.timing.add("frame", t1 - t0)
+                self.timing.add("command", t2 - t1)
+                self.timing.add("response", t2 - t0)
+                self.timing.add("slot", t3 - t2)
+                if used:
+                    self.timing.add("arrivals", t4 - t3)
+                if self.done:
                     break
-                self.driver.command(self._out)
             self._check_router()
             self._telemetry(final=False)
         self._drain_rx()
         if self.done:
             self.driver.finish()
+        self._await_reports(stop)
         self._telemetry(final=True)
         return self.done
+
+    def _await_reports(self, stop: threading.Event, timeout_s: float = 2.0) -> None:
+        """Wait (bounded) for the emulator's report on every transmission published, so the counts close."""
+        deadline = time.monotonic() + timeout_s
+        while not stop.is_set() and time.monotonic() < deadline:
+            c = self.counts
+            if c["tx_published"] <= c["tx_accepted"] + c["tx_refused"]:
+                return
+            if self._connected is False:  # no router: no report is coming
+                return
+            time.sleep(0.01)
+            self._drain_rx()
+
+    def _use_arrivals(self, t_s: float) -> int:
+        """Hand the core every arrival up to mission time ``t_s``, in arrival order; how many.
+
+        As in the in-process runner, an arrival is used at the first keyframe at or after its arrival time.
+        """
+        if not self._arrivals:
+            return 0
+        due = [rx for rx in self._arrivals if rx.arrival_time_s <= t_s + 1e-6]
+        if not due:
+            return 0
+        self._arrivals = [rx for rx in self._arrivals if rx.arrival_time_s > t_s + 1e-6]
+        for rx in sorted(due, key=lambda r: r.arrival_time_s):
+            self.core.on_arrival(rx)
+        return len(due)
 
     def _check_router(self) -> None:
         if self._router_connected is None:
@@ -280,18 +340,11 @@ class VehicleAgent:
                     self.rejections.reject("arrival_not_ours", f"arrival {msg.sender!r} -> {msg.receiver!r}")
                     continue
                 self.counts[f"rx_{msg.fate}"] += 1
-                self.core.on_arrival(msg)
+                self._arrivals.append(msg)
             else:
                 self.rejections.reject("unexpected_message", f"{type(msg).__name__} on the rx key")
 
     # --------------------------------------------------------------------------------- telemetry
-
-    def _due(self, topic: str, rate_hz: float, final: bool) -> bool:
-        now = time.monotonic()
-        if not final and now - self._last_pub.get(topic, -math.inf) < 1.0 / rate_hz:
-            return False
-        self._last_pub[topic] = now
-        return True
 
     def _publish(self, topic: str, msg: Any, *, reliable: bool = False) -> None:
         try:
@@ -312,14 +365,24 @@ class VehicleAgent:
             state.update(self._keys.state(self.name, topic), data)  # type: ignore[arg-type]
 
     def _telemetry(self, *, final: bool) -> None:
+        """Publish the most overdue telemetry topic (every topic when ``final``)."""
         rt = self.cfg.runtime
-        if self._due("status", rt.status_rate_hz, final):
-            self._publish("status", self.status_message(), reliable=final)
-        if self._due("map", rt.map_rate_hz, final):
-            self._publish("map", self.map_message())
-        if self._due("graph", rt.graph_rate_hz, final):
-            self._publish("graph", self.graph_message())
-            self._publish("plan", self.plan_message())
+        rates = {"status": rt.status_rate_hz, "map": rt.map_rate_hz, "graph": rt.graph_rate_hz,
+                 "plan": rt.graph_rate_hz}
+        now = time.monotonic()
+        if final:
+            topics = list(rates)
+        else:
+            overdue = {t: now - self._last_pub.get(t, -math.inf) - 1.0 / r for t, r in rates.items()}
+            best = max(overdue, key=lambda t: overdue[t])
+            topics = [best] if overdue[best] >= 0.0 else []
+        make = {"status": self.status_message, "map": self.map_message, "graph": self.graph_message,
+                "plan": self.plan_message}
+        for topic in topics:
+            self._last_pub[topic] = now
+            t0 = time.perf_counter()
+            self._publish(topic, make[topic](), reliable=final and topic == "status")
+            self.timing.add(f"telemetry_{topic}", time.perf_counter() - t0)
 
     def status_message(self) -> Status:
         core = self.core
@@ -359,12 +422,19 @@ class VehicleAgent:
         sm = self.core.estimator.smoother
         ks = range(sm.window_start, sm.num_keyframes)
         beliefs = [sm.belief(k) for k in ks]
+        # Teammates' poses at communication times (t, east, north, yaw) and the range factors
+        # (own t, teammate t, range), each row with its teammate's name.
+        mates, mate_poses, range_mates, ranges = self.core.teammate_graph()
         return PoseGraph(
             vehicle=self.name,
             t_s=self.core.t_s,
             times_s=np.array([b.t_s for b in beliefs], dtype=np.float64),
             poses=np.array([(b.east_m, b.north_m, b.yaw_rad) for b in beliefs], dtype=np.float64).reshape(-1, 3),
             cov_xy_m2=np.array([b.cov_en_m2 for b in beliefs], dtype=np.float32).reshape(-1, 2, 2),
+            teammates=tuple(mates),
+            teammate_poses=np.array(mate_poses, dtype=np.float64).reshape(-1, 4),
+            range_teammates=tuple(range_mates),
+            ranges=np.array(ranges, dtype=np.float64).reshape(-1, 3),
             t_sw_s=beliefs[0].t_s if beliefs else 0.0,
         )
 
@@ -387,13 +457,14 @@ class VehicleAgent:
         b = core.belief()
         counts = dict(sorted(self.counts.items()))
         counts["rx_queue_overflow"] = self._rx_overflow
+        counts["arrivals_unused"] = len(self._arrivals)
         return {
             "vehicle": self.name,
             "driver": self.cfg.vehicles[self.name].driver,
             "finished": self.done,
             "summary": core.summary(),
             "acomms": core.acomms_summary(),
-            "runtime": {"counts": counts, "rejected": self.rejections.as_dict()},
+            "runtime": {"counts": counts, "rejected": self.rejections.as_dict(), "timing_ms": self.timing.summary()},
             "driver_stats": self.driver.stats(),
             "final_belief": {"t_s": b.t_s, "east_m": b.east_m, "north_m": b.north_m},
             "est_path_m": core.est_path_m,

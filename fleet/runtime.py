@@ -11,11 +11,14 @@
   on ``emulator/clock``, and the simulator asks it there.
 * **Stopping.** SIGINT and SIGTERM set a :class:`threading.Event` that the process's loop watches; the
   loop then closes everything and writes its results.
+* **Timing.** :class:`Durations` collects how long a process's recurring work took (wall ms), for its
+  results: how close to its deadlines the fleet runs.
 """
 
 from __future__ import annotations
 
 import argparse
+import collections
 import logging
 import math
 import os
@@ -35,6 +38,7 @@ from fleet.telemetry_codec import MessageDecoder, MissionClock
 from fleet.transport import Transport, TransportError
 
 __all__ = [
+    "Durations",
     "StopOnSignal",
     "add_common_args",
     "clock_from_epoch",
@@ -191,3 +195,42 @@ def wait_until(
         if stop is None:
             time.sleep(step_s)
     return bool(pred())
+
+
+class Durations:
+    """Wall durations of recurring work, by name: count, mean, max and percentiles, in ms.
+
+    Not thread-safe: one owner thread records and summarises. At most ``max_samples`` samples per name are
+    kept for the percentiles (the oldest go first); count, mean and max cover every sample.
+    """
+
+    def __init__(self, max_samples: int = 200_000) -> None:
+        self._max_samples = max_samples
+        self._samples: dict[str, collections.deque[float]] = {}
+        self._count: dict[str, int] = {}
+        self._sum: dict[str, float] = {}
+        self._max: dict[str, float] = {}
+
+    def add(self, name: str, seconds: float) -> None:
+        """Record one duration of ``name`` (s)."""
+        ms = 1000.0 * seconds
+        box = self._samples.get(name)
+        if box is None:
+            box = self._samples[name] = collections.deque(maxlen=self._max_samples)
+            self._count[name], self._sum[name], self._max[name] = 0, 0.0, 0.0
+        box.append(ms)
+        self._count[name] += 1
+        self._sum[name] += ms
+        self._max[name] = max(self._max[name], ms)
+
+    def summary(self, *, percentiles: Sequence[float] = (50.0, 95.0, 99.0)) -> dict[str, dict[str, float]]:
+        """Per name: ``count``, ``mean``, ``max`` and ``p50``... (ms), names sorted."""
+        out: dict[str, dict[str, float]] = {}
+        for name in sorted(self._samples):
+            n = self._count[name]
+            row: dict[str, float] = {"count": n, "mean": self._sum[name] / n, "max": self._max[name]}
+            ordered = sorted(self._samples[name])
+            for q in percentiles:
+                row[f"p{q:g}"] = ordered[min(len(ordered) - 1, math.ceil(q / 100.0 * len(ordered)) - 1)]
+            out[name] = row
+        return out

@@ -7,10 +7,21 @@ newest :class:`~fleet.telemetry_codec.Guidance` its agent sent (the last setpoin
 holds it; before the first one the vehicle waits at the surface), then its
 :class:`~fleet.telemetry_codec.SimFrame` goes to the agent and its :class:`~fleet.telemetry_codec.Truth`
 to the emulator (time of flight) and the dashboard. A setpoint computed for an earlier interval than the
-one being stepped is a missed deadline, counted per vehicle (``late_guidance``).
+one being stepped is a missed deadline, counted per vehicle (``late_guidance``, and by how many keyframes
+in ``late_by_keyframes``). A vehicle with ``gps = false`` gets no fix, as in the in-process runner.
+
+Pacing: keyframe ``k`` is stepped at the wall time of mission time ``k * keyframe_s``, an absolute
+deadline (a slow step does not push the later ones back; when behind, the simulator steps at once and
+counts ``behind_steps``). Each step publishes every vehicle's frame first and only then records the
+ground-truth coverage, so an agent gets its frame as early as possible. The simulator measures, per
+vehicle, the wall time from publishing a frame to receiving the setpoint computed from it
+(``timing_ms.response``: the agent's whole turnaround, both Zenoh hops included) and how late each step
+started after its deadline (``stats.timing_ms.step_lateness``).
 
 The simulator keeps each vehicle's keyframes and serves them on ``sim/history/<name>/<first>``, so an
-agent that joins late or lost the router catches up without a gap. It records the ground-truth coverage
+agent that joins late or lost the router catches up without a gap. The history starts with keyframe 0,
+the vehicle as it is at mission time 0 (no motion): its compass heading is the one the agent's core
+starts from, as the in-process runner starts it from the simulator's compass. It records the ground-truth coverage
 (:class:`~vehicle_agent.truth_coverage.TruthCoverage`) while the agent's guidance says the sonar is
 recording, and stops a vehicle when its agent reports the survey finished. At the end (every vehicle
 finished, the mission's time limit, or SIGINT/SIGTERM) it writes into ``--out``: ``sim.json`` (per
@@ -18,8 +29,9 @@ vehicle: path length, truth metrics, final true state, deadline counters) and ``
 (``truth_confidence`` (nx, ny) float32 and ``track`` (n, 3) ``[t_s, east_m, north_m]``, start included).
 
 Concurrency: one owner thread (the caller of :meth:`FleetSimulator.run`) owns the simulators and the
-truth maps. The guidance callback only replaces the newest setpoint per vehicle (``_mail_lock`` guards
-that mailbox); the history queryable reads the frame history under ``_history_lock``.
+truth maps. The guidance callback only appends the payload and its wall arrival time to a bounded
+mailbox per vehicle (``_mail_lock`` guards the mailboxes); the history queryable reads the frame history
+under ``_history_lock``.
 """
 
 from __future__ import annotations
@@ -30,9 +42,10 @@ import json
 import logging
 import math
 import threading
+import time
 from collections import Counter
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -65,9 +78,13 @@ class _Vehicle:
     prev: TruthState
     track: list[tuple[float, float, float]]
     history: collections.deque[SimFrame]
+    gps: bool = True
     index: int = 0
     finished_index: int | None = None
     stats: Counter[str] = field(default_factory=Counter)
+    late_by: Counter[int] = field(default_factory=Counter)
+    timing: runtime.Durations = field(default_factory=runtime.Durations)
+    published_wall: dict[int, float] = field(default_factory=dict)  # frame index -> wall time published
 
 
 class FleetSimulator:
@@ -98,7 +115,7 @@ class FleetSimulator:
         for (name, v), child in zip(cfg.vehicles.items(), children, strict=True):
             if v.driver != "sim":
                 continue
-            sim = VehicleSimulator(v, cfg.noise, cfg.current, cfg.planner.gps_fix_interval_s, np.random.default_rng(child))
+            sim = VehicleSimulator.from_config(cfg, v, np.random.default_rng(child))  # as the in-process runner
             ws = Workspace.from_polygon(v.polygon, cfg.coverage.cell_m)
             t = sim.truth
             self.vehicles[name] = _Vehicle(
@@ -108,16 +125,24 @@ class FleetSimulator:
                 prev=t,
                 track=[(t.t_s, t.east_m, t.north_m)],
                 history=collections.deque(maxlen=max_frames),
+                gps=v.gps,
             )
+            self.vehicles[name].history.append(SimFrame(
+                vehicle=name, index=0, t_s=t.t_s, dt_s=self._dt_s, dvl_forward_mps=0.0, dvl_left_mps=0.0,
+                compass_heading_rad=sim.compass_heading_rad, depth_m=t.depth_m, gps=None,
+            ))
         self.rejections = RejectionCounter("simulator", strict=strict)
         self._decoder = MessageDecoder("simulator", rejections=self.rejections)
         self._mail_lock = threading.Lock()  # guards _mail and _inbox_bad
-        self._mail: dict[str, collections.deque[bytes]] = {n: collections.deque(maxlen=64) for n in self.vehicles}
+        self._mail: dict[str, collections.deque[tuple[float, bytes]]] = {
+            n: collections.deque(maxlen=64) for n in self.vehicles
+        }
         self._inbox_bad: Counter[str] = Counter()
         self._latest: dict[str, Guidance] = {}
         self._history_lock = threading.Lock()  # guards every vehicle's history deque
         self._handles: list[Handle] = []
         self.stats: Counter[str] = Counter()
+        self.timing = runtime.Durations()
 
     # --------------------------------------------------------------------------------- lifecycle
 
@@ -149,7 +174,7 @@ class FleetSimulator:
             if box is None:
                 self._inbox_bad["guidance_unknown_vehicle"] += 1
                 return
-            box.append(payload)  # bounded: the owner keeps the newest by seq
+            box.append((time.time(), payload))  # bounded: the owner keeps the newest by seq
 
     def _history_reply(self, selector: str) -> list[tuple[str, bytes]]:
         parsed = self._keys.parse_history_index(selector)
@@ -172,7 +197,7 @@ class FleetSimulator:
             mail = [(name, p) for name, box in self._mail.items() for p in box]
             for box in self._mail.values():
                 box.clear()
-        for name, payload in mail:
+        for name, (received_wall, payload) in mail:
             msg = self._decoder.decode(payload, Guidance)
             if msg is None:
                 continue
@@ -186,15 +211,23 @@ class FleetSimulator:
                 self.rejections.reject("guidance_out_of_range", f"{msg!r}")
                 continue
             self._latest[name] = msg
+            v = self.vehicles[name]
+            sent = v.published_wall.pop(round(msg.t_s / self._dt_s), None)
+            if sent is not None and not msg.finished:
+                v.timing.add("response", received_wall - sent)
 
     @property
     def all_finished(self) -> bool:
         return all(v.finished_index is not None for v in self.vehicles.values())
 
     def step(self, k: int) -> None:
-        """Step every running vehicle over keyframe interval ``k`` (ending at ``k * keyframe_s``)."""
+        """Step every running vehicle over keyframe interval ``k`` (ending at ``k * keyframe_s``).
+
+        Every vehicle's frame (and truth) is published before the ground-truth coverage is recorded.
+        """
         self._take_guidance()
         t_start = (k - 1) * self._dt_s
+        stepped: list[tuple[_Vehicle, TruthState, bool]] = []
         for name, v in self.vehicles.items():
             if v.finished_index is not None:
                 continue
@@ -211,19 +244,18 @@ class FleetSimulator:
                 recording = g.recording
                 if g.t_s < t_start - 1e-6:
                     v.stats["late_guidance"] += 1
+                    v.late_by[round((t_start - g.t_s) / self._dt_s)] += 1
             frame = v.sim.step(self._dt_s, cmd)
+            if not v.gps and frame.gps is not None:  # as the in-process runner: this GPS never gives a fix
+                frame = replace(frame, gps=None)
             v.index = k
             now = v.sim.truth
-            if recording:
-                p = v.prev
-                v.truth.record_segment(p.east_m, p.north_m, p.yaw_rad, now.east_m, now.north_m, now.yaw_rad)
-            v.prev = now
-            v.track.append((now.t_s, now.east_m, now.north_m))
             msg = frame_to_message(name, k, frame)
             with self._history_lock:
                 v.history.append(msg)
             try:
                 self._transport.publish(self._keys.sim_frames(name), encode(msg), reliable=True)
+                v.published_wall[k] = time.time()
                 truth = Truth(
                     vehicle=name, t_s=now.t_s, east_m=now.east_m, north_m=now.north_m, depth_m=now.depth_m,
                     heading_rad=now.yaw_rad,
@@ -233,29 +265,56 @@ class FleetSimulator:
                 v.stats["publish_failed"] += 1
                 _log.debug("publish for %s failed: %s", name, exc)
             v.stats["frames"] += 1
+            stepped.append((v, now, recording))
+        for v, now, recording in stepped:
+            if recording:
+                p = v.prev
+                v.truth.record_segment(p.east_m, p.north_m, p.yaw_rad, now.east_m, now.north_m, now.yaw_rad)
+            v.prev = now
+            v.track.append((now.t_s, now.east_m, now.north_m))
+            for old in [i for i in v.published_wall if i < k - 64]:  # setpoints that never came back
+                del v.published_wall[old]
 
-    def run(self, stop: threading.Event) -> None:
-        """Step on the mission clock until every vehicle finished, the time limit, or ``stop``."""
+    def run(self, stop: threading.Event, *, finish_wait_s: float = 5.0) -> None:
+        """Step on the mission clock until every vehicle finished, the time limit, or ``stop``.
+
+        At the time limit, wait at most ``finish_wait_s`` (wall) for the finish of an agent running behind.
+        """
         k = max(v.index for v in self.vehicles.values()) + 1 if self.vehicles else 1
         limit = self.cfg.mission.max_duration_s + 60.0 * self._dt_s
         while not stop.is_set() and not self.all_finished and k * self._dt_s <= limit:
             t_k = k * self._dt_s
             if not self._clock.sleep_until(t_k, stop):
                 break
-            if self._clock.now_s() > t_k + self._dt_s:
+            late_s = self._clock.now_s() - t_k
+            if late_s > self._dt_s:
                 self.stats["behind_steps"] += 1
+            scale = getattr(self._clock, "scale", None)
+            if scale:
+                self.timing.add("step_lateness", max(0.0, late_s) / scale)
+            t0 = time.perf_counter()
             self.step(k)
+            self.timing.add("step", time.perf_counter() - t0)
             k += 1
-        self._take_guidance()
-        for name, v in self.vehicles.items():  # a finish that arrived after the last step
-            g = self._latest.get(name)
-            if v.finished_index is None and g is not None and g.finished:
-                v.finished_index = max(0, min(v.index, round(g.t_s / self._dt_s)))
+        # At the time limit an agent that runs behind may still be finishing: wait a little for its finish.
+        deadline = time.monotonic() + (finish_wait_s if not stop.is_set() else 0.0)
+        while True:
+            self._take_guidance()
+            for name, v in self.vehicles.items():  # a finish that arrived after the last step
+                g = self._latest.get(name)
+                if v.finished_index is None and g is not None and g.finished:
+                    v.finished_index = max(0, min(v.index, round(g.t_s / self._dt_s)))
+            if self.all_finished or time.monotonic() >= deadline or stop.wait(0.02):
+                break
 
     # --------------------------------------------------------------------------------- results
 
     def summary(self) -> dict[str, Any]:
-        out: dict[str, Any] = {"vehicles": {}, "stats": dict(self.stats), "rejected": self.rejections.as_dict()}
+        out: dict[str, Any] = {
+            "vehicles": {},
+            "stats": {**dict(self.stats), "timing_ms": self.timing.summary()},
+            "rejected": self.rejections.as_dict(),
+        }
         with self._mail_lock:
             out["callback_drops"] = dict(self._inbox_bad)
         for name, v in self.vehicles.items():
@@ -267,7 +326,11 @@ class FleetSimulator:
                 "finished_index": v.finished_index,
                 "truth": {"fraction_covered": v.truth.fraction_covered(), "mean_confidence": v.truth.mean_confidence()},
                 "final_truth": {"t_s": float(track[-1, 0]), "east_m": float(track[-1, 1]), "north_m": float(track[-1, 2])},
-                "stats": dict(sorted(v.stats.items())),
+                "stats": {
+                    **dict(sorted(v.stats.items())),
+                    "late_by_keyframes": {str(n): c for n, c in sorted(v.late_by.items())},
+                    "timing_ms": v.timing.summary(),
+                },
             }
         return out
 

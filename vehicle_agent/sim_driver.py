@@ -4,7 +4,11 @@ The simulator (:mod:`fleet.sim_process`) steps the vehicle in mission time and p
 :class:`~fleet.telemetry_codec.SimFrame` per keyframe on ``sim/frames/<name>``; this driver hands them to
 the agent in order and publishes the agent's :class:`~fleet.telemetry_codec.Guidance` on
 ``vehicle/<name>/guidance``. The simulator holds the last setpoint until a newer one arrives, as an
-autopilot does.
+autopilot does. While no frame comes (before the simulator steps the first keyframe, or while the link
+is down) the latest setpoint is sent again every ``resend_s``: a setpoint published before the route to
+the simulator existed would otherwise be lost, and the vehicle would wait at the surface (taking GPS
+fixes that the in-process runner never sees) until the agent's next one. The simulator keeps the newest
+by sequence number, so a copy changes nothing.
 
 Keyframes are counted input (house style 12): they must all reach the estimator, in order, once. A frame
 that arrives twice is dropped (counted ``duplicate``); a gap (the agent joined late, the router was away,
@@ -30,6 +34,7 @@ from collections import Counter
 from typing import Any
 
 from fleet.config import Config
+from fleet.errors import FleetError
 from fleet.keys import FleetKeys
 from fleet.rejections import RejectionCounter
 from fleet.simulator import SensorFrame
@@ -92,6 +97,7 @@ class SimDriver:
         link_timeout_s: Wall seconds without a frame after which the link is reported down.
         history_timeout_s: Longest wait for one history reply, wall s.
         queue_size: Capacity of the inbound queue.
+        resend_s: Wall seconds without a frame after which the latest setpoint is sent again.
     """
 
     def __init__(
@@ -105,6 +111,7 @@ class SimDriver:
         link_timeout_s: float = 2.0,
         history_timeout_s: float = 1.0,
         queue_size: int = 65536,
+        resend_s: float = 0.25,
     ) -> None:
         self.name = name
         self._cfg = cfg
@@ -122,19 +129,43 @@ class SimDriver:
         self._last_frame_wall: float | None = None
         self._link_up = False
         self._seq = 0
+        self._resend_s = resend_s
+        self._last_guidance: bytes | None = None
+        self._last_sent_wall = -math.inf
         self._last_out: GuidanceOutput | None = None
         self._stats: Counter[str] = Counter()
         self._overflow = 0  # written by the callback thread; a plain int increment is atomic enough to count
 
     @property
     def initial_heading_rad(self) -> float:
-        """The compass heading at mission time 0 (clockwise from north), as the simulator starts it.
+        """The configured start heading (clockwise from north), through the simulator's conversions.
 
-        The simulator's compass error starts at zero, so this is the configured start heading, through the
-        same conversions the simulator applies.
+        Only a fallback: the simulator's compass at mission time 0 carries its error, so the agent asks
+        :meth:`wait_ready` for the reading itself.
         """
         v = self._cfg.vehicles[self.name]
         return heading_from_yaw(yaw_from_heading(math.radians(v.start_heading_deg))) % (2.0 * math.pi)
+
+    def wait_ready(self, timeout_s: float) -> float:
+        """The simulated compass heading at mission time 0 (keyframe 0 of the simulator's history), rad.
+
+        Raises:
+            FleetError: The simulator did not answer within ``timeout_s`` (wall s).
+        """
+        t0 = time.monotonic()
+        try:
+            replies = self._transport.get(self._keys.sim_history(self.name, 0), timeout_s=timeout_s)
+        except TransportError as exc:
+            time.sleep(max(0.0, timeout_s - (time.monotonic() - t0)))
+            raise FleetError(f"the simulator is not reachable: {exc}") from exc
+        for _key, payload in replies:
+            batch = self._decoder.decode(payload, FrameBatch)
+            if batch is not None and batch.vehicle == self.name and batch.frames and batch.frames[0].index == 0:
+                heading = batch.frames[0].compass_heading_rad
+                if math.isfinite(heading):
+                    return heading
+        time.sleep(max(0.0, timeout_s - (time.monotonic() - t0)))  # no busy loop while nobody answers
+        raise FleetError("the simulator has not answered with the vehicle's start yet")
 
     # --------------------------------------------------------------------------------- lifecycle
 
@@ -177,6 +208,8 @@ class SimDriver:
         if frames or raw:
             self._last_frame_wall = now
         up = self._last_frame_wall is not None and now - self._last_frame_wall < self._link_timeout_s
+        if not up and self._last_guidance is not None and now - self._last_sent_wall >= self._resend_s:
+            self._send(self._last_guidance, resend=True)
         if up != self._link_up:
             self._link_up = up
             events.append("recovered" if up else "lost")
@@ -258,9 +291,15 @@ class SimDriver:
             recording=bool(out.recording) if out is not None and not finished else False,
             finished=finished,
         )
+        data = encode(msg)
+        self._last_guidance = data
+        self._send(data, resend=False)
+
+    def _send(self, data: bytes, *, resend: bool) -> None:
+        self._last_sent_wall = time.monotonic()
         try:
-            self._transport.publish(self._keys.guidance(self.name), encode(msg), reliable=True)
-            self._stats["guidance_sent"] += 1
+            self._transport.publish(self._keys.guidance(self.name), data, reliable=True)
+            self._stats["guidance_resent" if resend else "guidance_sent"] += 1
         except TransportError as exc:
             self._stats["guidance_failed"] += 1
             _log.warning("guidance for %s not sent: %s", self.name, exc)

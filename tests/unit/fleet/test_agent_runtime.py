@@ -5,12 +5,13 @@ from __future__ import annotations
 import threading
 import time
 
+import numpy as np
 import pytest
 
 from fleet import telemetry_codec as tc
 from fleet.clock import ScaledClock
 from fleet.config import load_config
-from fleet.errors import RejectedInput
+from fleet.errors import FleetError, RejectedInput
 from fleet.keys import FleetKeys
 from fleet.rejections import RejectionCounter
 from fleet.sim_process import FleetSimulator
@@ -118,9 +119,10 @@ def test_agent_counts_bad_arrivals() -> None:
     from fleet.agent_process import VehicleAgent
 
     bus = InMemoryBus()
+    FleetSimulator(CFG, bus.transport("sim"), KEYS, ScaledClock(1.0)).start()  # answers with the start heading
     t = bus.transport("agent")
     agent = VehicleAgent("auv1", CFG, t, SimDriver("auv1", CFG, t, KEYS), KEYS, strict=False)
-    agent._build_core(threading.Event())
+    assert agent._build_core(threading.Event())
     with agent:
         pub = bus.transport("forger")
         pub.publish(KEYS.acoustic_rx("auv1"), b"garbage", reliable=True)
@@ -128,3 +130,145 @@ def test_agent_counts_bad_arrivals() -> None:
                     reliable=True)
         agent._drain_rx()
     assert agent.rejections.as_dict() == {"malformed": 1, "unexpected_message": 1}
+
+
+# ------------------------------------------------------------------------------------------------
+# The distributed loop against the in-process runner: the simulator stepped by hand, keyframe by keyframe.
+
+SURVEY = load_config(
+    REPO / "configs" / "single_auv.toml",
+    ['vehicles.auv1.workspace="50,-60:90,-60:90,-100:50,-100"', "planner.turn_margin_m=10.0"],
+)
+
+
+class _Setpoints:
+    """The newest setpoint the agent published (the bus delivers on the publishing thread)."""
+
+    def __init__(self) -> None:
+        self.cond = threading.Condition()
+        self.t_s = -1.0
+        self.finished = False
+
+    def on_guidance(self, key: str, payload: bytes) -> None:
+        g = tc.decode(payload, tc.Guidance)
+        with self.cond:
+            self.t_s = max(self.t_s, g.t_s)
+            self.finished = self.finished or g.finished
+            self.cond.notify_all()
+
+    def wait_for(self, t_s: float, timeout_s: float = 30.0) -> bool:
+        with self.cond:
+            return self.cond.wait_for(lambda: self.finished or self.t_s >= t_s - 1e-9, timeout_s)
+
+
+def _survey_by_hand(late_keyframes: set[int]) -> tuple[dict, dict, FleetSimulator]:
+    """Agent (own thread) and simulator over the in-memory bus; the simulator steps keyframe ``k`` once the
+    setpoint for it is in, except for the keyframes in ``late_keyframes``, stepped without waiting."""
+    from fleet.agent_process import VehicleAgent
+
+    bus = InMemoryBus()
+    sim = FleetSimulator(SURVEY, bus.transport("sim"), KEYS, ScaledClock(1.0))
+    setpoints = _Setpoints()
+    bus.transport("probe").subscribe(KEYS.guidance("auv1"), setpoints.on_guidance)
+    t = bus.transport("agent")
+    agent = VehicleAgent("auv1", SURVEY, t, SimDriver("auv1", SURVEY, t, KEYS), KEYS)
+    stop = threading.Event()
+    box: dict[str, bool] = {}
+    sim.start()
+    with agent:
+        runner = threading.Thread(target=lambda: box.setdefault("done", agent.run(stop, poll_s=0.01)), daemon=True)
+        runner.start()
+        try:
+            dt = SURVEY.estimator.keyframe_s
+            for k in range(1, 5000):
+                if k not in late_keyframes:
+                    assert setpoints.wait_for((k - 1) * dt), f"no setpoint for keyframe {k}"
+                sim.step(k)
+                if sim.all_finished:
+                    break
+            runner.join(timeout=60)
+            assert not runner.is_alive()
+        finally:
+            stop.set()
+            sim.close()
+    assert box.get("done") is True
+    return agent.result(), sim.summary()["vehicles"]["auv1"], sim
+
+
+def _in_process() -> dict:
+    from fleet.runner import FleetRun
+
+    fleet = FleetRun(SURVEY)
+    while not fleet.done:
+        fleet.step()
+    r = fleet.runs[0]
+    return {"summary": r.core.summary(), "path": r.core.est_path_m, "truth": r.truth.fraction_covered(),
+            "legs": r.core.guidance.legs_completed, "track": r.core.est_track}
+
+
+@pytest.mark.timeout(240)
+def test_on_time_setpoints_make_the_distributed_survey_the_in_process_one() -> None:
+    ref = _in_process()
+    res, sim_v, _ = _survey_by_hand(late_keyframes=set())
+    assert sim_v["stats"].get("late_guidance", 0) == 0 and sim_v["stats"].get("held_no_guidance", 0) == 0
+    s = res["summary"]
+    assert s["duration_s"] == ref["summary"]["duration_s"]
+    assert s["complete"] == ref["summary"]["complete"] is True
+    assert s["gps_fixes"] == ref["summary"]["gps_fixes"]
+    assert res["est_path_m"] == pytest.approx(ref["path"], abs=1e-9)
+    assert np.array_equal(np.array(res["est_track"]), np.array(ref["track"]))
+    assert sim_v["truth"]["fraction_covered"] == pytest.approx(ref["truth"], abs=1e-12)
+    assert sim_v["finished_index"] == res["runtime"]["counts"]["frames"]
+    timing = res["runtime"]["timing_ms"]
+    assert timing["response"]["count"] == res["runtime"]["counts"]["frames"]
+    assert sim_v["stats"]["timing_ms"]["response"]["count"] >= res["runtime"]["counts"]["frames"] - 1
+
+
+@pytest.mark.timeout(240)
+def test_late_setpoints_are_held_and_the_survey_still_flies_every_leg_and_ends_as_in_process() -> None:
+    ref = _in_process()
+    # Late by one keyframe every 17 keyframes, and by up to five in a row (a long global update) twice.
+    late = set(range(17, 500, 17)) | set(range(120, 125)) | set(range(300, 305))
+    res, sim_v, _ = _survey_by_hand(late_keyframes=late)
+    stats = sim_v["stats"]
+    assert stats["late_guidance"] >= len(late) // 2
+    assert max(int(n) for n in stats["late_by_keyframes"]) >= 2
+    s = res["summary"]
+    # Every leg planned was flown, and the survey ends on the same decision as in process.
+    assert s["tracks"] == ref["summary"]["tracks"]
+    assert s["complete"] == ref["summary"]["complete"] is True
+    assert sim_v["truth"]["fraction_covered"] >= min(ref["truth"], SURVEY.coverage.p1)
+    assert abs(s["duration_s"] - ref["summary"]["duration_s"]) <= 0.05 * ref["summary"]["duration_s"]
+    assert sim_v["finished_index"] == res["runtime"]["counts"]["frames"]
+
+
+def test_a_setpoint_published_before_the_simulator_listens_is_sent_again() -> None:
+    bus = InMemoryBus()
+    t = bus.transport("agent")
+    drv = SimDriver("auv1", CFG, t, KEYS, resend_s=0.0)
+    drv.start()
+    from vehicle_agent.guidance import GuidanceOutput
+
+    out = GuidanceOutput(t_s=0.0, yaw_rad=1.0, speed_mps=1.0, surface=False, recording=False, phase="transit",
+                         leg_index=0, pass_ended=False, along_track_m=0.0, cross_track_m=0.0)
+    drv.command(out)  # nobody listens yet: lost
+    got: list[tc.Guidance] = []
+    bus.transport("sim").subscribe(KEYS.guidance("auv1"), lambda k, p: got.append(tc.decode(p, tc.Guidance)))
+    drv.poll(0.0)  # no frame yet: the latest setpoint goes out again
+    assert [g.seq for g in got] == [1] and got[0].yaw_rad == 1.0
+    assert drv.stats()["guidance_resent"] == 1
+    sim_side = bus.transport("simpub")
+    sim_side.publish(KEYS.sim_frames("auv1"), tc.encode(_frame(1)), reliable=True)
+    assert drv.poll(0.0).frames
+    drv.poll(0.0)  # frames are coming: nothing is sent again
+    assert len(got) == 1
+
+
+def test_the_agent_starts_from_the_simulated_compass_and_waits_for_it() -> None:
+    bus = InMemoryBus()
+    t = bus.transport("agent")
+    drv = SimDriver("auv1", CFG, t, KEYS)
+    with pytest.raises(FleetError):
+        drv.wait_ready(0.0)  # no simulator yet
+    sim = FleetSimulator(CFG, bus.transport("sim"), KEYS, ScaledClock(1.0)).start()
+    assert drv.wait_ready(0.0) == sim.vehicles["auv1"].sim.compass_heading_rad
