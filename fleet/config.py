@@ -193,8 +193,11 @@ class PlannerConfig:
     gps_fix_interval_s: float = 5.0
     worst_case_sigma_m: float = 5.0
     lookahead_m: float = 8.0
+    max_completion_legs: int = 20  # adaptive only: completion legs after the boustrophedon (0 = none)
 
     def problems(self) -> Iterator[tuple[str, Any, str]]:
+        if self.max_completion_legs < 0:
+            yield "max_completion_legs", self.max_completion_legs, "an integer >= 0 (0 = none)"
         if self.eta_m < 0:
             yield "eta_m", self.eta_m, "a tracking bound >= 0"
         if not self.turn_margin_m > 0:

@@ -78,6 +78,7 @@ from fleet.config import (
     VehicleConfig,
 )
 from vehicle_agent.beliefs import PoseBelief
+from vehicle_agent.completion import completion_leg
 from vehicle_agent.reading_model import SingleReadingModel
 from vehicle_agent.spacing import (
     COVERED_TOL,
@@ -567,6 +568,11 @@ class AdaptivePlanner:
         self._last_touched = np.zeros(n, dtype=bool)
         self._s_last_m = 0.0
         self.last_sigma_rows_m: FloatArray = np.zeros(nr)  # predicted sigma per row, for telemetry
+        # Completion legs (see :mod:`vehicle_agent.completion`): flown once the boustrophedon has ended.
+        self._completing = False
+        self._completion_started = False
+        self._first_completion: int | None = None  # index of the first completion leg
+        self.completion_covers: BoolArray = np.zeros(n, dtype=bool)  # cells the last one is planned to cover
 
     # -------------------------------------------------------------------------------- protocol
 
@@ -597,17 +603,28 @@ class AdaptivePlanner:
     ) -> Leg | None:
         if self._done:
             return None
-        if self._cur is not None:
-            self._book(self._cur)
         index = len(self._legs)
         direction = self._frame.first_direction if index == 0 else -self._legs[-1].direction
+        if self._completing:
+            self._completion_started = False
+            return self._plan_completion(belief, coverage_map, pose_cov, index, direction, fixes_ahead=True)
+        if self._cur is not None:
+            self._book(self._cur)
         return self._plan(belief, coverage_map, pose_cov, index, direction, fixes_ahead=True)
 
     def revise(
         self, belief: PoseBelief, coverage_map: CoverageView, *, pose_cov: FloatArray | None = None
     ) -> Leg | None:
         leg = self._cur
-        if leg is None or self._done or self._started:
+        if leg is None or self._done:
+            return leg
+        if self._completing:
+            if self._completion_started:
+                return leg
+            return self._plan_completion(
+                belief, coverage_map, pose_cov, leg.index, leg.direction, fixes_ahead=False
+            )
+        if self._started:
             return leg
         return self._plan(belief, coverage_map, pose_cov, leg.index, leg.direction, fixes_ahead=False)
 
@@ -616,6 +633,11 @@ class AdaptivePlanner:
     ) -> Leg | None:
         leg = self._cur
         if leg is None or self._done:
+            return leg
+        if self._completing:
+            # A completion leg is fixed once started: it is centred on what it must cover (no frontier to
+            # track), and the map after the next surfacing decides what is left.
+            self._completion_started = True
             return leg
         self._started = True
         f, rows, rate = self._frame, self._rows, FEEDBACK_RATE_M_PER_M
@@ -668,7 +690,7 @@ class AdaptivePlanner:
     def planned_tracks(self) -> list[Leg]:
         """The legs so far, then the rest of the survey projected (straight) at the current spacing."""
         out = list(self._legs)
-        if self._done or not out:
+        if self._done or self._completing or not out:
             return out
         spacing = self.spacing_m
         gap0 = self.rule.nadir_gap_m(0.0)
@@ -716,8 +738,7 @@ class AdaptivePlanner:
         if not np.any(np.isfinite(vstar)):
             if index < len(self._legs):
                 del self._legs[index:]  # a revision found nothing left: the leg is not flown
-            self._finish()
-            return None
+            return self._plan_completion(belief, coverage_map, pose_cov, index, direction, fixes_ahead=fixes_ahead)
         target = np.where(np.isfinite(vstar), vstar - self._pc.eta_m, np.inf)
         lower = self._lower_rows()
         prof = np.maximum(lipschitz_envelope(rows.u_m, target, FEEDBACK_RATE_M_PER_M), lower)
@@ -737,6 +758,70 @@ class AdaptivePlanner:
             self._legs[index] = leg
         else:
             self._legs.append(leg)
+        self._cur = leg
+        return leg
+
+    def _plan_completion(
+        self,
+        belief: PoseBelief,
+        coverage_map: CoverageView,
+        pose_cov: FloatArray | None,
+        index: int,
+        direction: int,
+        *,
+        fixes_ahead: bool,
+    ) -> Leg | None:
+        """Plan completion leg ``index`` over the cells the map still shows uncovered; None: the survey is done.
+
+        Done when the map is complete (more than P1 of its cells covered), when ``max_completion_legs`` have
+        been flown, or when no leg reaches any uncovered cell. The map is read as it is: every completion
+        leg follows a surfacing whose fixes are smoothed in before :meth:`revise` replans it, and after
+        smoothing (sigma about a metre) Lemma 1 no longer credits a nadir gap.
+        """
+        if index < len(self._legs):
+            del self._legs[index:]
+        self._completing = True
+        grid = np.asarray(coverage_map.prob_covered_grid)
+        if grid.shape != self._ws.shape:
+            raise ValueError(f"coverage grid has shape {grid.shape}, the workspace {self._ws.shape}")
+        rows = self._rows
+        p = grid.ravel()[rows.flat].astype(np.float64)
+        unc = p < self.rule.p2 - COVERED_TOL
+        flown = index - self._first_completion if self._first_completion is not None else 0
+        if float(np.mean(~unc)) > self._cc.p1 or flown >= self._pc.max_completion_legs:
+            self._finish()
+            return None
+        f, margin = self._frame, self._pc.turn_margin_m
+        u_start = (f.u_min - margin) if direction > 0 else (f.u_max + margin)
+        u_end = (f.u_max + margin) if direction > 0 else (f.u_min - margin)
+        v_guess = float(np.mean(rows.v_m[unc]))
+        cov0 = self._leg_start_cov(belief, pose_cov, index, f.to_en(u_start, v_guess), fixes_ahead)
+        yaw = math.atan2(direction * f.along[1], direction * f.along[0])
+        sig_rows = self._sigma_rows(cov0, yaw, u_start, direction, abs(u_end - u_start), 0.0)
+        plan = completion_leg(
+            self.rule,
+            rows.v_m,
+            p,
+            unc,
+            rows.row,
+            rows.u_m,
+            sig_rows,
+            eta_m=self._pc.eta_m,
+            rate=FEEDBACK_RATE_M_PER_M,
+            knot_m=_KNOT_SPACING_M,
+        )
+        if plan is None:
+            self._finish()
+            return None
+        if self._first_completion is None:
+            self._first_completion = index
+        ku = np.concatenate(([min(u_start, u_end)], plan.knots_u_m, [max(u_start, u_end)]))
+        kv = np.concatenate(([plan.knots_v_m[0]], plan.knots_v_m, [plan.knots_v_m[-1]]))
+        self._knots_u, self._knots_v = ku, kv
+        self.last_sigma_rows_m = sig_rows
+        self.completion_covers = plan.covers
+        leg = self._frame.make_polyline_leg(index, ku, kv, direction, float(np.mean(plan.v_rows_m)))
+        self._legs.append(leg)
         self._cur = leg
         return leg
 
