@@ -15,6 +15,8 @@ headings are counter-clockwise from east, so a heading is a rotation about +z.
 from __future__ import annotations
 
 import html
+import itertools
+import json
 import logging
 import math
 import queue
@@ -42,7 +44,7 @@ from shoreside.state import FleetState, VehicleState
 from shoreside.view import TopView, top_view
 from vehicle_agent.workspace import Workspace
 
-__all__ = ["DashboardApp", "frame_table", "scene_bounds"]
+__all__ = ["LAYERS", "DashboardApp", "frame_table", "legend_for", "plan_parts", "scene_bounds"]
 
 _log = logging.getLogger(__name__)
 
@@ -56,7 +58,14 @@ _FATE_RGB: dict[str, tuple[int, int, int]] = {
     "range_only": (240, 210, 60),
     "dropped": (230, 40, 40),
 }
+_RANGE_RGB: dict[str, tuple[int, int, int]] = {
+    "delivered": (40, 200, 80),  # measured here from the teammate's packet
+    "acknowledged": (0, 200, 230),  # measured by the teammate from this vehicle's packet, reported back
+}
 Z_MAP, Z_TRUTH, Z_LINES, Z_ICONS = 0.0, 0.2, 0.5, 1.0
+FUTURE_LEGS = 2  # legs drawn after the current one (the planner projects the rest at its current spacing)
+LAYER_P, LAYER_MEAN, LAYER_TRUTH, LAYER_BOTH = "estimate P(W ≥ w_th)", "mean confidence", "ground truth", "both"
+LAYERS: tuple[str, ...] = (LAYER_P, LAYER_MEAN, LAYER_TRUTH, LAYER_BOTH)
 
 
 def _rgb(c: tuple[int, int, int]) -> str:
@@ -111,6 +120,32 @@ def _ellipse(e: float, n: float, cov: npt.NDArray[Any], z: float, sigmas: float 
     return _polyline_segments(pts, z)
 
 
+def legend_for(layer: str, w_th: float) -> str:
+    """The colour scale of a coverage layer, with the covered threshold marked."""
+    if layer == LAYER_MEAN:
+        return legend_html(
+            "mean confidence E[W] per cell", threshold=(w_th - 0.5) / 0.5, ticks=("0.5", "0.625", "0.75", "0.875", "1")
+        )
+    if layer == LAYER_TRUTH:
+        return legend_html("ground truth: covered (top), else confidence below w_th", threshold=0.5)
+    return legend_html("P(W ≥ w_th) per cell", threshold=0.5)
+
+
+def plan_parts(
+    waypoints: npt.NDArray[np.float64], leg_starts: npt.NDArray[np.int64], current: int, done: bool
+) -> tuple[list[npt.NDArray[np.float64]], list[npt.NDArray[np.float64]], list[npt.NDArray[np.float64]]]:
+    """The plan's legs split into (flown, current, future) polylines, each ``(k, 2)``.
+
+    Leg ``i`` is ``waypoints[leg_starts[i]:leg_starts[i + 1]]``; legs before ``current`` are flown; with no
+    current leg (``current < 0``) every leg is flown when ``done``, else every leg is still to come.
+    """
+    bounds = [*(int(i) for i in leg_starts), len(waypoints)]
+    legs = [waypoints[a:b] for a, b in itertools.pairwise(bounds)]
+    if current < 0:
+        return (legs, [], []) if done else ([], [], legs)
+    return legs[:current], legs[current : current + 1], legs[current + 1 :]
+
+
 class _Lines:
     """One line-segments node whose content is replaced as a whole (hidden when empty)."""
 
@@ -162,6 +197,7 @@ class DashboardApp:
         publish: Sends a fault command to the emulator (reliable).
         workspaces: Each configured vehicle's workspace.
         frame_bytes: ``rate -> (frames, bytes per frame)`` of the modem.
+        w_th: The coverage threshold (marked on the mean-confidence scale).
         render_hz, map_rate_hz, table_hz, plot_hz: Update rates, per wall second.
         catch_up: Query the latest state when starting.
     """
@@ -176,6 +212,7 @@ class DashboardApp:
         workspaces: Mapping[str, Workspace],
         frame_bytes: Mapping[int, tuple[int, int]],
         title: str = "fleet",
+        w_th: float = 0.95,
         render_hz: float = 10.0,
         map_rate_hz: float = 1.0,
         table_hz: float = 2.0,
@@ -189,6 +226,7 @@ class DashboardApp:
         self.workspaces = dict(workspaces)
         self.frame_bytes = dict(frame_bytes)
         self.title = title
+        self.w_th = w_th
         self.render_hz = render_hz
         self.map_rate_hz = map_rate_hz
         self._rates = {"table": _Rate(table_hz), "plot": _Rate(plot_hz), "graph": _Rate(2.0)}
@@ -203,13 +241,14 @@ class DashboardApp:
         self.passes = 0
         self._map_handles: dict[str, Any] = {}
         self._truth_handles: dict[str, Any] = {}
-        self._map_shown: dict[str, int] = {}
+        self._map_shown: dict[str, tuple[int, str]] = {}
+        self._layer_shown = LAYER_P
         self._truth_shown: dict[str, int] = {}
         self._map_next_s: dict[str, float] = {}
         self._icons: dict[str, Any] = {}
         self._labels: dict[str, Any] = {}
         self._html_cache: dict[str, str] = {}
-        self._graph_shown: tuple[str, int] | None = None
+        self._graph_shown: tuple[str, int, bool] | None = None
         self.view: TopView = top_view(scene_bounds(self.workspaces))
         self._colors: dict[str, tuple[int, int, int]] = {}
 
@@ -270,19 +309,20 @@ class DashboardApp:
         self._lines = {
             k: _Lines(s, f"/overlay/{k}", t)
             for k, t in (
-                ("true_tracks", 1.5), ("plans_current", 3.0), ("plans_future", 1.5), ("rings", 2.0),
+                ("true_tracks", 1.5), ("plans_flown", 1.0), ("plans_current", 3.0), ("plans_future", 1.5), ("rings", 2.0),
                 ("marks", 2.5), ("graph_poses", 2.5), ("graph_ellipses", 1.2), ("graph_window", 3.0),
-                ("graph_teammates", 2.0), ("graph_ranges", 1.5), ("graph_lost", 1.5), ("graph_true", 1.5),
+                ("graph_teammates", 2.0), ("graph_odometry", 2.5), ("graph_ranges", 1.5), ("graph_lost", 1.5), ("graph_true", 1.5),
                 ("surfacings", 2.0),
             )
         }
 
         g.add_markdown(f"### Fleet `{html.escape(self.title)}`")
         self._h_mission = g.add_html("<div>waiting for the fleet...</div>")
-        self._h_legend = g.add_html(legend_html("P(W ≥ w_th) per cell", threshold=0.5) + self._vehicle_legend())
+        self._h_legend = g.add_html(legend_for(LAYER_P, self.w_th) + self._vehicle_legend())
         with g.add_folder("Coverage"):
-            self._layer = g.add_dropdown("layer", ("estimate P(W ≥ w_th)", "ground truth", "both"), initial_value="estimate P(W ≥ w_th)")
+            self._layer = g.add_dropdown("layer", LAYERS, initial_value=LAYER_P)
             self._show_tracks = g.add_checkbox("true tracks", initial_value=True)
+            self._show_flown = g.add_checkbox("flown legs", initial_value=False)
             self._cov_plot = g.add_uplot(
                 (np.zeros(2), *[np.zeros(2) for _ in self.state.vehicles]),
                 ({"label": "mission time (s)"}, *[
@@ -294,6 +334,7 @@ class DashboardApp:
         with g.add_folder("Pose graph"):
             names = tuple(self.state.vehicles) or ("-",)
             self._graph_vehicle = g.add_dropdown("vehicle", names, initial_value=names[0])
+            self._show_odometry = g.add_checkbox("teammates' odometry", initial_value=True)
             self._h_graph = g.add_html("")
             self._trace_plot = g.add_uplot(
                 (np.zeros(2), *[np.zeros(2) for _ in self.state.vehicles]),
@@ -406,6 +447,11 @@ class DashboardApp:
                 self._clear_at_s.remove(t)
                 self._send(clear_command(prefix="timed"))
         st.expire(wall_s)
+        layer = self._layer.value
+        if layer != self._layer_shown:
+            self._layer_shown = layer
+            self._html("legend", self._h_legend, legend_for(layer, self.w_th) + self._vehicle_legend())
+            self._html("mission", self._h_mission, self._mission_html(wall_s))
         maps_drawn = 0
         for v in list(st.vehicles.values()):
             self.color(v.name)
@@ -436,17 +482,24 @@ class DashboardApp:
     def _draw_maps(self, v: VehicleState, wall_s: float) -> int:
         """Draw the vehicle's newest map and truth layer when due; the number of map images sent."""
         sent = 0
-        layer = self._layer.value
-        show_est = layer != "ground truth"
-        show_truth = layer != "estimate P(W ≥ w_th)"
+        layer = self._layer_shown
+        show_est = layer != LAYER_TRUTH
+        show_truth = layer in (LAYER_TRUTH, LAYER_BOTH)
+        kind = LAYER_MEAN if layer == LAYER_MEAN else LAYER_P
         m = v.map
         if m is not None and m.image.size:
-            ver = v.versions["map"]
+            ver = (v.versions["map"], kind)
             h = self._map_handles.get(v.name)
-            if self._map_shown.get(v.name) != ver and wall_s >= self._map_next_s.get(v.name, 0.0):
+            shown = self._map_shown.get(v.name)
+            # a newer map at most at map_rate_hz; a switch of layer at once
+            if shown != ver and (
+                (shown is not None and shown[1] != kind) or wall_s >= self._map_next_s.get(v.name, 0.0)
+            ):
                 self._map_next_s[v.name] = wall_s + 1.0 / self.map_rate_hz
                 self._map_shown[v.name] = ver
-                rgba = colorize(m.image)
+                # an older sender has no mean-confidence image: its P(W >= w_th) stays
+                img = m.mean_image if kind == LAYER_MEAN and m.mean_image.shape == m.image.shape else m.image
+                rgba = colorize(img)
                 rows, cols = m.image.shape
                 w, hgt = cols * m.cell_m, rows * m.cell_m
                 pos = (m.origin_east_m + w / 2.0, m.origin_north_m + hgt / 2.0, Z_MAP)
@@ -465,11 +518,11 @@ class DashboardApp:
                 h.visible = show_est
         tm = v.truth_map
         if tm is not None and v.workspace is not None:
-            ver = v.versions["truth_map"]
+            truth_ver = v.versions["truth_map"]
             h = self._truth_handles.get(v.name)
-            if show_truth and (h is None or self._truth_shown.get(v.name) != ver) and wall_s >= self._map_next_s.get("truth/" + v.name, 0.0):
+            if show_truth and (h is None or self._truth_shown.get(v.name) != truth_ver) and wall_s >= self._map_next_s.get("truth/" + v.name, 0.0):
                 self._map_next_s["truth/" + v.name] = wall_s + 1.0 / self.map_rate_hz
-                self._truth_shown[v.name] = ver
+                self._truth_shown[v.name] = truth_ver
                 # truth confidence in [0.5, 1] -> covered (>= w_th) drawn as 1, else scaled below the threshold
                 conf = tm.confidence.T  # (ny, nx): rows north, row 0 south
                 scaled = np.where(conf >= tm.w_th - 1e-6, 1.0, np.clip((conf - 0.5) / (tm.w_th - 0.5), 0.0, 1.0) * 0.45)
@@ -515,32 +568,37 @@ class DashboardApp:
                     segs.append(s)
                     cols.append(np.broadcast_to(np.array((235, 235, 235), np.uint8), s.shape))
         self._set("true_tracks", segs, cols)
-        cur, cur_c, fut, fut_c, surf, surf_c = [], [], [], [], [], []
+        flown, cur, fut, surf = [], [], [], []
         for v in st.vehicles.values():
             p = v.plan
             c = np.array(self.color(v.name), np.uint8)
             if p is not None and len(p.waypoints) >= 2:
                 wp = np.asarray(p.waypoints, dtype=np.float64)
                 est = v.estimate()
-                i = _nearest_segment(wp, est[:2]) if est is not None else 0
-                # the plan from the vehicle to the end of the segment it is on and the next one: current;
-                # the rest: future (a Plan lists every leg, flown ones included, as one polyline)
-                head = wp[i + 1 : i + 3]
-                if est is not None:
-                    head = np.vstack([[est[0], est[1]], head])
-                s = _polyline_segments(head, Z_LINES + 0.1)
-                cur.append(s)
-                cur_c.append(np.broadcast_to(c, s.shape))
-                s = _polyline_segments(wp[min(i + 2, len(wp) - 1) :], Z_LINES)
-                fut.append(s)
-                fut_c.append(np.broadcast_to((c * 0.55).astype(np.uint8), s.shape))
+                if len(p.leg_starts):
+                    done = v.status is not None and v.status.done
+                    f, now, later = plan_parts(wp, np.asarray(p.leg_starts), p.track_index, done)
+                    if self._show_flown.value:
+                        flown += [(_polyline_segments(leg, Z_LINES), (c * 0.3 + 60).astype(np.uint8)) for leg in f]
+                    later = later[:FUTURE_LEGS]
+                    if now and est is not None:  # the current leg from where the vehicle is to its end
+                        leg = now[0]
+                        i = _nearest_segment(leg, est[:2]) if len(leg) >= 2 else 0
+                        now = [np.vstack([[est[0], est[1]], leg[i + 1 :]])]
+                    cur += [(_polyline_segments(leg, Z_LINES + 0.1), c) for leg in now]
+                    fut += [(_polyline_segments(leg, Z_LINES), (c * 0.55).astype(np.uint8)) for leg in later]
+                else:  # an older sender: one polyline; current is the segment the vehicle is nearest and the next
+                    i = _nearest_segment(wp, est[:2]) if est is not None else 0
+                    head = wp[i + 1 : i + 3]
+                    if est is not None:
+                        head = np.vstack([[est[0], est[1]], head])
+                    cur.append((_polyline_segments(head, Z_LINES + 0.1), c))
+                    fut.append((_polyline_segments(wp[min(i + 2, len(wp) - 1) :], Z_LINES), (c * 0.55).astype(np.uint8)))
             for _, e, n in v.surfacings[-30:]:
-                s = _circle(e, n, 6.0, Z_ICONS, 12)
-                surf.append(s)
-                surf_c.append(np.broadcast_to(np.array((255, 255, 255), np.uint8), s.shape))
-        self._set("plans_current", cur, cur_c)
-        self._set("plans_future", fut, fut_c)
-        self._set("surfacings", surf, surf_c)
+                surf.append((_circle(e, n, 6.0, Z_ICONS, 12), np.array((255, 255, 255), np.uint8)))
+        for key, parts in (("plans_flown", flown), ("plans_current", cur), ("plans_future", fut), ("surfacings", surf)):
+            parts = [(seg, col) for seg, col in parts if len(seg)]
+            self._set(key, [seg for seg, _ in parts], [np.broadcast_to(col, seg.shape) for seg, col in parts])
 
     def _set(self, key: str, segs: Sequence[npt.NDArray[np.float32]], cols: Sequence[npt.NDArray[np.uint8]]) -> None:
         if segs:
@@ -592,7 +650,8 @@ class DashboardApp:
         v = st.vehicles.get(name)
         if v is None or v.graph is None:
             return
-        key = (name, v.versions["graph"] + 1000003 * v.versions["truth"] // 10)
+        show_odo = bool(self._show_odometry.value)
+        key = (name, v.versions["graph"] + 1000003 * v.versions["truth"] // 10, show_odo)
         if self._graph_shown == key:
             return
         self._graph_shown = key
@@ -611,32 +670,48 @@ class DashboardApp:
             i = int(np.clip(np.searchsorted(times, g.t_sw_s), 0, len(times) - 1))
             win = [_circle(poses[i, 0], poses[i, 1], 8.0, Z_ICONS, 4)]
         self._set("graph_window", win, [np.broadcast_to(np.array((255, 255, 0), np.uint8), s.shape) for s in win])
-        tm, tm_c = [], []
+        tm, tm_c, odo, odo_c = [], [], [], []
         tp = np.asarray(g.teammate_poses, dtype=np.float64)
+        at = {(mate, float(r[0])): (float(r[1]), float(r[2])) for mate, r in zip(g.teammates, tp, strict=False)}
         for mate in sorted(set(g.teammates)):
             rows = tp[[i for i, t in enumerate(g.teammates) if t == mate]]
+            col = np.array(self.color(mate), np.uint8)
             if len(rows):
-                s = _polyline_segments(rows[np.argsort(rows[:, 0])][:, 1:3], Z_LINES + 0.3)
-                crosses = np.concatenate([_circle(r[1], r[2], 3.0, Z_LINES + 0.3, 6) for r in rows])
-                both = np.concatenate([s, crosses]) if len(s) else crosses
-                tm.append(both)
-                tm_c.append(np.broadcast_to(np.array(self.color(mate), np.uint8), both.shape))
+                crosses = np.concatenate([_circle(r[1], r[2], 1.5, Z_LINES + 0.3, 6) for r in rows])
+                if not len(g.odometry_teammates):  # an older sender: the poses joined in time order
+                    s = _polyline_segments(rows[np.argsort(rows[:, 0])][:, 1:3], Z_LINES + 0.3)
+                    crosses = np.concatenate([s, crosses]) if len(s) else crosses
+                tm.append(crosses)
+                tm_c.append(np.broadcast_to(col, crosses.shape))
+        for mate, (t_a, t_b) in zip(g.odometry_teammates, np.asarray(g.odometry, dtype=np.float64), strict=False):
+            a, b = at.get((mate, float(t_a))), at.get((mate, float(t_b)))
+            if a is None or b is None or not show_odo:
+                continue
+            seg = np.array([[[a[0], a[1], Z_LINES + 0.35], [b[0], b[1], Z_LINES + 0.35]]], np.float32)
+            odo.append(seg)
+            odo_c.append(np.broadcast_to(np.array(self.color(mate), np.uint8), seg.shape))
         self._set("graph_teammates", tm, tm_c)
+        self._set("graph_odometry", odo, odo_c)
         rs, rc = [], []
         rng = np.asarray(g.ranges, dtype=np.float64)
-        for row, mate in zip(rng, g.range_teammates, strict=False):
+        fates = g.range_fates if len(g.range_fates) == len(rng) else None
+        for k, (row, mate) in enumerate(zip(rng, g.range_teammates, strict=False)):
             own_t, mate_t = float(row[0]), float(row[1])
-            if not len(times):
-                break
-            own = [float(np.interp(own_t, times, poses[:, 0])), float(np.interp(own_t, times, poses[:, 1]))]
-            cand = [r for r, t in zip(tp, g.teammates, strict=False) if t == mate]
+            # a factor of the graph as it is: its own pose in the window, the teammate's pose still there
+            if not len(times) or not times[0] - 0.5 <= own_t <= times[-1] + 0.5:
+                continue
+            cand = [r for r, t in zip(tp, g.teammates, strict=False) if t == mate and abs(r[0] - mate_t) <= 0.5]
             if not cand:
                 continue
-            best = min(cand, key=lambda r: abs(r[0] - mate_t))
-            fate = st.copy_fate(mate, name, mate_t) or "delivered"
+            own = [float(np.interp(own_t, times, poses[:, 0])), float(np.interp(own_t, times, poses[:, 1]))]
+            best = cand[0]
+            if fates is not None:
+                colour = _RANGE_RGB[fates[k]]
+            else:  # an older sender: the fate of the teammate's packet, as the emulator reported it
+                colour = _FATE_RGB.get(st.copy_fate(mate, name, mate_t) or "delivered", (200, 200, 200))
             s = np.array([[[own[0], own[1], Z_LINES + 0.4], [best[1], best[2], Z_LINES + 0.4]]], np.float32)
             rs.append(s)
-            rc.append(np.broadcast_to(np.array(_FATE_RGB.get(fate, (200, 200, 200)), np.uint8), s.shape))
+            rc.append(np.broadcast_to(np.array(colour, np.uint8), s.shape))
         self._set("graph_ranges", rs, rc)
         lost, lost_c = [], []
         for (snd, rcv), copies in st.copies.items():
@@ -651,11 +726,20 @@ class DashboardApp:
         tt = np.array(v.true_track) if len(v.true_track) >= 2 else np.zeros((0, 2))
         self._lines["graph_true"].set(_polyline_segments(tt, Z_LINES + 0.35), (255, 255, 255))
         trace = float(np.trace(g.cov_xy_m2[-1])) if len(g.cov_xy_m2) else float("nan")
+        n_ack = sum(f == "acknowledged" for f in g.range_fates)
+        n_drawn = len(rs)
+        odo_json = html.escape(json.dumps([[round(float(x), 2) for x in seg[:, :2].ravel()] for seg in (o[0] for o in odo)]))
         self._html(
             "graph", self._h_graph,
-            f'<div style="font-size:0.8em">{html.escape(name)}: {len(poses)} poses in the window from '
-            f"t_sw = {g.t_sw_s:.0f} s (yellow square), 2σ ellipses (white), {len(tp)} teammate poses, "
-            f"{len(rng)} ranges (coloured by fate; red: lost), newest trace {trace:.1f} m²</div>",
+            f'<div class="fleet-graph" style="font-size:0.8em" data-vehicle="{html.escape(name)}" '
+            f'data-teammate-poses="{len(tp)}" data-odometry="{len(odo)}" data-odometry-en="{odo_json}" '
+            f'data-ranges="{len(rng)}" data-ranges-drawn="{n_drawn}" data-acknowledged="{n_ack}">'
+            f"{html.escape(name)}: {len(poses)} poses in the window from t_sw = {g.t_sw_s:.0f} s (yellow square), "
+            f"2σ ellipses (white); {len(tp)} teammate poses joined by {len(odo)} odometry factors received "
+            f"(teammate's colour); {len(rng)} ranges, {n_drawn} of them between poses still in the graph: "
+            f'<span style="color:{_rgb(_RANGE_RGB["delivered"])}">■</span> from the teammate\'s packet '
+            f'{len(rng) - n_ack}, <span style="color:{_rgb(_RANGE_RGB["acknowledged"])}">■</span> from this '
+            f"vehicle's, reported back {n_ack}; red: packets lost; newest trace {trace:.1f} m²</div>",
         )
 
     # ------------------------------------------------------------------------------------ panels
@@ -708,7 +792,8 @@ class DashboardApp:
             ) + "</div>"
         fs = self.feed.stats()
         return (
-            f'<div style="font-size:0.85em" class="fleet-mission" data-mission-t="{now:.1f}">'
+            f'<div style="font-size:0.85em" class="fleet-mission" data-mission-t="{now:.1f}" '
+            f'data-layer="{html.escape(self._layer_shown)}" data-transient="{len(st.rings) + len(st.marks)}">'
             f"<div>mission time <b>{now:,.0f} s</b> · time scale ×{st.time_scale:g} · emulator: {emu} · sim: {sim}</div>"
             '<table style="width:100%;border-collapse:collapse"><tr><th align=left>vehicle</th><th>alive</th>'
             "<th>mode</th><th>covered</th><th>truth</th><th>path</th></tr>"

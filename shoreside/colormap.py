@@ -33,9 +33,10 @@ def colorize(image_u8: npt.NDArray[np.uint8], alpha: int = 255) -> npt.NDArray[n
         alpha: Opacity of every cell, 0–255.
 
     Returns:
-        ``(rows, cols, 4)`` uint8, row 0 *north*: viser draws an image's row 0 at its top (+y).
+        ``(rows, cols, 4)`` uint8, row 0 still south: viser (1.1.1) draws an image's row 0 at the plane's
+        -y edge, which in the dashboard's scene (x east, y north) is the south edge, so no flip.
     """
-    rgb = LUT[np.flipud(np.asarray(image_u8, dtype=np.uint8))]
+    rgb = LUT[np.asarray(image_u8, dtype=np.uint8)]
     out = np.empty((*rgb.shape[:2], 4), dtype=np.uint8)
     out[..., :3] = rgb
     out[..., 3] = alpha
@@ -66,8 +67,11 @@ def _tree(kdtree: type) -> Any:
     return _TREE[0]
 
 
-def legend_html(label: str, threshold: float | None = None) -> str:
-    """An HTML colour bar of the scale, 0 to 1, with ``label`` and an optional marked threshold."""
+def legend_html(
+    label: str, threshold: float | None = None, ticks: tuple[str, ...] = ("0", "0.25", "0.5", "0.75", "1")
+) -> str:
+    """An HTML colour bar of the scale with ``label``, an optional marked threshold (as a fraction of the
+    bar) and evenly spaced tick labels (the values the bar's ends and quarters stand for)."""
     stops = ", ".join(
         f"rgb({r},{g},{b}) {100 * i / 255:.0f}%" for i, (r, g, b) in enumerate(LUT.tolist()) if i % 32 == 0 or i == 255
     )
@@ -82,6 +86,7 @@ def legend_html(label: str, threshold: float | None = None) -> str:
         f'<div style="margin-bottom:2px"><b>{label}</b></div>'
         f'<div style="position:relative;height:14px;background:linear-gradient(to right, {stops});'
         f'border:1px solid #888">{mark}</div>'
-        '<div style="display:flex;justify-content:space-between"><span>0</span><span>0.25</span>'
-        "<span>0.5</span><span>0.75</span><span>1</span></div></div>"
+        '<div style="display:flex;justify-content:space-between">'
+        + "".join(f"<span>{t}</span>" for t in ticks)
+        + "</div></div>"
     )

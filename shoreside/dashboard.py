@@ -115,6 +115,7 @@ class Dashboard:
                 workspaces=workspaces,
                 frame_bytes=frame_table(),
                 title=cfg.mission.name,
+                w_th=cfg.coverage.w_th,
                 map_rate_hz=cfg.runtime.map_rate_hz,
                 catch_up=self._catch_up,
             ).start()

@@ -11,6 +11,7 @@ Not thread-safe: owned by the dashboard's one render thread.
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections import Counter, deque
 from collections.abc import Mapping, Sequence
@@ -88,6 +89,14 @@ class VehicleState:
     surfacings: list[tuple[float, float, float]] = field(default_factory=list)
     truth_map: TruthCoverage | None = None
     workspace: Workspace | None = None
+    # The sonar's recording flag from the statuses (t_s, recording), and the true segments waiting for a
+    # status at or after their end, once the vehicle says whether it records (Status.recording not None).
+    recording_t_s: list[float] = field(default_factory=list)
+    recording: list[bool] = field(default_factory=list)
+    pending_truth: deque[tuple[Truth, Truth]] = field(default_factory=lambda: deque(maxlen=4096))
+
+    def recording_known(self) -> bool:
+        return bool(self.recording_t_s)
 
     def position(self) -> tuple[float, float, float] | None:
         """``(east_m, north_m, heading_rad)``: the truth when known (sim), else the vehicle's estimate."""
@@ -312,6 +321,10 @@ class FleetState:
             return
         v.status = msg
         v.versions["status"] += 1
+        if msg.recording is not None and (not v.recording_t_s or msg.t_s > v.recording_t_s[-1]):
+            v.recording_t_s.append(msg.t_s)
+            v.recording.append(msg.recording)
+            self._resolve_truth(v)
         v.cov_trace.add(msg.t_s, float(np.trace(msg.cov_xy_m2)))
         if v.map is None:
             v.coverage.add(msg.t_s, msg.covered_fraction)
@@ -335,17 +348,45 @@ class FleetState:
             v.true_track.append((msg.east_m, msg.north_m))
             if len(v.true_track) > 2 * self.history_points:
                 v.true_track = v.true_track[::2]
-        if prev is not None and v.truth_map is not None and v.workspace is not None:
-            # The true swath is credited where both ends lie in the workspace (turns are flown outside it,
-            # and the sonar's data in turns is unusable).
-            ws = v.workspace
-            inside = ws.contains(np.array([prev.east_m, msg.east_m]), np.array([prev.north_m, msg.north_m]))
-            if bool(np.all(inside)) and msg.t_s - prev.t_s <= 30.0:
-                v.truth_map.record_segment(
-                    prev.east_m, prev.north_m, prev.heading_rad, msg.east_m, msg.north_m, msg.heading_rad
-                )
-                v.versions["truth_map"] += 1
+        if prev is not None and v.truth_map is not None and msg.t_s - prev.t_s <= 30.0:
+            if v.recording_known():
+                v.pending_truth.append((prev, msg))  # bounded: with no status for long, the oldest go
+                self._resolve_truth(v)
+            else:
+                self._credit_truth(v, prev, msg, recording=None)
         self._advance_time(msg.t_s, wall_s)
+
+    def _credit_truth(self, v: VehicleState, a: Truth, b: Truth, *, recording: bool | None) -> None:
+        """Credit the true swath from ``a`` to ``b`` to the truth map when the sonar recorded over it.
+
+        ``recording`` None (the vehicle does not say): where both ends lie in the workspace (turns are
+        flown outside it, and the sonar's data in turns is unusable).
+        """
+        tm, ws = v.truth_map, v.workspace
+        if tm is None or ws is None:
+            return
+        if recording is None:
+            inside = ws.contains(np.array([a.east_m, b.east_m]), np.array([a.north_m, b.north_m]))
+            recording = bool(np.all(inside))
+        if recording:
+            tm.record_segment(a.east_m, a.north_m, a.heading_rad, b.east_m, b.north_m, b.heading_rad)
+            v.versions["truth_map"] += 1
+
+    def _resolve_truth(self, v: VehicleState) -> None:
+        """Credit the waiting true segments that a status at or after their end now covers: a segment
+        counts as recorded when the vehicle's last status at or before its start and its first status at
+        or after its end both said recording (a status tells the interval that starts at its time; the
+        turns between legs, where it changes, are flown outside the workspace)."""
+        times = v.recording_t_s
+        while v.pending_truth and times and times[-1] >= v.pending_truth[0][1].t_s - 1e-9:
+            a, b = v.pending_truth.popleft()
+            i = bisect.bisect_right(times, a.t_s + 1e-9) - 1
+            j = bisect.bisect_left(times, b.t_s - 1e-9)
+            self._credit_truth(v, a, b, recording=i >= 0 and v.recording[i] and v.recording[j])
+        if len(times) > 512:  # what the waiting segments still need: the statuses from their start on
+            keep_from = v.pending_truth[0][0].t_s if v.pending_truth else times[-1]
+            cut = max(0, min(bisect.bisect_right(times, keep_from) - 1, len(times) - 2))
+            del times[:cut], v.recording[:cut]
 
     def _on_packet(self, ev: PacketEvent, wall_s: float) -> None:
         self.events_total += 1

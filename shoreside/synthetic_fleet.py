@@ -4,11 +4,15 @@
 loopback endpoint and, in one thread, steps a real :class:`~fleet.runner.VehicleRun` per vehicle (the
 simulator driving the vehicle's own :class:`~vehicle_agent.agent_core.VehicleCore`) in mission time at the
 config's time scale. Each vehicle has its own Zenoh peer (as an agent would) that publishes its map,
-pose graph, plan and status at ``[runtime]`` rates and serves them as latest state; a simulator peer
-publishes the truth; at the start of each vehicle's TDMA slot its peer sends an acoustic transmission
-through the emulator, which decides each copy's fate and publishes the packet events.
+pose graph, plan and status (built by :mod:`vehicle_agent.telemetry`, as the agent's are) at
+``[runtime]`` rates and serves them as latest state; a simulator peer publishes the truth; at the start
+of each vehicle's TDMA slot its peer sends the core's cooperative packet through the emulator, which
+decides each copy's fate, publishes the packet events and delivers the copies that arrive to the
+receiver's core (so the pose graphs hold teammates' poses, odometry and ranges).
 
-Concurrency: the stepping thread owns the runs and does all the publishing; :meth:`close` stops it.
+Concurrency: the stepping thread owns the runs and does all the publishing; the peers' arrival
+callbacks only push onto the bounded ``_arrivals`` queue, drained by the stepping thread; :meth:`close`
+stops it.
 When the CPU cannot keep up with the time scale, mission time runs slower than the clock and the
 transmissions' send times are those of the clock (the emulator stamps them).
 """
@@ -17,6 +21,7 @@ from __future__ import annotations
 
 import logging
 import math
+import queue
 import socket
 import threading
 import time
@@ -31,11 +36,12 @@ from fleet.clock import ScaledClock
 from fleet.config import Config
 from fleet.keys import FleetKeys
 from fleet.runner import VehicleRun, build_sensor_curve
-from fleet.telemetry_codec import AcousticTx, MapImage, Plan, PoseGraph, Status, Truth, encode
+from fleet.telemetry_codec import AcousticRx, AcousticTx, MessageDecoder, Truth, encode
 from fleet.transport import LatestState, ZenohTransport
+from vehicle_agent import telemetry
 from vehicle_agent.reading_model import ConfidenceLevels, SingleReadingModel
 
-__all__ = ["SyntheticFleet", "free_endpoint", "map_image", "pose_graph"]
+__all__ = ["SyntheticFleet", "free_endpoint"]
 
 _log = logging.getLogger(__name__)
 
@@ -47,33 +53,6 @@ def free_endpoint(host: str = "127.0.0.1") -> str:
         return f"tcp/{host}:{s.getsockname()[1]}"
 
 
-def map_image(run: VehicleRun, t_s: float) -> MapImage:
-    """The vehicle's coverage map as the dashboard receives it (P(W ≥ w_th), row 0 south)."""
-    cmap = run.estimator.coverage
-    m = cmap.metrics()
-    e0, _, n0, _ = run.workspace.bounds_m
-    img = np.asarray(np.round(np.asarray(cmap.prob_covered_grid).T * 255.0), dtype=np.uint8)
-    return MapImage(
-        vehicle=run.name, t_s=t_s, origin_east_m=e0, origin_north_m=n0, cell_m=run.workspace.cell_m,
-        image=np.ascontiguousarray(img), covered_fraction=m.fraction_covered, mean_confidence=m.mean_confidence,
-    )
-
-
-def pose_graph(run: VehicleRun, t_s: float, max_poses: int = 60) -> PoseGraph:
-    """The vehicle's sliding window (at most ``max_poses`` of its poses, evenly spaced, newest included)."""
-    sm = run.estimator.smoother
-    ks = np.unique(np.linspace(sm.window_start, sm.num_keyframes - 1, min(max_poses, sm.window_size)).astype(int))
-    beliefs = [sm.belief(int(k)) for k in ks]
-    return PoseGraph(
-        vehicle=run.name,
-        t_s=t_s,
-        times_s=np.array([b.t_s for b in beliefs], dtype=np.float64),
-        poses=np.array([[b.east_m, b.north_m, b.yaw_rad] for b in beliefs], dtype=np.float64).reshape(-1, 3),
-        cov_xy_m2=np.array([b.cov_en_m2 for b in beliefs], dtype=np.float32).reshape(-1, 2, 2),
-        t_sw_s=beliefs[0].t_s if beliefs else 0.0,
-    )
-
-
 class SyntheticFleet:
     """Vehicles, simulator and channel emulator on loopback Zenoh (see the module docstring).
 
@@ -81,7 +60,6 @@ class SyntheticFleet:
         cfg: The mission (vehicles, channel, ``[runtime]`` time scale and rates).
         endpoint: Where the emulator's router listens (default: a free loopback port).
         time_scale: Overrides ``[runtime].time_scale``.
-        payload_bytes: Size of each acoustic transmission.
         seed: Seeds the vehicles and the channel.
         serve_state: Serve every topic as latest state (what a restarted dashboard queries).
     """
@@ -92,7 +70,6 @@ class SyntheticFleet:
         *,
         endpoint: str | None = None,
         time_scale: float | None = None,
-        payload_bytes: int = 120,
         seed: int = 1,
         serve_state: bool = True,
     ) -> None:
@@ -101,7 +78,6 @@ class SyntheticFleet:
         self.time_scale = cfg.runtime.time_scale if time_scale is None else time_scale
         self.keys = FleetKeys(cfg.runtime.fleet_id)
         self.vehicles = tuple(cfg.vehicles)
-        self.payload_bytes = payload_bytes
         self.serve_state = serve_state
         curve = build_sensor_curve(cfg)
         model = SingleReadingModel(curve, ConfidenceLevels(cfg.coverage.levels, cfg.coverage.w_th))
@@ -119,6 +95,14 @@ class SyntheticFleet:
             loss=loss_from(ch.loss_model, ch.loss_probability, burst_packets=ch.burst_packets),
         )
         self._channel_rng = np.random.default_rng(children[-1])
+        self.by_name = {r.name: r for r in self.runs}
+        # A packet names its slot, so the emulator must keep its declared send time (the slot's start):
+        # it does for transmissions at most this late, mission s; later ones are not sent (a missed slot).
+        self._max_send_lag_s = 4.0 * ch.tdma_slot_s
+        self.missed_slots = 0
+        self._arrivals: queue.Queue[bytes] = queue.Queue(maxsize=4096)
+        self._decoder = MessageDecoder("synthetic fleet", strict=False)
+        self.arrivals_used = 0
         self.clock: ScaledClock | None = None
         self.router: ChannelRouter | None = None
         self._agents: dict[str, ZenohTransport] = {}
@@ -144,11 +128,12 @@ class SyntheticFleet:
                 model=ChannelModel(self.params, self._channel_rng), vehicles=self.vehicles, clock=self.clock,
                 keys=self.keys, listen=self.endpoint, shared_memory=False,
                 initial_positions={r.name: (r.vehicle.start_east_m, r.vehicle.start_north_m, r.vehicle.depth_m) for r in self.runs},
-                strict=False,
+                strict=False, max_send_lag_s=self._max_send_lag_s,
             ).start()
             for name in self.vehicles:
                 t = ZenohTransport(agent_config(vehicle=name, router=self.endpoint, shared_memory=False), name=name).start()
                 self._agents[name] = t
+                self._tokens.append(t.subscribe(self.keys.acoustic_rx(name), self._on_rx))
                 if self.serve_state:
                     self._states[name] = LatestState(t, self.keys.state(name, "map").rsplit("/", 1)[0] + "/*")
                 self._tokens.append(t.declare_liveliness(self.keys.alive("agent", name)))
@@ -188,7 +173,34 @@ class SyntheticFleet:
         if self._thread is not None:
             self._thread.join(timeout=30.0)
 
+    def publish_latest(self) -> None:
+        """After :meth:`stop_vehicles`: publish (and serve) every topic of every vehicle as its core is now."""
+        if self._thread is not None and self._thread.is_alive():
+            raise RuntimeError("publish_latest needs the vehicles stopped (stop_vehicles)")
+        for r in self.runs:
+            self._telemetry(r, {"map", "graph", "plan", "status"})
+
     # ------------------------------------------------------------------------------------ stepping
+
+    def _on_rx(self, key: str, payload: bytes) -> None:
+        try:
+            self._arrivals.put_nowait(payload)
+        except queue.Full:  # counted by the cores' packets never arriving; the fleet carries on
+            pass
+
+    def _deliver(self) -> None:
+        """Hand every arrival that came to its receiver's core (the emulator's TxReports are not needed)."""
+        while True:
+            try:
+                payload = self._arrivals.get_nowait()
+            except queue.Empty:
+                return
+            msg = self._decoder.decode(payload)
+            if isinstance(msg, AcousticRx) and msg.receiver in self.by_name and msg.sender in self.by_name:
+                run = self.by_name[msg.receiver]
+                if not run.done:
+                    run.core.on_arrival(msg)
+                    self.arrivals_used += 1
 
     def _publish(self, name: str, topic: str, payload: bytes) -> None:
         t = self._agents[name]
@@ -197,38 +209,18 @@ class SyntheticFleet:
             self._states[name].update(self.keys.state(name, topic), payload)  # type: ignore[arg-type]
         self.published[topic] += 1
 
-    def _telemetry(self, run: VehicleRun, t_s: float, topics: set[str]) -> None:
+    def _telemetry(self, run: VehicleRun, topics: set[str]) -> None:
         core = run.core
         if "map" in topics:
-            self._publish(run.name, "map", encode(map_image(run, t_s)))
+            self._publish(run.name, "map", encode(telemetry.map_image(core)))
             if self.record_publish_times:
-                self.publish_log.append((run.name, t_s, time.time()))
+                self.publish_log.append((run.name, core.t_s, time.time()))
         if "status" in topics:
-            b = core.belief()
-            m = core.coverage.metrics()
-            out = core.last_output
-            mode = "done" if core.done else (str(out.phase) if out is not None else "start")
-            st = Status(
-                vehicle=run.name, t_s=t_s, mode=mode, east_m=b.east_m, north_m=b.north_m, heading_rad=b.yaw_rad,
-                cov_xy_m2=np.asarray(b.cov_en_m2, dtype=np.float64), path_length_m=core.est_path_m,
-                covered_fraction=m.fraction_covered, acomms_sent=self.published["tx"], done=core.done,
-            )
-            self._publish(run.name, "status", encode(st))
+            self._publish(run.name, "status", encode(telemetry.status(core)))
         if "plan" in topics:
-            first = max(core.last_output.leg_index, 0) if core.last_output is not None else 0
-            legs = core.planner.planned_tracks()[first : first + 4]
-            pts = [
-                p
-                for leg in legs
-                for p in (leg.waypoints_en_m or ((leg.start_east_m, leg.start_north_m), (leg.end_east_m, leg.end_north_m)))
-            ]
-            plan = Plan(
-                vehicle=run.name, t_s=t_s, planner=self.cfg.mission.planner,
-                waypoints=np.array(pts, dtype=np.float64).reshape(-1, 2), spacing_m=float(core.planner.spacing_m or 0.0),
-            )
-            self._publish(run.name, "plan", encode(plan))
+            self._publish(run.name, "plan", encode(telemetry.plan(core)))
         if "graph" in topics:
-            self._publish(run.name, "graph", encode(pose_graph(run, t_s)))
+            self._publish(run.name, "graph", encode(telemetry.pose_graph(core, max_poses=60)))
 
     def _run(self) -> None:
         assert self.clock is not None and self._sim is not None
@@ -238,8 +230,7 @@ class SyntheticFleet:
         next_wall = dict.fromkeys(periods, 0.0)
         keyframe_s = self.cfg.estimator.keyframe_s
         slot_s = self.params.tdma_slot_s
-        next_slot = 0
-        rng = np.random.default_rng(7)
+        seq = 0
         try:
             t = 0.0
             while not self._stop.is_set():
@@ -257,15 +248,18 @@ class SyntheticFleet:
                     )
                     self.published["truth"] += 1
                 self.mission_t_s = t
-                while next_slot * slot_s <= t:  # TDMA: the slot's owner transmits at its start
-                    owner = self.vehicles[next_slot % len(self.vehicles)]
-                    send_t = next_slot * slot_s
-                    next_slot += 1
-                    if send_t < t - 5.0:  # fallen behind the clock: skip stale slots
+                self._deliver()
+                for r in self.runs:  # TDMA: the slot's owner transmits its packet at the slot's start
+                    slot = None if r.done else r.core.slot_due(r.t_s)
+                    if slot is not None and self.clock.now_s() - slot * slot_s > 0.5 * self._max_send_lag_s:
+                        self.missed_slots += 1  # fallen behind the clock
                         continue
-                    payload = rng.integers(0, 256, self.payload_bytes, dtype=np.uint8).tobytes()
-                    msg = AcousticTx(payload=payload, send_time_s=min(send_t, self.clock.now_s()), seq=next_slot)
-                    self._agents[owner].publish(self.keys.acoustic_tx(owner), encode(msg), reliable=True)
+                    payload = None if slot is None else r.core.make_packet(slot)
+                    if slot is None or payload is None:
+                        continue
+                    seq += 1
+                    msg = AcousticTx(payload=payload, send_time_s=slot * slot_s, seq=seq)
+                    self._agents[r.name].publish(self.keys.acoustic_tx(r.name), encode(msg), reliable=True)
                     self.published["tx"] += 1
                 wall = time.time()
                 due = {k for k, nw in next_wall.items() if wall >= nw}
@@ -273,10 +267,10 @@ class SyntheticFleet:
                     next_wall[k] = wall + periods[k]
                 if due:
                     for r in self.runs:
-                        self._telemetry(r, t, due)
+                        self._telemetry(r, due)
                 if all(r.done for r in self.runs) and not math.isinf(t):
                     for r in self.runs:
-                        self._telemetry(r, t, {"status", "map"})
+                        self._telemetry(r, {"status", "map"})
                     break
         except BaseException as exc:
             _log.exception("synthetic fleet failed")

@@ -211,3 +211,22 @@ def covered_fractions(shot: np.ndarray, cfg: Any) -> dict[str, tuple[float, floa
         on = np.isfinite(vals)
         out[name] = (float(on.mean()), float((vals[on] >= 0.5).sum() / len(vals)))
     return out
+
+
+def stop_fleet_at(fleet: Any, t_s: float, timeout_s: float = 90.0) -> None:
+    """Let a synthetic fleet survey to mission time ``t_s``, then stop its vehicles (its router stays up)."""
+    deadline = time.monotonic() + timeout_s
+    while fleet.mission_t_s < t_s and fleet.failure is None:
+        assert time.monotonic() < deadline, f"the synthetic fleet did not reach {t_s:.0f} s"
+        time.sleep(0.2)
+    fleet.stop_vehicles()
+    assert fleet.failure is None, f"the synthetic fleet failed: {fleet.failure}"
+
+
+def open_page(browser: Any, url: str, timeout_s: float = 90.0) -> tuple[Any, Any]:
+    """A new browser context at the test viewport and its page on ``url`` (toasts hidden)."""
+    ctx = browser.new_context(viewport=VIEWPORT)
+    page = ctx.new_page()
+    page.goto(url, timeout=timeout_s * 1000)
+    hide_notifications(page)
+    return ctx, page

@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import time
 from collections.abc import Iterator
 from typing import Any
 
@@ -25,12 +24,13 @@ from dashboard_helpers import (
     DashboardProcess,
     covered_fractions,
     free_port,
-    hide_notifications,
     link_counters,
     load,
     map_times,
     mission_time,
+    open_page,
     screenshot,
+    stop_fleet_at,
     wait_for,
 )
 
@@ -46,11 +46,8 @@ def fleet_and_page(browser: Any) -> Iterator[tuple[SyntheticFleet, DashboardProc
     cfg = load()
     with SyntheticFleet(cfg, time_scale=TIME_SCALE) as fleet:
         dash = DashboardProcess(TWO_VEHICLES, fleet.endpoint, free_port())
-        ctx = browser.new_context(viewport=VIEWPORT)
-        page = ctx.new_page()
+        ctx, page = open_page(browser, dash.url, WAIT_S)
         try:
-            page.goto(dash.url, timeout=WAIT_S * 1000)
-            hide_notifications(page)
             yield fleet, dash, page
         finally:
             ctx.close()
@@ -137,18 +134,11 @@ def test_full_dashboard_screenshot_is_saved(fleet_and_page: tuple[Any, Any, Any]
 def test_restarted_dashboard_catches_up_from_latest_state(browser: Any) -> None:
     cfg = load()
     with SyntheticFleet(cfg, time_scale=TIME_SCALE) as fleet:
-        deadline = time.monotonic() + WAIT_S
-        while fleet.mission_t_s < 200.0 and fleet.failure is None:
-            assert time.monotonic() < deadline, "the synthetic fleet did not reach 200 s"
-            time.sleep(0.2)
-        fleet.stop_vehicles()  # nothing is published from now on: only the latest-state queryables answer
+        stop_fleet_at(fleet, 200.0, WAIT_S)  # nothing is published from now on: only the latest-state queryables answer
         last = {r.name: r.t_s for r in fleet.runs}
         dash = DashboardProcess(TWO_VEHICLES, fleet.endpoint, free_port())
-        ctx = browser.new_context(viewport=VIEWPORT)
-        page = ctx.new_page()
+        ctx, page = open_page(browser, dash.url, WAIT_S)
         try:
-            page.goto(dash.url, timeout=WAIT_S * 1000)
-            hide_notifications(page)
             got = wait_for(page, "the caught-up maps", lambda: map_times(page) if len(map_times(page)) == 2 else None, 30.0)
             for name, t in got.items():
                 assert t >= last[name] - 60.0, f"{name}: map at {t} s, the vehicle was at {last[name]} s"

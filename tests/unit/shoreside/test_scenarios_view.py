@@ -55,9 +55,9 @@ def test_colour_scale_reads_back_from_pixels() -> None:
     img = np.arange(256, dtype=np.uint8).reshape(16, 16)
     rgba = colorize(img)
     assert rgba.shape == (16, 16, 4) and (rgba[..., 3] == 255).all()
-    assert (rgba[-1, :, :3] == LUT[img[0]]).all()  # row 0 (south) drawn at the bottom
+    assert (rgba[0, :, :3] == LUT[img[0]]).all()  # row 0 stays row 0: viser draws it at the south edge
     vals = palette_values(rgba[..., :3])
-    assert np.allclose(vals, np.flipud(img) / 255.0, atol=2 / 255)
+    assert np.allclose(vals, img / 255.0, atol=2 / 255)
     assert np.isnan(palette_values(np.array([[255, 0, 0]], np.uint8))).all()
     assert "P(W" in legend_html("P(W ≥ w_th)", 0.5)
 

@@ -144,3 +144,59 @@ def test_surfacing_is_logged_once_per_surfacing() -> None:
         s.ingest(Status(vehicle="a", t_s=float(t), mode=mode, east_m=1.0, north_m=2.0, heading_rad=0.0), 0.0)
     assert len(s.vehicles["a"].surfacings) == 2
     assert sum("surfaced" in text for _, text in s.events) == 2
+
+
+def _truth_state() -> tuple[FleetState, Workspace]:
+    ws = Workspace.from_polygon([(0, 0), (100, 0), (100, 100), (0, 100)], 1.0)
+    curve = SensorCurve.parametric(nadir_confidence=0.8, plateau_confidence=0.99, plateau_start_m=2.0,
+                                   plateau_end_m=20.0, fade_end_m=30.0)
+    return FleetState(keys=KEYS, vehicles=("a",), workspaces={"a": ws}, curve=curve, w_th=0.95), ws
+
+
+def _status(t: float, recording: bool | None) -> Status:
+    return Status(vehicle="a", t_s=t, mode="leg", east_m=50.0, north_m=0.0, heading_rad=0.0, recording=recording)
+
+
+def _north_pass(s: FleetState, t0: int, n: int, east_m: float = 50.0, north0_m: float = 5.0) -> None:
+    for i in range(t0, t0 + n):
+        s.ingest(Truth(vehicle="a", t_s=float(i), east_m=east_m, north_m=north0_m + 3.0 * (i - t0), depth_m=5.0,
+                       heading_rad=np.pi / 2), 0.0)
+
+
+def test_truth_map_credits_only_what_the_status_says_was_recorded() -> None:
+    s, _ = _truth_state()
+    v = s.vehicles["a"]
+    s.ingest(_status(0.0, False), 0.0)
+    _north_pass(s, 1, 30)  # inside the workspace, but the sonar is off
+    s.ingest(_status(40.0, False), 0.0)
+    assert v.truth_map is not None and v.truth_map.fraction_covered() == 0.0
+    assert not v.pending_truth
+    s.ingest(_status(41.0, True), 0.0)
+    _north_pass(s, 42, 30, east_m=20.0)
+    assert v.truth_map.fraction_covered() == 0.0, "segments wait for a status at or after their end"
+    assert len(v.pending_truth) == 30  # with the jump from the previous pass
+    s.ingest(_status(80.0, True), 0.0)
+    assert not v.pending_truth and 0.2 < v.truth_map.fraction_covered() < 0.6
+
+
+def test_truth_map_credits_a_recorded_swath_outside_the_workspace_and_not_across_a_change() -> None:
+    s, _ = _truth_state()
+    v = s.vehicles["a"]
+    s.ingest(_status(0.0, True), 0.0)
+    _north_pass(s, 1, 30, east_m=-10.0)  # the track outside, its swath reaching in: recorded
+    s.ingest(_status(31.0, True), 0.0)
+    assert v.truth_map is not None
+    outside = v.truth_map.fraction_covered()
+    assert outside > 0.05
+    s.ingest(_status(32.0, False), 0.0)
+    _north_pass(s, 33, 30, east_m=80.0)
+    s.ingest(_status(63.0, True), 0.0)  # recording again at the end, but not at the start: not credited
+    assert v.truth_map.fraction_covered() == outside
+
+
+def test_truth_map_without_a_recording_flag_uses_the_workspace() -> None:
+    s, _ = _truth_state()
+    s.ingest(_status(0.0, None), 0.0)
+    _north_pass(s, 1, 30)
+    v = s.vehicles["a"]
+    assert v.truth_map is not None and 0.2 < v.truth_map.fraction_covered() < 0.6 and not v.pending_truth
