@@ -4,7 +4,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 OUT    ?= runs/latest
 
-.PHONY: run test check bench results clean
+.PHONY: run survey test check bench results clean
 
 $(BIN)/fleet: pyproject.toml
 	@test -n "$(PYTHON)" || { echo "error: no python3.11 on PATH; set PYTHON=/path/to/python3.11"; exit 1; }
@@ -14,9 +14,13 @@ $(BIN)/fleet: pyproject.toml
 	$(BIN)/pip install --quiet -e '.[dev]'
 	@touch $@
 
-## run: the main job, a seeded simulated survey written to $(OUT)
+## run: the main job, a live two-vehicle cooperative survey with the dashboard, results in $(OUT)
 run: $(BIN)/fleet
-	$(BIN)/fleet run configs/single_auv.toml --out $(OUT)
+	$(BIN)/fleet up configs/two_vehicles.toml --out $(OUT)
+
+## survey: the same mission in one process, deterministic and as fast as the CPU allows
+survey: $(BIN)/fleet
+	$(BIN)/fleet run configs/two_vehicles.toml --out runs/survey
 
 ## test: the whole test suite
 test: $(BIN)/fleet
