@@ -53,6 +53,7 @@ from fleet.mavlink_transport import parse_endpoint
 __all__ = ["Child", "main", "mavsim_args", "mavsim_vehicles", "merge_results", "stop_all"]
 
 _PR_SET_PDEATHSIG = 1
+_AGENT_WRITE_GRACE_S = 30.0  # wall s an agent may still run after the emulator saw every survey finished
 
 
 def _die_with_parent(parent_pid: int) -> None:
@@ -430,11 +431,16 @@ def main(argv: Sequence[str] | None = None) -> int:
                         print(f"dashboard: {url}", flush=True)
             print(f"mission time 0 in {max(0.0, epoch - time.time()):.1f} s; Ctrl-C stops the fleet", flush=True)
             deadline = None if args.timeout is None else time.monotonic() + args.timeout
+            emu_ended: float | None = None  # when the emulator ended of itself (every agent reported done)
             while not sig.event.is_set():
                 if emu.proc.poll() is not None and any(a.proc.poll() is None for a in agents):
-                    print(f"error: the emulator exited ({emu.proc.returncode}); see {emu.log_path}", file=sys.stderr)
-                    code = 2
-                    break
+                    # Ending of itself (0) it saw every survey finished: the agents are writing their results.
+                    emu_ended = emu_ended if emu_ended is not None else time.monotonic()
+                    if emu.proc.returncode != 0 or time.monotonic() - emu_ended > _AGENT_WRITE_GRACE_S:
+                        print(f"error: the emulator exited ({emu.proc.returncode}); see {emu.log_path}",
+                              file=sys.stderr)
+                        code = 2
+                        break
                 # A mavsim gone before its agent finished is a vehicle gone; a failed agent a vehicle lost.
                 gone = [m for m in mavsims if m.proc.poll() is not None
                         and any(a.proc.poll() is None for a in agents if a.name == m.name)]

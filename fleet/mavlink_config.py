@@ -54,7 +54,7 @@ class MavlinkDriverConfig:
         max_dvl_gap_s: a DVL gap longer than this (a lost link) becomes a keyframe of its own (s).
         max_heading_age_s: a keyframe waits for a compass reading at most this far from its end (s).
         clock_tolerance_s: timestamps that disagree with the clock offset by more than this are a
-            clock change (agent s).
+            clock change (wall s: the driver multiplies it by the agent clock's time scale).
         target_tolerance_m: POSITION_TARGET_* feedback this close to the sent target confirms it (m).
         target_timeout_s: an unconfirmed target times out after this (agent s).
         queue_size: readings buffered between the reader thread and :meth:`MavlinkDriver.poll`.

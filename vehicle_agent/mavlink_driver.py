@@ -15,6 +15,7 @@ The pure parts live in their own modules; this one holds the link watchdog and t
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import threading
@@ -151,7 +152,10 @@ class MavlinkDriver:
     is fed. The watchdog counts wall seconds (``wall_clock``), not mission seconds: an autopilot sends its
     heartbeat at 1 Hz of wall time, so ``heartbeat_timeout_s`` means the same at every time scale, and a
     busy machine at 20x real time does not see a link loss in every 0.15 s stall; events are stamped
-    with the agent's (mission) time. Everything else (:meth:`poll`, the keyframe accumulator, guidance, the mission upload)
+    with the agent's (mission) time. For the same reason the clock mapping's jitter tolerance
+    (``clock_tolerance_s``, wall s) is multiplied by the clock's time scale (``clock.scale`` when it has
+    one): a reader thread that waits 0.2 wall s for the GIL at 20x receives samples 4 agent s late, which
+    is jitter, not a reboot. Everything else (:meth:`poll`, the keyframe accumulator, guidance, the mission upload)
     belongs to the one thread that owns the driver. ``_lock`` guards the deque, the event list, the
     decoder's counters and the link monitor; ``_send_lock`` guards the codec's sequence number and the
     transport's send side.
@@ -189,7 +193,11 @@ class MavlinkDriver:
         self.clock = clock
         self.wall_clock = wall_clock
         self.rejections = rejections if rejections is not None else RejectionCounter("mavlink driver")
-        self.decoder = MavlinkDecoder(self.config, rejections=self.rejections)
+        scale = getattr(clock, "scale", 1.0)
+        scale = float(scale) if isinstance(scale, int | float) and math.isfinite(scale) and scale > 1.0 else 1.0
+        self.decoder = MavlinkDecoder(
+            dataclasses.replace(self.config, clock_tolerance_s=self.config.clock_tolerance_s * scale),
+            rejections=self.rejections)
         self.accumulator = KeyframeAccumulator(
             keyframe_s=keyframe_s, gps_sigma_m=gps_sigma_m, dvl_source=self.config.dvl_source,
             depth_source=self.config.depth_source, surface_depth_m=self.config.surface_depth_m,

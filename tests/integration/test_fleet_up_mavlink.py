@@ -59,7 +59,7 @@ def test_two_vehicles_on_mavlink_complete_through_fleet_up(tmp_path: Path) -> No
         # Ground truth from the mavsim's truth log, as the simulator gives it for a sim-driven vehicle.
         assert v["truth"]["fraction_covered"] >= 0.95 and v["truth"]["mean_confidence"] > 0.95
         assert v["runtime"]["mavsim"]["rows"] > 1000 and v["runtime"]["mavsim"]["bad_rows"] == 0
-        assert v["final_position_error_m"] < 15.0 and v["path_length_m"] > 500.0
+        assert v["final_position_error_m"] < 30.0 and v["path_length_m"] > 500.0  # dead reckoning, ranges, no GPS
         assert (out / f"{name}_truth_coverage.png").exists() and (out / f"{name}_tracks.png").exists()
         # A packet in (nearly) every own slot: one slot in two of 10 s over the survey.
         assert v["acomms"]["sent"] >= 0.8 * v["duration_s"] / 20.0

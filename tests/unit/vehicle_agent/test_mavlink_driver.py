@@ -18,7 +18,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fleet.clock import SimClock
+from fleet.clock import ScaledClock, SimClock
 from fleet.config import Config, NoiseConfig, load_config
 from fleet.errors import ConfigError, NonFiniteReading, RejectedInput
 from fleet.geodetic import DEFAULT_SIM_ORIGIN_DEG, LocalGeodeticFrame
@@ -819,6 +819,17 @@ def test_driver_stops_guidance_while_the_link_is_lost_and_recovers() -> None:
     types = link.sent_types()
     assert types.count("SET_POSITION_TARGET_GLOBAL_INT") == 1 and types.count("COMMAND_LONG") == 2
     assert "HEARTBEAT" in types and link.closed
+
+
+def test_the_clock_mappings_jitter_tolerance_is_wall_seconds_at_the_clocks_time_scale() -> None:
+    """At 20x a 0.2 wall s stall of the reader delivers samples 4 agent s late: jitter, not a reboot."""
+    cfg = MavlinkDriverConfig(clock_tolerance_s=2.0)
+    fast = MavlinkDriver(cfg, clock=ScaledClock(20.0), keyframe_s=1.0, gps_sigma_m=1.7, transport=MemoryTransport())
+    real = MavlinkDriver(cfg, clock=ScaledClock(1.0), keyframe_s=1.0, gps_sigma_m=1.7, transport=MemoryTransport())
+    sim = MavlinkDriver(cfg, clock=SimClock(), keyframe_s=1.0, gps_sigma_m=1.7, transport=MemoryTransport())
+    assert fast.decoder.config.clock_tolerance_s == 40.0
+    assert real.decoder.config.clock_tolerance_s == sim.decoder.config.clock_tolerance_s == 2.0
+    assert fast.config.clock_tolerance_s == 2.0  # the driver's own config is what was given
 
 
 def test_driver_reraises_strict_rejections_from_its_reader_thread() -> None:
