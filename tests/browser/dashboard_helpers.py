@@ -230,3 +230,52 @@ def open_page(browser: Any, url: str, timeout_s: float = 90.0) -> tuple[Any, Any
     page.goto(url, timeout=timeout_s * 1000)
     hide_notifications(page)
     return ctx, page
+
+
+class StalledClient:
+    """A browser that opens the dashboard's websocket and then never reads from it.
+
+    It completes viser's websocket handshake (with viser's version as the subprotocol, as the page does)
+    over a socket with a small receive buffer, so the server's sends to it soon stall in the kernel:
+    a slow browser, or one on a link that went away without closing.
+    """
+
+    def __init__(self, url: str, rcvbuf_bytes: int = 4096, timeout_s: float = 10.0) -> None:
+        import base64
+        from urllib.parse import urlparse
+
+        import viser
+
+        u = urlparse(url)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf_bytes)
+        self.sock.settimeout(timeout_s)
+        self.sock.connect((u.hostname or "127.0.0.1", u.port or 80))
+        key = base64.b64encode(os.urandom(16)).decode()
+        self.sock.sendall(
+            (
+                f"GET / HTTP/1.1\r\nHost: {u.hostname}:{u.port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+                f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
+                f"Sec-WebSocket-Protocol: viser-v{viser.__version__}\r\n\r\n"
+            ).encode()
+        )
+        head = b""
+        while b"\r\n\r\n" not in head:  # the answer's head only: nothing after it is ever read
+            chunk = self.sock.recv(1)
+            if not chunk:
+                raise AssertionError(f"the dashboard closed the websocket handshake: {head!r}")
+            head += chunk
+        if not head.startswith(b"HTTP/1.1 101"):
+            raise AssertionError(f"the dashboard refused the websocket: {head[:200]!r}")
+
+    def unread_bytes(self) -> int:
+        """Bytes the server sent that wait, unread, in this socket's receive buffer."""
+        import fcntl
+        import struct
+        import termios
+
+        n = fcntl.ioctl(self.sock.fileno(), termios.FIONREAD, struct.pack("i", 0))
+        return int(struct.unpack("i", n)[0])
+
+    def close(self) -> None:
+        self.sock.close()

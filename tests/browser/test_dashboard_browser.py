@@ -22,6 +22,7 @@ from dashboard_helpers import (
     TWO_VEHICLES,
     VIEWPORT,
     DashboardProcess,
+    StalledClient,
     covered_fractions,
     free_port,
     link_counters,
@@ -129,6 +130,36 @@ def test_full_dashboard_screenshot_is_saved(fleet_and_page: tuple[Any, Any, Any]
     assert path.stat().st_size > 50_000 and shot.shape[:2] == (VIEWPORT["height"], VIEWPORT["width"])
     if os.environ.get("FLEET_UPDATE_DOCS_SCREENSHOT") == "1":
         shutil.copyfile(path, REPO / "docs" / "dashboard.png")
+
+
+def _rss_mb(pid: int) -> float:
+    with open(f"/proc/{pid}/status") as f:
+        return next(int(line.split()[1]) / 1024.0 for line in f if line.startswith("VmRSS:"))
+
+
+def test_stalled_and_closed_browsers_slow_neither_the_dashboard_nor_the_fleet(
+    fleet_and_page: tuple[Any, Any, Any], browser: Any
+) -> None:
+    fleet, dash, page = fleet_and_page
+    wait_for(page, "a map from both vehicles", lambda: len(map_times(page)) == 2)
+    rss0 = _rss_mb(dash.proc.pid)
+    missed0, maps0 = fleet.missed_slots, dict(fleet.published)
+    stalled = [StalledClient(dash.url) for _ in range(3)]
+    try:
+        ctx, other = open_page(browser, dash.url)  # a browser that goes away mid-stream
+        wait_for(other, "the second browser's maps", lambda: len(map_times(other)) == 2)
+        ctx.close()
+        t0 = min(map_times(page).values())
+        wait_for(page, "four mission minutes of maps while browsers stall", lambda: min(map_times(page).values()) >= t0 + 240.0)
+        wedged = [c.unread_bytes() for c in stalled]
+    finally:
+        for c in stalled:
+            c.close()
+    assert all(n > 0 for n in wedged), f"the stalled clients' buffers hold {wedged} B: they were not stalled"
+    assert dash.proc.poll() is None, "the dashboard died"
+    assert fleet.failure is None and fleet.missed_slots == missed0, "the fleet fell behind its clock"
+    assert all(fleet.published[k] > maps0[k] for k in ("map", "graph", "status", "tx"))
+    assert _rss_mb(dash.proc.pid) < rss0 + 100.0, "the dashboard's memory grew with the stalled browsers"
 
 
 def test_restarted_dashboard_catches_up_from_latest_state(browser: Any) -> None:
