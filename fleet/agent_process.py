@@ -81,6 +81,7 @@ from fleet.telemetry_codec import (
     encode,
 )
 from fleet.transport import Handle, LatestState, Transport, TransportError
+from vehicle_agent import telemetry
 from vehicle_agent.agent_core import VehicleCore
 from vehicle_agent.driver import VehicleDriver
 from vehicle_agent.guidance import GuidanceOutput
@@ -385,70 +386,22 @@ class VehicleAgent:
             self.timing.add(f"telemetry_{topic}", time.perf_counter() - t0)
 
     def status_message(self) -> Status:
-        core = self.core
-        b = core.belief()
-        out = self._out if self._out is not None else core.last_output
-        m = core.coverage.metrics()
-        return Status(
-            vehicle=self.name,
-            t_s=core.t_s,
-            mode="done" if self.done else (str(out.phase) if out is not None else "start"),
-            east_m=b.east_m,
-            north_m=b.north_m,
-            heading_rad=b.yaw_rad,
-            cov_xy_m2=np.array(b.cov_en_m2, dtype=np.float64),
-            path_length_m=core.est_path_m,
-            covered_fraction=m.fraction_covered,
+        return telemetry.status(
+            self.core,
+            done=self.done,
             acomms_sent=self.counts["tx_published"],
             acomms_received=self.counts["rx_delivered"] + self.counts["rx_partial"] + self.counts["rx_range_only"],
             router_connected=bool(self._connected) if self._router_connected is not None else True,
-            done=self.done,
         )
 
     def map_message(self) -> MapImage:
-        cmap = self.core.coverage
-        ws = cmap.workspace
-        e0, _e1, n0, _n1 = ws.bounds_m
-        grid = np.nan_to_num(np.asarray(cmap.prob_covered_grid, dtype=np.float32), nan=0.0)
-        # The grid is (nx, ny) indexed [east, north]; the image is (rows, cols) with row 0 south.
-        image = np.ascontiguousarray((np.clip(grid, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8).T)
-        m = cmap.metrics()
-        return MapImage(
-            vehicle=self.name, t_s=self.core.t_s, origin_east_m=e0, origin_north_m=n0, cell_m=ws.cell_m,
-            image=image, covered_fraction=m.fraction_covered, mean_confidence=m.mean_confidence,
-        )
+        return telemetry.map_image(self.core)
 
     def graph_message(self) -> PoseGraph:
-        sm = self.core.estimator.smoother
-        ks = range(sm.window_start, sm.num_keyframes)
-        beliefs = [sm.belief(k) for k in ks]
-        # Teammates' poses at communication times (t, east, north, yaw) and the range factors
-        # (own t, teammate t, range), each row with its teammate's name.
-        mates, mate_poses, range_mates, ranges = self.core.teammate_graph()
-        return PoseGraph(
-            vehicle=self.name,
-            t_s=self.core.t_s,
-            times_s=np.array([b.t_s for b in beliefs], dtype=np.float64),
-            poses=np.array([(b.east_m, b.north_m, b.yaw_rad) for b in beliefs], dtype=np.float64).reshape(-1, 3),
-            cov_xy_m2=np.array([b.cov_en_m2 for b in beliefs], dtype=np.float32).reshape(-1, 2, 2),
-            teammates=tuple(mates),
-            teammate_poses=np.array(mate_poses, dtype=np.float64).reshape(-1, 4),
-            range_teammates=tuple(range_mates),
-            ranges=np.array(ranges, dtype=np.float64).reshape(-1, 3),
-            t_sw_s=beliefs[0].t_s if beliefs else 0.0,
-        )
+        return telemetry.pose_graph(self.core)
 
     def plan_message(self) -> Plan:
-        pts = [p for leg in self.core.planned_polylines() for p in leg]
-        out = self._out if self._out is not None else self.core.last_output
-        return Plan(
-            vehicle=self.name,
-            t_s=self.core.t_s,
-            planner=self.cfg.mission.planner,
-            waypoints=np.array(pts, dtype=np.float64).reshape(-1, 2),
-            track_index=max(0, out.leg_index) if out is not None else 0,
-            spacing_m=float(self.core.planner.spacing_m),
-        )
+        return telemetry.plan(self.core)
 
     # --------------------------------------------------------------------------------- results
 
