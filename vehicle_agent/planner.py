@@ -42,8 +42,28 @@ and crediting a pass's far side would let the next leg skip a whole swath (the s
 between ~18 m and ~40 m, fewer legs than a lawnmower spaced for zero error, on the strength of P2 = 0.5 at
 the swath edges).
 
-Cells left uncovered more than a nadir gap and a cell behind the last leg (per row) are not revisited, and
-the legs advance by at least one cell per row, which bounds the number of legs.
+Cells left uncovered more than a nadir gap and a cell behind the last leg (per row) are not revisited by
+the boustrophedon, and its legs advance by at least one cell per row, which bounds the number of legs.
+
+Completion legs. A survey does not stop while its own map says it is incomplete. Smoothing moves flown
+legs (the first leg's dead-reckoned estimate is off by the initial compass error; after the first surfacing
+its swath may no longer reach the near edge, and the second leg, planned against the old estimate, may no
+longer close its nadir), and the boustrophedon never goes back. So once it has nothing left ahead, the
+planner reads the map as it is (after a surfacing's fixes are smoothed in, sigma is about a metre and
+Lemma 1 no longer credits a nadir gap) and, while more than 1 − P1 of the cells are below P2, flies
+completion legs over them (:mod:`vehicle_agent.completion`: one leg brings as many uncovered cells to P2 as
+it can with the same Theorem 1 credit and η as the spacing rule, both sides of its swath credited, centred
+in what it must cover; a polyline like any leg, starting at the end where the last leg ended, turning
+outside the workspace). Each is planned at the end of the previous leg, replanned by :meth:`revise` after
+the surfacing before it (None when the smoothed map is complete: the survey ends without it) and fixed
+once started; at most ``PlannerConfig.max_completion_legs`` (the mission's ``max_duration_s`` still
+applies). The lawnmowers are fixed baselines and never revisit.
+
+Why not a wider margin on the first leg instead. The paper's rule (section 5) sizes a pass for the cross-
+track uncertainty predicted for it and lets the feedback and the next pass follow the estimate as it
+improves; it has no term for the shift a later smoothing brings. With P2 = 0.5 a cell planned at the
+criterion's edge is covered in truth with a probability of one half or little more; where no later pass will come (the
+near edge) the smoothed map shows what that gave, and a completion leg is the rule's own answer to it.
 
 Planning and feedback. :meth:`AdaptivePlanner.next_leg` plans the next leg at the end of the current one,
 predicting the GPS fixes of a surfacing before it; :meth:`AdaptivePlanner.revise` replans it once those fixes
