@@ -16,7 +16,7 @@ increasing time scales, each piece its own OS process through the real Zenoh rou
 
 ``--dashboard`` adds the dashboard process (its CPU too). Then the emulator alone under load:
 ``fleet emulator`` as its own process at a high time scale, a Zenoh client transmitting every vehicle's
-packet at its slot start (no loss, 2 s slots), subscribed to every arrival: transmissions and copies per
+packet at its slot start (no loss, 4 s slots), subscribed to every arrival: transmissions and copies per
 wall second through the real router, the lateness of arrivals as the client receives them (wall ms after
 the arrival time's wall time) and as the emulator itself reports it.
 
@@ -75,6 +75,21 @@ def cpu_s(pid: int) -> float | None:
     except OSError:
         return None
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _child_running(parent: int, piece: str) -> int | None:
+    """The pid of the child of ``parent`` running ``fleet.cli <piece>``, if any (Linux ``/proc``)."""
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            argv = (d / "cmdline").read_bytes().split(b"\0")
+        except (OSError, ValueError, IndexError):
+            continue
+        if ppid == parent and b"fleet.cli" in argv and piece.encode() in argv:
+            return int(d.name)
+    return None
 
 
 def _toml_value(v: Any) -> str:
@@ -136,6 +151,10 @@ def run_up(cfg_path: Path, scale: float, out: Path, *, dashboard: bool, timeout_
     last: dict[str, tuple[float, float]] = {}
     while proc.poll() is None:
         now = time.time()
+        if dashboard and "dashboard" not in pids:  # the launcher prints its URL, not its pid
+            pid = _child_running(proc.pid, "dashboard")
+            if pid is not None:
+                pids["dashboard"] = pid
         for role, pid in list(pids.items()):
             c = cpu_s(pid)
             if c is None:
@@ -231,7 +250,7 @@ def emulator_throughput(n: int, scale: float, tmp: Path) -> dict[str, Any]:
 
     cfg = team_config(n, comms=True, duration_s=DURATION_S)
     cfg = dataclasses.replace(cfg, channel=dataclasses.replace(
-        cfg.channel, loss_model="none", loss_probability=0.0, tdma_slot_s=2.0, guard_s=0.5, overhead_s=0.5, rate=1))
+        cfg.channel, loss_model="none", loss_probability=0.0, tdma_slot_s=4.0, guard_s=0.5, overhead_s=0.5, rate=1))
     ep = f"tcp/127.0.0.1:{free_port()}"
     path = write_config(cfg, tmp / f"emu_{n}.toml", router_listen=ep, fleet_id=f"emu{n}", time_scale=scale)
     epoch = time.time() + 3.0
@@ -346,13 +365,14 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--duration", type=float, default=DURATION_S, help="mission seconds per run")
     p.add_argument("--dashboard", action="store_true", help="run the dashboard too")
     p.add_argument("--no-throughput", action="store_true", help="skip the emulator-alone measurement")
+    p.add_argument("--throughput-only", action="store_true", help="only the emulator-alone measurement")
     p.add_argument("--out", type=Path, default=OUT)
     args = p.parse_args(argv)
     sweeps = []
     throughput = []
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
-        for n in args.teams:
+        for n in [] if args.throughput_only else args.teams:
             print(f"N = {n}{' with the dashboard' if args.dashboard else ''}:", flush=True)
             sweeps.append(sweep(n, tuple(args.scales), args.duration, tmp, dashboard=args.dashboard))
         if not args.no_throughput:
@@ -377,12 +397,13 @@ def main(argv: list[str] | None = None) -> None:
     if throughput:
         print()
         print(f"{'N':>2} {'scale':>6} {'offered/s':>9} {'tx/s':>7} {'copies/s':>8} {'late mean ms':>12} "
-              f"{'late p95 ms':>11} {'late max ms':>11} {'sched p95 ms':>12} {'CPU emu':>8}")
+              f"{'late p95 ms':>11} {'late max ms':>11} {'sched p95 ms':>12} {'CPU emu':>8} {'refused':>7}")
         for t in throughput:
             cl, sc = t["client_lateness_ms"], t["emulator_scheduling_lateness_ms"]
             print(f"{t['vehicles']:>2} {t['scale']:>6g} {t['offered_tx_per_s']:>9.0f} {t['tx_per_s']:>7.1f} "
                   f"{t['copies_per_s']:>8.1f} {_fmt(cl['mean'], '12.2f')} {_fmt(cl['p95'], '11.2f')} "
-                  f"{_fmt(cl['max'], '11.2f')} {_fmt(sc.get('p95'), '12.2f')} {_fmt(t['emulator_cpu_pct'], '8.1f')}")
+                  f"{_fmt(cl['max'], '11.2f')} {_fmt(sc.get('p95'), '12.2f')} {_fmt(t['emulator_cpu_pct'], '8.1f')} "
+                  f"{t['tx_refused']:>7}")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps({
         "machine": machine_info(),
