@@ -129,6 +129,8 @@ class SensorFrame:
             random-walk error.
         depth_m: depth at ``t_s`` plus noise (m).
         gps: a position fix at ``t_s`` when at the surface and one is due, else None.
+        dvl_gap_s: the part of the interval with no DVL data (a lost link, a late start), s; the odometry
+            treats its motion as unmeasured. Always 0 from the simulator.
     """
 
     t_s: float
@@ -137,6 +139,7 @@ class SensorFrame:
     compass_heading_rad: float
     depth_m: float
     gps: PositionFix | None
+    dvl_gap_s: float = 0.0
 
 
 class VehicleSimulator:

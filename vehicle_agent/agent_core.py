@@ -101,6 +101,8 @@ class VehicleCore:
         self.est_path_m = 0.0
         self.depth_m = 0.0
         self._arrivals: list[AcousticRx] = []
+        self._slots_done: set[int] = set()
+        self.est_track_times: list[float] = [0.0]
         # Cooperative estimation when the vehicle has teammates and may talk to them.
         self.coop: CooperativeEstimator | None = None
         if len(cfg.vehicles) > 1 and cfg.channel.comms:
@@ -143,7 +145,9 @@ class VehicleCore:
         recording = bool(out.recording) if out is not None else False
         est = self.estimator
         self.t_s = frame.t_s
-        odo = self.odometry.build(frame.t_s, frame.dt_s, frame.dvl_body_mps, frame.compass_heading_rad)
+        odo = self.odometry.build(
+            frame.t_s, frame.dt_s, frame.dvl_body_mps, frame.compass_heading_rad, dvl_gap_s=frame.dvl_gap_s
+        )
         k = est.add_keyframe(odo, recording=recording)
         self.last_odometry = odo
         if math.isfinite(frame.depth_m):
@@ -165,6 +169,7 @@ class VehicleCore:
         pe, pn = self.est_track[-1]
         self.est_path_m += math.hypot(b.east_m - pe, b.north_m - pn)
         self.est_track.append((b.east_m, b.north_m))
+        self.est_track_times.append(frame.t_s)
         return fix
 
     def global_update(self) -> None:
@@ -178,13 +183,18 @@ class VehicleCore:
         """The index of this vehicle's TDMA slot that starts at ``t_s`` (a keyframe time), or None.
 
         The owner calls it after each :meth:`on_frame` and, when it returns a slot, transmits
-        :meth:`make_packet` of it at that slot's start time (``slot * channel.tdma_slot_s``).
+        :meth:`make_packet` of it at that slot's start time (``slot * channel.tdma_slot_s``). A slot is due
+        once, at the first keyframe at or after its start.
         """
         if self.coop is None:
             return None
-        slot = self.coop.schedule.slot_at(t_s)
-        if slot is None or self.coop.schedule.owner(slot) != self.name:
+        # This vehicle's latest slot starting at or before t_s; due if it started after the previous
+        # keyframe (a keyframe a little late on the slot start still sends, with its pose).
+        slot = self.coop.schedule.latest_slot_before(self.name, t_s + 1e-3)
+        prev_t = self.est_track_times[-2] if len(self.est_track_times) > 1 else -math.inf
+        if slot is None or slot in self._slots_done or self.coop.schedule.time_of(slot) <= prev_t + 1e-6:
             return None
+        self._slots_done.add(slot)
         return slot
 
     def make_packet(self, slot: int) -> bytes | None:

@@ -7,6 +7,7 @@ out, as GUIDED position targets or as one-waypoint mission uploads (``mavlink.gu
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import time
@@ -244,10 +245,13 @@ class MavlinkAgentDriver:
                 # same displacement (no motion is known for the hole), so the chain stays consecutive.
                 dt = f.t_s - self._last_t
                 k = f.dt_s / dt
+                gap_s += max(0.0, dt - f.dt_s)  # the hole's motion is unmeasured
                 f = SensorFrame(t_s=f.t_s, dt_s=dt, dvl_body_mps=(f.dvl_body_mps[0] * k, f.dvl_body_mps[1] * k),
                                 compass_heading_rad=f.compass_heading_rad, depth_m=f.depth_m, gps=f.gps)
                 self._counts["frames_bridged"] += 1
         self._last_t = f.t_s
+        if gap_s > 0.0:
+            f = dataclasses.replace(f, dvl_gap_s=min(gap_s, f.dt_s))
         self._frames.append(f)
         self._counts["frames"] += 1
         if gap_s > self.mav_cfg.max_dvl_gap_s:

@@ -205,3 +205,14 @@ def test_packet_size_is_linear_in_the_team_and_fits_the_modem(n_vehicles: int) -
         assert max(sizes) <= 40 or max(sizes) == max_packet_bytes(2, with_fix=True) <= 64
     assert math.isclose(max_packet_bytes(8, with_fix=False) - max_packet_bytes(4, with_fix=False),
                         2 * (max_packet_bytes(4, with_fix=False) - max_packet_bytes(2, with_fix=False)), abs_tol=2)
+
+
+def test_a_slot_is_due_once_at_the_first_keyframe_at_or_after_its_start() -> None:
+    core = _fleet().by_name["auv1"].core  # auv1 owns the even slots of 10 s
+    core.est_track_times = [0.0, 19.6, 20.4]  # keyframes off the slot grid, as a real vehicle's may be
+    assert core.slot_due(20.4) == 2
+    assert core.slot_due(20.4) is None
+    core.est_track_times = [0.0, 20.4, 21.4]
+    assert core.slot_due(21.4) is None  # slot 2 started before the previous keyframe: already handled
+    core.est_track_times = [0.0, 39.9, 40.0]
+    assert core.slot_due(40.0) == 4
