@@ -13,8 +13,16 @@ traffic; ``fleet dashboard`` runs as its own process; Debian's chromium (Python 
 * bytes/s: websocket payload bytes received by the one browser.
 * CPU: user + system time of the dashboard process over the window, in % of one core.
 
-Run from the repository root: ``python -m bench.bench_dashboard`` (needs chromium at ``$FLEET_CHROMIUM``
-or ``/usr/bin/chromium``). Prints a table and writes ``bench/out/dashboard.json``.
+Stalled browsers (``--stalled``): ``fleet up`` with the two-vehicle mission (emulator, simulator, two
+agents and the dashboard as separate processes) for ``STALL_WINDOW_S`` wall seconds at a time scale of
+``STALL_TIME_SCALE``, three ways: no browser; one chromium page reading; three browsers that open the
+websocket and never read (``tests/browser/dashboard_helpers.StalledClient``) plus one chromium page
+closed a few seconds in. Per run: each agent's telemetry publications per wall second and the
+simulator's late setpoints (``late_guidance`` / keyframes stepped), and the dashboard's CPU and memory.
+
+Run from the repository root: ``python -m bench.bench_dashboard [--stalled]`` (needs chromium at
+``$FLEET_CHROMIUM`` or ``/usr/bin/chromium``). Prints a table and writes ``bench/out/dashboard.json``
+(``dashboard_stalled.json``).
 """
 
 from __future__ import annotations
@@ -164,18 +172,144 @@ def measure(n: int, tmp: Path, browser: Any) -> dict[str, Any]:
     }
 
 
-def main() -> None:
+STALL_TIME_SCALE = 20.0
+STALL_WINDOW_S = 75.0
+
+
+def _rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+def _dashboard_pid(parent: int) -> int | None:
+    """The ``dashboard`` child process of ``fleet up``."""
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            args = (d / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if ppid == parent and b"dashboard" in args:
+            return int(d.name)
+    return None
+
+
+def stall_measure(condition: str, tmp: Path, browser: Any) -> dict[str, Any]:
+    """One ``fleet up`` run with browsers as ``condition`` says (``none``, ``reading``, ``stalled``)."""
+    sys.path.insert(0, str(_ROOT / "tests" / "browser"))
+    from dashboard_helpers import StalledClient, dashboard_url
+
+    out = tmp / f"up_{condition}"
+    cmd = [
+        sys.executable, "-m", "fleet.cli", "up", str(_ROOT / "configs" / "two_vehicles.toml"), "--out", str(out),
+        "--time-scale", str(STALL_TIME_SCALE), "--timeout", str(STALL_WINDOW_S),
+        "--set", f'runtime.router_listen="tcp/127.0.0.1:{free_port()}"', "--set", f"runtime.dashboard_port={free_port()}",
+    ]
+    import queue as _queue
+
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, text=True,
+                            cwd=_ROOT, start_new_session=True)
+    lines: _queue.Queue[str] = _queue.Queue()
+    def pump() -> None:
+        for line in proc.stdout or ():
+            lines.put(line)
+
+    threading.Thread(target=pump, daemon=True).start()
+    url = dashboard_url(lines, proc, 90.0)
+    if url is None:
+        proc.kill()
+        raise RuntimeError("fleet up printed no dashboard URL")
+    dash = _dashboard_pid(proc.pid)
+    stalled: list[Any] = []
+    ctx = None
+    rss: list[float] = []
+    c0 = c1 = cpu_s(dash) if dash else 0.0
+    w0 = w1 = time.time()
+    if condition in ("reading", "stalled"):
+        ctx = browser.new_context(viewport={"width": 1600, "height": 900})
+        ctx.new_page().goto(url)
+    if condition == "stalled":
+        stalled = [StalledClient(url) for _ in range(3)]
+        time.sleep(5.0)
+        if ctx is not None:
+            ctx.close()  # a browser that goes away mid-stream
+        ctx = None
+    while proc.poll() is None:
+        if dash:
+            try:
+                rss.append(_rss_mb(dash))
+                c1, w1 = cpu_s(dash), time.time()
+            except OSError:
+                pass
+        time.sleep(1.0)
+    unread = [c.unread_bytes() for c in stalled]
+    for c in stalled:
+        c.close()
+    if ctx is not None:
+        ctx.close()
+    sim = json.loads((out / "sim.json").read_text())
+    agents = {n: json.loads((out / f"agent_{n}.json").read_text()) for n in sim["vehicles"]}
+    late = sum(v["stats"].get("late_guidance", 0) for v in sim["vehicles"].values())
+    frames = sum(a["runtime"]["counts"].get("frames", 0) for a in agents.values())
+    telem = {n: sum(v for k, v in a["runtime"]["counts"].items() if k.startswith("telemetry_") and k != "telemetry_failed")
+             for n, a in agents.items()}
+    return {
+        "condition": condition,
+        "wall_s": STALL_WINDOW_S,
+        "keyframes": frames,
+        "late_guidance": late,
+        "late_fraction": late / frames if frames else None,
+        "telemetry_per_s": {n: t / STALL_WINDOW_S for n, t in telem.items()},
+        "dashboard_cpu_pct": 100.0 * (c1 - c0) / (w1 - w0) if dash and w1 > w0 else None,
+        "dashboard_rss_mb": [min(rss), max(rss)] if rss else None,
+        "stalled_unread_bytes": unread,
+    }
+
+
+def _runs(measure_one: Any, cases: tuple[Any, ...]) -> list[dict[str, Any]]:
+    """``measure_one(case, tmp, browser)`` for every case, with one chromium and one temporary folder."""
     from playwright.sync_api import sync_playwright
 
     exe = os.environ.get("FLEET_CHROMIUM", "/usr/bin/chromium")
-    rows = []
     with tempfile.TemporaryDirectory() as d, sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=exe, args=CHROMIUM_ARGS)
         try:
-            for n in FLEETS:
-                rows.append(measure(n, Path(d), browser))
+            return [measure_one(case, Path(d), browser) for case in cases]
         finally:
             browser.close()
+
+
+def _write(name: str, time_scale: float, rows: list[dict[str, Any]]) -> None:
+    out = _ROOT / "bench" / "out"
+    out.mkdir(parents=True, exist_ok=True)
+    (out / name).write_text(
+        json.dumps({"machine": machine_info(), "time_scale": time_scale, "results": rows}, indent=2) + "\n"
+    )
+
+
+def main_stalled() -> None:
+    rows = _runs(stall_measure, ("none", "reading", "stalled"))
+    print(f"{'browsers':>9} {'keyframes':>9} {'late':>6} {'late %':>7} {'telemetry/s per agent':>22} {'CPU %':>6} {'RSS MB':>12}")
+    for r in rows:
+        tel = " ".join(f"{v:.1f}" for v in r["telemetry_per_s"].values())
+        rss = r["dashboard_rss_mb"]
+        print(
+            f"{r['condition']:>9} {r['keyframes']:>9} {r['late_guidance']:>6} {100 * (r['late_fraction'] or 0):>7.1f} "
+            f"{tel:>22} {r['dashboard_cpu_pct'] or float('nan'):>6.1f} "
+            f"{(f'{rss[0]:.0f}-{rss[1]:.0f}' if rss else '-'):>12}"
+        )
+    _write("dashboard_stalled.json", STALL_TIME_SCALE, rows)
+
+
+def main() -> None:
+    if "--stalled" in sys.argv[1:]:
+        main_stalled()
+        return
+    rows = _runs(measure, FLEETS)
     print(f"{'N':>3} {'maps':>5} {'p50 ms':>8} {'p95 ms':>8} {'kB/s':>8} {'frames/s':>9} {'CPU %':>6}")
     for r in rows:
         print(
@@ -183,11 +317,7 @@ def main() -> None:
             f"{r['latency_p95_ms'] or float('nan'):>8.0f} {r['bytes_per_s'] / 1e3:>8.1f} {r['frames_per_s']:>9.1f} "
             f"{r['dashboard_cpu_pct']:>6.1f}"
         )
-    out = _ROOT / "bench" / "out"
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "dashboard.json").write_text(
-        json.dumps({"machine": machine_info(), "time_scale": TIME_SCALE, "results": rows}, indent=2) + "\n"
-    )
+    _write("dashboard.json", TIME_SCALE, rows)
 
 
 if __name__ == "__main__":
