@@ -2,7 +2,8 @@
 as separate processes) on loopback, watched in Debian's chromium.
 
 The page shows both coverage maps and their colour scale; the covered area measured on the pixels grows
-over three mission minutes; one click on the fault console's 100 % loss makes the emulator apply it, and
+over three mission minutes; the pose graph holds the odometry factors the agent received from its
+teammate, and the layer switches to the mean confidence; one click on the fault console's 100 % loss makes the emulator apply it, and
 the delivered counters stop rising while packets keep being sent; the full dashboard is saved as an
 artefact. Every wait is on what the page shows, bounded in time.
 """
@@ -119,6 +120,22 @@ def test_real_fleet_maps_scale_and_growth(fleet_page: Any) -> None:
     second = covered_fractions(screenshot(page, ARTEFACTS / "fleet_up_second.png"), cfg)
     for name in cfg.vehicles:
         assert second[name][1] > first[name][1] + 0.01, f"{name}: {first[name][1]:.3f} -> {second[name][1]:.3f}"
+
+
+def test_real_fleet_graph_has_teammate_odometry_and_the_mean_layer_switches(fleet_page: Any) -> None:
+    page = fleet_page
+    graph = page.locator(".fleet-graph")
+    wait_for(page, "odometry factors from the teammate in the pose graph",
+             lambda: int(graph.get_attribute("data-odometry") or 0) > 0, 180.0)
+    assert int(graph.get_attribute("data-teammate-poses") or 0) >= 2
+    page.get_by_label("layer", exact=True).click()
+    page.get_by_role("option", name="mean confidence", exact=True).click()
+    mission = page.locator(".fleet-mission")
+    wait_for(page, "the mean-confidence layer", lambda: mission.get_attribute("data-layer") == "mean confidence")
+    assert "mean confidence" in page.locator(".fleet-colour-scale").inner_text()
+    page.get_by_label("layer", exact=True).click()
+    page.get_by_role("option", name="estimate P(W ≥ w_th)", exact=True).click()
+    wait_for(page, "the P(W >= w_th) layer", lambda: mission.get_attribute("data-layer") == "estimate P(W ≥ w_th)")
 
 
 def test_real_fleet_full_loss_stops_deliveries(fleet_page: Any) -> None:
