@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import binascii
 import dataclasses
+import itertools
 import math
 from typing import Any
 
@@ -211,10 +212,31 @@ def test_covariance_roundtrip_stays_spd_everywhere(cov: npt.NDArray[np.float64])
 @settings(max_examples=300, deadline=None)
 @given(covariances(zmax=1.5))
 def test_covariance_roundtrip_whitened_error_when_well_conditioned(cov: npt.NDArray[np.float64]) -> None:
-    # |partial correlation| <= tanh(1.5) = 0.905: every direction's variance within ~12 %.
+    # |partial correlation| <= tanh(1.5) = 0.905: every direction's variance within 18 %. The worst case
+    # is at the domain's corners (all three |z| = 1.5, half a quantisation step off the grid), where the
+    # three correlations compound: test_covariance_whitened_error_at_the_corners below.
     p = CoopPacket(0, 5, 0.0, (TeammateReport(1, True, 3, PoseChange(0.0, 0.0, 0.0, cov)),))
     out = decode(encode(p, 2), 2).teammates[0].since_contact.cov
-    assert whitened_log_error(cov, out) <= 0.12
+    assert whitened_log_error(cov, out) <= 0.18
+
+
+def test_covariance_whitened_error_at_the_corners() -> None:
+    """Every sign pattern of three partial correlations at |z| = 1.5 - offset, offsets across one step."""
+    rng = np.random.default_rng(2)
+    worst = 0.0
+    for signs in itertools.product((-1.0, 1.0), repeat=3):
+        for off in np.linspace(0.0, pc.Z_RES, 9):
+            for _ in range(12):
+                sig = (
+                    math.exp(rng.uniform(math.log(1e-2), math.log(1e4))),
+                    math.exp(rng.uniform(math.log(1e-2), math.log(1e4))),
+                    math.exp(rng.uniform(math.log(1e-4), 0.0)),
+                )
+                cov = cov_from(sig, tuple(sg * (1.5 - off) for sg in signs))
+                p = CoopPacket(0, 5, 0.0, (TeammateReport(1, True, 3, PoseChange(0.0, 0.0, 0.0, cov)),))
+                out = decode(encode(p, 2), 2).teammates[0].since_contact.cov
+                worst = max(worst, whitened_log_error(cov, out))
+    assert 0.1 < worst <= 0.18  # the corners are where the error is largest (0.17 measured)
 
 
 def test_dead_reckoning_covariances_roundtrip_tightly() -> None:
