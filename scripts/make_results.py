@@ -1,6 +1,7 @@
 """Generate docs/results.md: the planners compared by ground truth on the same seeds.
 
-Run: ``python scripts/make_results.py [--seeds 10]`` (from the repository root, or ``make results``).
+Run: ``python scripts/make_results.py [--seeds 10] [--first-seed 1] [--docs DIR]`` (from the repository root,
+or ``make results``). ``--first-seed 11 --docs OUT`` writes the same report for seeds 11-20 to OUT instead.
 """
 
 from __future__ import annotations
@@ -23,18 +24,20 @@ from fleet.runner import run_mission  # noqa: E402
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--first-seed", type=int, default=1)
+    ap.add_argument("--docs", default=str(REPO / "docs"), help="where results.md and results/ are written")
     ap.add_argument("--config", default=str(REPO / "configs" / "single_auv.toml"))
     args = ap.parse_args()
-    seeds = list(range(1, args.seeds + 1))
+    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     t = time.perf_counter()
     res = compare_planners(args.config, seeds)
     wall = time.perf_counter() - t
     summ = summarize(res)
-    docs = REPO / "docs"
+    docs = Path(args.docs)
     pics = docs / "results"
     pics.mkdir(parents=True, exist_ok=True)
-    for planner in PLANNERS:  # pictures of seed 1 for each planner
-        cfg = load_config(args.config, ["mission.seed=1", f'mission.planner="{planner}"'])
+    for planner in PLANNERS:  # pictures of the first seed for each planner
+        cfg = load_config(args.config, [f"mission.seed={seeds[0]}", f'mission.planner="{planner}"'])
         run_mission(cfg, pics / planner)
     (pics / "planners.json").write_text(json.dumps({"seeds": seeds, "runs": res}, indent=1) + "\n")
 
@@ -58,17 +61,20 @@ def main() -> None:
         "reaches w_th = 0.95, and the survey is complete when more than P1 = 99 % of cells are covered.",
         "",
         "| planner | path length (m) | truth: fraction covered (%) | truth: mean confidence (%) "
-        "| estimate: fraction covered (%) | complete in truth | complete by estimate |",
-        "|---|---|---|---|---|---|---|",
+        "| estimate: fraction covered (%) | complete in truth | complete by estimate | legs |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for p in PLANNERS:
         n = len(seeds)
-        tc = round(summ[p]["truth_complete"][0] * n)
-        ec = round(summ[p]["estimate_complete"][0] * n)
+        mine = [(r["vehicles"]["auv1"], r["criterion"]["p1"]) for r in res if r["planner"] == p]
+        # Complete: more than P1 of the cells covered (the estimate's verdict uses the same strict test).
+        tc = sum(1 for v, p1 in mine if v["truth"]["fraction_covered"] > p1)
+        ec = sum(1 for v, _ in mine if v["complete"])
+        legs = [float(v["tracks"]) for v, _ in mine]
         lines.append(
             f"| {p} | {fmt(p, 'path_length_m')} | {fmt(p, 'truth_fraction_covered', 100, 2)} | "
             f"{fmt(p, 'truth_mean_confidence', 100, 2)} | {fmt(p, 'estimate_fraction_covered', 100, 2)} | "
-            f"{tc}/{n} | {ec}/{n} |"
+            f"{tc}/{n} | {ec}/{n} | {min(legs):.0f}–{max(legs):.0f} |"
         )
     misses = []
     for p in PLANNERS:
@@ -87,7 +93,16 @@ def main() -> None:
         "neighbour's nadir gap (the trial's curve is 0.79 at nadir): tracks are about 20 m apart at zero error "
         "rather than twice the 22 m half swath, and all paths are longer than the paper's.",
         "",
-        "Seed 1, each planner: estimated map, ground truth and tracks.",
+        "The adaptive planner does not stop while its own map says the survey is incomplete. Smoothing after "
+        "each surfacing moves the legs flown before it (the first leg's dead-reckoned estimate is off by the "
+        "initial compass error), so the map can show a strip along the near edge, or a nadir the next leg no "
+        "longer closes, that the boustrophedon will not revisit. Once the boustrophedon has nothing left ahead, "
+        "the planner flies completion legs over what the map still shows uncovered (one leg for cells it can "
+        "reach together, the same Theorem 1 credit and η as the spacing rule, replanned from the smoothed map "
+        "after the surfacing before it) until the map is complete; they are in the adaptive path lengths "
+        "above. The lawnmowers are fixed baselines and never revisit.",
+        "",
+        f"Seed {seeds[0]}, each planner: estimated map, ground truth and tracks.",
         "",
     ]
     for p in PLANNERS:
