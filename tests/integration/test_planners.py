@@ -26,13 +26,11 @@ def _paths(rows: list[dict[str, Any]]) -> float:
 
 
 @pytest.mark.slow
-def test_adaptive_completes_in_truth_and_by_its_estimate_on_every_seed(runs: dict[str, list[dict[str, Any]]]) -> None:
-    for r in runs["adaptive"]:
-        assert r["truth"]["fraction_covered"] > r["p1"], r["truth"]
-        assert r["complete"], r["estimate"]
-    # The worst-case lawnmower is a fixed baseline: it completes only where its assumed error bound
-    # (planner.worst_case_sigma_m) holds, which the first leg's dead reckoning from a 2-degree heading
-    # prior does not always respect (docs/results.md lists the seeds).
+def test_adaptive_and_worst_case_complete_in_truth_on_every_seed(runs: dict[str, list[dict[str, Any]]]) -> None:
+    for planner in ("adaptive", "worst-case"):
+        for r in runs[planner]:
+            assert r["truth"]["fraction_covered"] > r["p1"], (planner, r["truth"])
+            assert r["complete"], (planner, r["estimate"])
 
 
 @pytest.mark.slow
