@@ -57,7 +57,7 @@ def summarize(results: list[dict[str, Any]]) -> dict[str, dict[str, tuple[float,
                 ("truth_fraction_covered", v["truth"]["fraction_covered"]),
                 ("truth_mean_confidence", v["truth"]["mean_confidence"]),
                 ("estimate_fraction_covered", v["estimate"]["fraction_covered"]),
-                ("truth_complete", 1.0 if v["truth"]["fraction_covered"] >= r["criterion"]["p1"] else 0.0),
+                ("truth_complete", 1.0 if v["truth"]["fraction_covered"] > r["criterion"]["p1"] else 0.0),
                 ("estimate_complete", 1.0 if v["complete"] else 0.0),
                 ("duration_s", v["duration_s"]),
             ):

@@ -1,7 +1,9 @@
-"""Generate docs/results.md: the planners compared by ground truth on the same seeds.
+"""Generate docs/results.md: the planners compared by ground truth on the same seeds, one vehicle and two.
 
-Run: ``python scripts/make_results.py [--seeds 10] [--first-seed 1] [--docs DIR]`` (from the repository root,
-or ``make results``). ``--first-seed 11 --docs OUT`` writes the same report for seeds 11-20 to OUT instead.
+Run: ``python scripts/make_results.py [--seeds 10] [--first-seed 1] [--docs DIR] [--no-fleet]`` (from the
+repository root, or ``make results``). ``--first-seed 11 --docs OUT`` writes the same report for seeds 11-20
+to OUT instead. The two-vehicle section comes from ``scripts/fleet_results.py`` (seeds 1 to ``--seeds``);
+``--no-fleet`` keeps the section already in ``DOCS/fleet_results.md``.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ def main() -> None:
     ap.add_argument("--first-seed", type=int, default=1)
     ap.add_argument("--docs", default=str(REPO / "docs"), help="where results.md and results/ are written")
     ap.add_argument("--config", default=str(REPO / "configs" / "single_auv.toml"))
+    ap.add_argument("--no-fleet", action="store_true", help="reuse DOCS/fleet_results.md instead of re-running it")
     args = ap.parse_args()
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     t = time.perf_counter()
@@ -109,6 +112,13 @@ def main() -> None:
         lines.append(f"**{p}**: ![{p} truth](results/{p}/auv1_truth_coverage.png) ![{p} tracks](results/{p}/auv1_tracks.png)")
         lines.append("")
     lines += ["Per-run figures: `docs/results/planners.json`.", ""]
+    fleet_md = docs / "fleet_results.md"
+    if not args.no_fleet:
+        from scripts.fleet_results import fleet_section
+
+        fleet_md.write_text(fleet_section(args.seeds, docs))
+    if fleet_md.exists():
+        lines += [fleet_md.read_text()]
     (docs / "results.md").write_text("\n".join(lines))
     print("\n".join(lines[:20 + len(PLANNERS)]))
 

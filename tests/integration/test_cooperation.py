@@ -43,7 +43,7 @@ def test_cooperation_shortens_the_survey_and_both_complete_in_truth(results: dic
     coop, alone = _vehicles(results, "coop"), _vehicles(results, "alone")
     p1 = results["coop"][0]["criterion"]["p1"]
     for v in coop + alone:
-        assert v["truth"]["fraction_covered"] >= p1, v["truth"]
+        assert v["truth"]["fraction_covered"] > p1, v["truth"]
         assert v["complete"]
     path_coop = np.mean([v["path_length_m"] for v in coop])
     path_alone = np.mean([v["path_length_m"] for v in alone])
