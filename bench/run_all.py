@@ -11,6 +11,7 @@ for name in (
     "bench.bench_codec",
     "bench.bench_dashboard",
     "bench.bench_runtime",
+    "bench.bench_fleet",
 ):
     print(f"==> {name}")
     runpy.run_module(name, run_name="__main__")
