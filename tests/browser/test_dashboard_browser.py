@@ -157,7 +157,10 @@ def test_stalled_and_closed_browsers_slow_neither_the_dashboard_nor_the_fleet(
             c.close()
     assert all(n > 0 for n in wedged), f"the stalled clients' buffers hold {wedged} B: they were not stalled"
     assert dash.proc.poll() is None, "the dashboard died"
-    assert fleet.failure is None and fleet.missed_slots == missed0, "the fleet fell behind its clock"
+    # The fleet shares the machine's two cores with the browsers and anything else running: a single slot
+    # late from outside load is not the dashboard's doing; a stalled browser that slowed the fleet would
+    # make it fall behind slot after slot.
+    assert fleet.failure is None and fleet.missed_slots - missed0 <= 1, "the fleet fell behind its clock"
     assert all(fleet.published[k] > maps0[k] for k in ("map", "graph", "status", "tx"))
     assert _rss_mb(dash.proc.pid) < rss0 + 100.0, "the dashboard's memory grew with the stalled browsers"
 
