@@ -33,7 +33,7 @@ SCALE = 20.0  # simulated seconds per wall second, mavsim and agent clock alike
 # The link-loss survey: 30 simulated seconds down are 3 wall s at 10x, three times its heartbeat timeout.
 LOSS_SCALE = 10.0
 LOSS_TIMEOUT_S = 1.0  # wall s
-SEEDS = (1, 2, 3, 4)
+SEEDS = (1, 2, 3, 4, 5, 6, 7, 8)  # enough seeds to see the spread of the path (a completion leg or not)
 DRIVER = ["vehicles.auv1.mavlink.endpoint=\"udpin:127.0.0.1:0\"", "vehicles.auv1.mavlink.queue_size=200000"]
 
 

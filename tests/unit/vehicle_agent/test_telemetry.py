@@ -16,13 +16,13 @@ from vehicle_agent import telemetry
 
 @pytest.fixture(scope="module")
 def team() -> Iterator[tuple[FleetRun, list[tuple[float, bool | None, bool]]]]:
-    """Two vehicles, no loss, 300 mission seconds; per keyframe of auv1: (t, Status.recording, guidance's)."""
+    """Two vehicles, no loss, 520 mission seconds; per keyframe of auv1: (t, Status.recording, guidance's)."""
     cfg = load_config(
-        REPO / "configs" / "two_vehicles.toml", ['channel.loss_model="none"', "mission.max_duration_s=400"]
+        REPO / "configs" / "two_vehicles.toml", ['channel.loss_model="none"', "mission.max_duration_s=700"]
     )
     fleet = FleetRun(cfg)
     seen: list[tuple[float, bool | None, bool]] = []
-    while fleet.t_s < 300.0:
+    while fleet.t_s < 520.0:  # through the first turn (about 456 s to 491 s)
         fleet.step()
         core = fleet.by_name["auv1"].core
         out = core.last_output
