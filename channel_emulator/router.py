@@ -76,7 +76,7 @@ from fleet.telemetry_codec import (
 )
 from fleet.transport import Handle, LatestState, Transport
 
-__all__ = ["ChannelRouter", "RouterError"]
+__all__ = ["ChannelRouter", "RouterError", "arrival_message"]
 
 _log = logging.getLogger(__name__)
 
@@ -113,6 +113,17 @@ def _fault_spec(s: FaultSettings) -> FaultSpec:
         rate=s.rate,
         blackout=s.blackout,
         range_limit_m=s.range_limit_m,
+    )
+
+
+def arrival_message(ev: RxEvent) -> AcousticRx:
+    """What a receiver is handed for one copy that reached it (delivered, partial or range only)."""
+    if ev.arrival_time_s is None or ev.fate == "dropped":
+        raise ValueError(f"packet {ev.packet_id} to {ev.receiver} did not arrive ({ev.fate})")
+    return AcousticRx(
+        packet_id=ev.packet_id, sender=ev.sender, receiver=ev.receiver, fate=ev.fate, reason=ev.reason,
+        send_time_s=ev.send_time_s, arrival_time_s=ev.arrival_time_s, rate=ev.rate, n_bytes=ev.n_bytes,
+        airtime_s=ev.airtime_s, payload=ev.payload, frames=ev.frames, frame_mask=ev.frame_mask,
     )
 
 
@@ -551,21 +562,7 @@ class ChannelRouter:
 
     def _publish_arrival(self, ev: RxEvent) -> None:
         assert ev.arrival_time_s is not None and ev.fate != "dropped"
-        msg = AcousticRx(
-            packet_id=ev.packet_id,
-            sender=ev.sender,
-            receiver=ev.receiver,
-            fate=ev.fate,
-            reason=ev.reason,
-            send_time_s=ev.send_time_s,
-            arrival_time_s=ev.arrival_time_s,
-            rate=ev.rate,
-            n_bytes=ev.n_bytes,
-            airtime_s=ev.airtime_s,
-            payload=ev.payload,
-            frames=ev.frames,
-            frame_mask=ev.frame_mask,
-        )
+        msg = arrival_message(ev)
         self.transport.publish(self._keys.acoustic_rx(ev.receiver), encode(msg), reliable=True)
         self._stats["rx_published"] += 1
 

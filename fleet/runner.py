@@ -23,12 +23,12 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from channel_emulator.channel_model import ChannelModel, RxEvent
+from channel_emulator.channel_model import ChannelModel
 from channel_emulator.params import channel_params
+from channel_emulator.router import arrival_message
 from fleet.config import Config, VehicleConfig
 from fleet.rejections import RejectionCounter
 from fleet.simulator import GuidanceCommand, VehicleSimulator
-from fleet.telemetry_codec import AcousticRx
 from vehicle_agent.agent_core import VehicleCore
 from vehicle_agent.beliefs import Odometry, PositionFix
 from vehicle_agent.coverage_estimator import CoverageEstimator
@@ -229,15 +229,6 @@ def _write_pictures(run: VehicleRun, out: Path) -> None:
     )
 
 
-def _to_rx(ev: RxEvent) -> AcousticRx:
-    assert ev.arrival_time_s is not None and ev.fate != "dropped"
-    return AcousticRx(
-        packet_id=ev.packet_id, sender=ev.sender, receiver=ev.receiver, fate=ev.fate, reason=ev.reason,
-        send_time_s=ev.send_time_s, arrival_time_s=ev.arrival_time_s, rate=ev.rate, n_bytes=ev.n_bytes,
-        airtime_s=ev.airtime_s, payload=ev.payload, frames=ev.frames, frame_mask=ev.frame_mask,
-    )
-
-
 class FleetRun:
     """Every vehicle of a mission, in lockstep, with the acoustic channel between them (when on)."""
 
@@ -288,7 +279,7 @@ class FleetRun:
             if receiver.done:
                 self.after_end += 1
             else:
-                receiver.core.on_arrival(_to_rx(ev))
+                receiver.core.on_arrival(arrival_message(ev))
         for r in self.runs:
             r.refresh_smoothed()
 

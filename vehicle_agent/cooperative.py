@@ -54,6 +54,7 @@ import gtsam
 import numpy as np
 import numpy.typing as npt
 
+from channel_emulator.modem import owtt_range_m, project_range_2d
 from fleet.config import Config
 from fleet.errors import FleetError
 from fleet.packet_codec import (
@@ -348,7 +349,8 @@ class CooperativeEstimator:
         if mate is None:
             self.rejections.reject("unknown_sender", f"arrival from {rx.sender!r}, not a teammate")
             return False
-        r3 = self.cfg.channel.sound_speed_mps * (rx.arrival_time_s - rx.send_time_s - rx.airtime_s)
+        r3 = owtt_range_m(send_time_s=rx.send_time_s, arrival_time_s=rx.arrival_time_s, airtime_s=rx.airtime_s,
+                          sound_speed_mps=self.cfg.channel.sound_speed_mps)
         packet = None
         if rx.fate == "delivered" and rx.payload is not None:
             packet = self.decoder.decode(rx.payload)
@@ -358,7 +360,7 @@ class CooperativeEstimator:
             packet = None
         if their_slot is not None and math.isfinite(r3) and r3 >= 0:
             depth = packet.depth_m if packet is not None else own_depth_m
-            mate.last_range = (their_slot, _project(r3, own_depth_m, depth))
+            mate.last_range = (their_slot, project_range_2d(r3, own_depth_m, depth))
         if packet is None:
             self.stats["range_only"] += 1
             return False
@@ -368,7 +370,7 @@ class CooperativeEstimator:
             return False
         mate.packets.add(packet.slot)
         mate.last_rx_slot = max(packet.slot, mate.last_rx_slot or -1)
-        return self._use_packet(mate, packet, rx, own_depth_m)
+        return self._use_packet(mate, packet, r3, own_depth_m)
 
     def _new_node(self, mate: _Teammate, t_s: float, pose: gtsam.Pose2) -> int:
         key = int(gtsam.symbol(mate.symbol, mate.counter))
@@ -394,7 +396,8 @@ class CooperativeEstimator:
         out: npt.NDArray[np.float64] = self._nominal_q * steps
         return out
 
-    def _use_packet(self, mate: _Teammate, p: CoopPacket, rx: AcousticRx, own_depth_m: float) -> bool:
+    def _use_packet(self, mate: _Teammate, p: CoopPacket, r3: float, own_depth_m: float) -> bool:
+        """Add the factors of teammate ``mate``'s packet ``p``, which arrived with slant range ``r3``."""
         t_s = self.schedule.time_of(p.slot)
         rep = next(r for r in p.teammates if r.vehicle == self.index)
         if mate.node_times and t_s <= mate.node_times[-1] + _TIME_EPS_S:
@@ -466,10 +469,9 @@ class CooperativeEstimator:
 
         # Ranges: the one I measured from this arrival, and the one j measured from my transmission.
         sigma_r = self.cfg.channel.range_sigma_m
-        r3 = self.cfg.channel.sound_speed_mps * (rx.arrival_time_s - rx.send_time_s - rx.airtime_s)
         k_rx = self._k_at(t_s)
         if k_rx is not None and self.smoother.window_start <= k_rx < self.smoother.num_keyframes:
-            r2 = _project(r3, own_depth_m, p.depth_m)
+            r2 = project_range_2d(r3, own_depth_m, p.depth_m)
             self._add_range(mate, k_rx, mate.node_keys[t_s], r2, sigma_r, r3, t_s, t_s)
         else:
             self.stats["range_outside_window"] += 1
@@ -555,8 +557,3 @@ class CooperativeEstimator:
                 pairs.append(ab)
         return names, pairs
 
-
-def _project(r3: float, depth_a: float, depth_b: float) -> float:
-    """Horizontal range from the slant range and both depths (paper eq. 51)."""
-    dz = depth_a - depth_b
-    return math.sqrt(max(0.0, r3 * r3 - dz * dz))
