@@ -194,8 +194,18 @@ class PlannerConfig:
     worst_case_sigma_m: float = 5.0
     lookahead_m: float = 8.0
     max_completion_legs: int = 20  # adaptive only: completion legs after the boustrophedon (0 = none)
+    # adaptive only: the P2 a leg is planned for at cells only it will cover (no flown leg reaches them on
+    # either side: the near edge, the first leg's nadir); at or below coverage.p2 it is the paper's rule
+    single_pass_p2: float = 0.9
+    # adaptive only: surface for GPS fixes before a leg whose predicted cross-track sigma would exceed this
+    # (m) without them; 0 = never on demand (surface_every_tracks still applies)
+    surface_above_sigma_m: float = 0.0
 
     def problems(self) -> Iterator[tuple[str, Any, str]]:
+        if not self.surface_above_sigma_m >= 0.0:
+            yield "surface_above_sigma_m", self.surface_above_sigma_m, "a sigma in metres >= 0 (0 = never)"
+        if not 0.0 < self.single_pass_p2 < 1.0:
+            yield "single_pass_p2", self.single_pass_p2, "a probability in (0, 1)"
         if self.max_completion_legs < 0:
             yield "max_completion_legs", self.max_completion_legs, "an integer >= 0 (0 = none)"
         if self.eta_m < 0:

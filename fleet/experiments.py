@@ -60,6 +60,7 @@ def summarize(results: list[dict[str, Any]]) -> dict[str, dict[str, tuple[float,
                 ("truth_complete", 1.0 if v["truth"]["fraction_covered"] > r["criterion"]["p1"] else 0.0),
                 ("estimate_complete", 1.0 if v["complete"] else 0.0),
                 ("duration_s", v["duration_s"]),
+                ("gps_fixes", v.get("gps_fixes", 0)),
             ):
                 d.setdefault(key, []).append(float(val))
     return {p: {k: _mean_std(v) for k, v in d.items()} for p, d in by.items()}

@@ -1,7 +1,9 @@
 """The fleet experiments of docs/results.md (cooperative coverage, two vehicles, in process, seeded).
 
 (a) The paper's Table 1 in simulation: adaptive + cooperative, adaptive without communication, zero-error
-    and worst-case lawnmowers, each vehicle its own 200 m x 250 m workspace, no GPS (as in the field trial).
+    and worst-case lawnmowers, each vehicle its own 200 m x 250 m workspace, no scheduled surfacing (the
+    adaptive planner surfaces for GPS only when its predicted cross-track sigma would exceed 10 m); and the
+    estimator's consistency (NEES) over every seed at 0 % and 50 % loss.
 (b) The paper's Fig. 23: position covariance trace against time at 0, 20, 50, 80 and 100 % packet loss,
     filtered and smoothed, on the same lawnmower path so that only the estimator differs.
 (c) The paper's Fig. 24: one vehicle gets GPS fixes when it surfaces, the other never does; the other's
@@ -38,28 +40,60 @@ LOSSES = (0.0, 0.2, 0.5, 0.8, 1.0)
 EXTRA: list[str] = []  # overrides for every mission
 
 
+def _nees_inside(vs: list[dict[str, Any]]) -> float:
+    """Fraction of keyframes whose position NEES lies inside the 95 % chi-square band, over vehicles."""
+    total = sum(v["nees"]["keyframes"] for v in vs)
+    return sum(v["nees"]["inside_95"] * v["nees"]["keyframes"] for v in vs) / total if total else float("nan")
+
+
 def table1(seeds: list[int]) -> tuple[str, list[dict[str, Any]]]:
     cases = [(label, CONFIG, s, (*ov, *EXTRA)) for label, ov in TABLE1 for s in seeds]
     results = run_cases(cases)
     summ = summarize_by_label(results)
     lines = [
-        "| planner | path per vehicle (m) | truth covered | truth mean confidence | complete in truth |",
-        "|---|---|---|---|---|",
+        "| planner | path per vehicle (m) | truth covered | truth mean confidence | complete in truth "
+        "| complete by own estimate | GPS fixes per vehicle | NEES inside 95 % band |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     runs_per_label = {label: [r for r in results if r["label"] == label] for label, _ in TABLE1}
     for label, _ in TABLE1:
         d = summ[label]
-        n_veh = sum(len(r["vehicles"]) for r in runs_per_label[label])
+        vs = [v for r in runs_per_label[label] for v in r["vehicles"].values()]
+        n_veh = len(vs)
         done = round(d["truth_complete"][0] * n_veh)
+        own = round(d["estimate_complete"][0] * n_veh)
         lines.append(
             f"| {label} | {d['path_length_m'][0]:.0f} ± {d['path_length_m'][1]:.0f} "
             f"| {100 * d['truth_fraction_covered'][0]:.2f} ± {100 * d['truth_fraction_covered'][1]:.2f} % "
-            f"| {d['truth_mean_confidence'][0]:.4f} | {done}/{n_veh} |"
+            f"(min {100 * min(v['truth']['fraction_covered'] for v in vs):.2f} %) "
+            f"| {d['truth_mean_confidence'][0]:.4f} | {done}/{n_veh} | {own}/{n_veh} "
+            f"| {d['gps_fixes'][0]:.1f} | {100 * _nees_inside(vs):.1f} % |"
         )
     coop = summ["adaptive + cooperative"]["path_length_m"][0]
     alone = summ["adaptive, no communication"]["path_length_m"][0]
     lines.append("")
     lines.append(f"Cooperation changes the mean path by {100 * (coop - alone) / alone:+.1f} % (the paper's field trial: −16 %).")
+    return "\n".join(lines), results
+
+
+def consistency(seeds: list[int]) -> tuple[str, list[dict[str, Any]]]:
+    """NEES of both vehicles over every seed at 0 % and 50 % loss, on the zero-error lawnmower path."""
+    cases = [
+        (f"{p:.0%}", CONFIG, s, ('mission.planner="zero-error"', "channel.comms=true", f"channel.loss_probability={p}", *EXTRA))
+        for p in (0.0, 0.5) for s in seeds
+    ]
+    results = run_cases(cases)
+    lines = [
+        "| packet loss | vehicle-missions | keyframes with NEES inside the 95 % band | mean NEES (2 is consistent) "
+        "| worst vehicle-mission inside |",
+        "|---|---|---|---|---|",
+    ]
+    for label in ("0%", "50%"):
+        vs = [v for r in results if r["label"] == label for v in r["vehicles"].values()]
+        lines.append(
+            f"| {label} | {len(vs)} | {100 * _nees_inside(vs):.1f} % | {np.mean([v['nees']['mean'] for v in vs]):.2f} "
+            f"| {100 * min(v['nees']['inside_95'] for v in vs):.1f} % |"
+        )
     return "\n".join(lines), results
 
 
@@ -181,23 +215,29 @@ def fleet_section(seeds: int, out: Path) -> str:
     t0 = time.time()
     s = list(range(1, seeds + 1))
     a, ra = table1(s)
+    n, rn = consistency(s)
     b, rb = loss_sweep(s[: max(2, min(3, seeds))], out)
     c, rc = one_gps(1, out)
     took = time.time() - t0
     bench = REPO / "bench" / "out"
     bench.mkdir(parents=True, exist_ok=True)
-    strip = [{k: v for k, v in r.items()} for r in ra + rb + rc]
+    strip = [{k: v for k, v in r.items()} for r in ra + rn + rb + rc]
     (bench / "fleet_results.json").write_text(json.dumps(strip, indent=1) + "\n")
     return "\n".join([
         "## Two vehicles: cooperative coverage (the paper's Table 1, Figs. 23 and 24)",
         "",
         f"`python scripts/fleet_results.py --seeds {seeds}` (in-process runner, `configs/two_vehicles.toml`: two AUVs side by side,"
-        " no GPS, 10 s TDMA slots, the field trial's loss model at 20 % unless stated; seeds 1 to "
-        f"{seeds}; {len(ra) + len(rb) + len(rc)} missions in {took / 60:.0f} min on 2 worker processes).",
+        " no scheduled surfacing (GPS only when the predicted cross-track sigma would exceed 10 m), 10 s TDMA slots,"
+        " the field trial's loss model at 20 % unless stated; seeds 1 to "
+        f"{seeds}; {len(ra) + len(rn) + len(rb) + len(rc)} missions in {took / 60:.0f} min on 2 worker processes).",
         "",
         "### Path length and ground-truth coverage (mean ± std over vehicles and seeds)",
         "",
         a,
+        "",
+        f"### Consistency of the cooperative estimate (zero-error lawnmower path, seeds 1 to {seeds})",
+        "",
+        n,
         "",
         "### Position uncertainty against packet loss (zero-error lawnmower path, so that only the estimator differs)",
         "",

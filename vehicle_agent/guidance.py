@@ -41,7 +41,7 @@ import numpy.typing as npt
 
 from fleet.config import PlannerConfig, VehicleConfig
 from vehicle_agent.beliefs import PoseBelief, wrap_angle
-from vehicle_agent.planner import CoverageView, Leg, SurveyPlanner, surfaces_before_leg
+from vehicle_agent.planner import CoverageView, Leg, SurveyPlanner
 
 __all__ = ["GuidanceOutput", "Phase", "SurveyGuidance", "los_yaw", "track_errors"]
 
@@ -302,7 +302,7 @@ class SurveyGuidance:
             return None
         self._stage = "approach"
         self._e_int_m = 0.0
-        if surfaces_before_leg(nxt.index, self._pc.surface_every_tracks):
+        if self.planner.surfaces_before(nxt.index):
             self._phase = "surfacing"
             self._surface_until_s = t_s + self._pc.surface_duration_s
         else:

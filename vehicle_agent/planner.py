@@ -59,11 +59,23 @@ the surfacing before it (None when the smoothed map is complete: the survey ends
 once started; at most ``PlannerConfig.max_completion_legs`` (the mission's ``max_duration_s`` still
 applies). The lawnmowers are fixed baselines and never revisit.
 
-Why not a wider margin on the first leg instead. The paper's rule (section 5) sizes a pass for the cross-
-track uncertainty predicted for it and lets the feedback and the next pass follow the estimate as it
-improves; it has no term for the shift a later smoothing brings. With P2 = 0.5 a cell planned at the
-criterion's edge is covered in truth with a probability of one half or little more; where no later pass will come (the
-near edge) the smoothed map shows what that gave, and a completion leg is the rule's own answer to it.
+Cells only one pass covers. Every leg leaves a nadir band below P2 for the next leg, and at the paper's
+spacings the leg before it covers that band too (with the side ahead of it, which the planning credit
+leaves out). Two places have no second pass: the workspace's near edge (only the first leg) and the first
+leg's nadir band (only the second leg; nothing flies before the first). There, P2 = 0.5 means the cell is
+truly covered about half the time the plan is just met: in 40 two-vehicle missions without GPS
+(10 seeds, with and without communication) about nine tenths of the truly uncovered cells lay in those two
+strips while the map had them covered. So the first two legs plan the cells no flown leg reaches, even
+counting the side ahead of it, for ``planner.single_pass_p2`` (default 0.9: Theorem 1 margin
+1.645 sigma instead of 0.674 sigma) and the wider nadir band that leaves. Later legs keep P2 even where
+two nadir bands overlap: at the sigma where the spacing has shrunk so far, no single pass reaches 0.9.
+``single_pass_p2`` at or below P2 gives the paper's rule.
+
+Surfacing on demand. Without fixes the dead-reckoned sigma grows without bound, and the spacing with it
+shrinks (Theorem 1's band closes at sigma = 15.6 m for P2 = 0.5): a vehicle alone at sigma 12 m advances a
+few metres per leg. With ``planner.surface_above_sigma_m`` > 0, :meth:`AdaptivePlanner.next_leg`
+predicts the cross-track sigma of the next leg without fixes and, if it would exceed the bound anywhere,
+surfaces for fixes before that leg (as ``surface_every_tracks`` does) and plans the leg with them.
 
 Planning and feedback. :meth:`AdaptivePlanner.next_leg` plans the next leg at the end of the current one,
 predicting the GPS fixes of a surfacing before it; :meth:`AdaptivePlanner.revise` replans it once those fixes
@@ -192,6 +204,10 @@ class SurveyPlanner(Protocol):
         ...
 
     def planned_tracks(self) -> list[Leg]: ...
+
+    def surfaces_before(self, leg_index: int) -> bool:
+        """Whether the vehicle surfaces for GPS fixes before leg ``leg_index``."""
+        ...
 
 
 def surfaces_before_leg(leg_index: int, surface_every_tracks: int) -> bool:
@@ -388,6 +404,7 @@ class LawnmowerPlanner:
         self._legs = legs
         self._next = 0
         self._done = False
+        self._surface_every = planner_cfg.surface_every_tracks
 
     @property
     def kind(self) -> PlannerKind:
@@ -435,6 +452,9 @@ class LawnmowerPlanner:
     ) -> Leg | None:
         del belief, coverage_map, pose_cov
         return self.current_leg()
+
+    def surfaces_before(self, leg_index: int) -> bool:
+        return surfaces_before_leg(leg_index, self._surface_every)
 
     def planned_tracks(self) -> list[Leg]:
         return list(self._legs)
@@ -586,6 +606,12 @@ class AdaptivePlanner:
         self._base_touched = np.zeros(n, dtype=bool)  # per cell: within sonar range of one of them
         self._last_credit = np.zeros(n)
         self._last_touched = np.zeros(n, dtype=bool)
+        # Per cell: credit of the flown legs on both sides of each (what reaches a cell at all), and the P2
+        # the planner asks of a cell no flown leg reaches (see the module docstring, single-pass cells).
+        self._base_full = np.zeros(n)
+        self._last_full = np.zeros(n)
+        self._p_single = max(planner_cfg.single_pass_p2, coverage_cfg.p2)
+        self._surface_on_demand: set[int] = set()  # legs before which the predicted sigma asked for fixes
         self._s_last_m = 0.0
         self.last_sigma_rows_m: FloatArray = np.zeros(nr)  # predicted sigma per row, for telemetry
         # Completion legs (see :mod:`vehicle_agent.completion`): flown once the boustrophedon has ended.
@@ -630,7 +656,28 @@ class AdaptivePlanner:
             return self._plan_completion(belief, coverage_map, pose_cov, index, direction, fixes_ahead=True)
         if self._cur is not None:
             self._book(self._cur)
+        if self._needs_fixes(belief, pose_cov, index, direction):
+            self._surface_on_demand.add(index)
         return self._plan(belief, coverage_map, pose_cov, index, direction, fixes_ahead=True)
+
+    def surfaces_before(self, leg_index: int) -> bool:
+        """After every ``surface_every_tracks``-th leg, and before a leg whose predicted cross-track sigma
+        would exceed ``planner.surface_above_sigma_m`` without fixes."""
+        return surfaces_before_leg(leg_index, self._pc.surface_every_tracks) or leg_index in self._surface_on_demand
+
+    def _needs_fixes(self, belief: PoseBelief, pose_cov: FloatArray | None, index: int, direction: int) -> bool:
+        """Whether leg ``index`` flown without fixes first would end with more than the sigma bound."""
+        bound = self._pc.surface_above_sigma_m
+        if bound <= 0.0 or index == 0 or self.surfaces_before(index):
+            return False
+        f, margin = self._frame, self._pc.turn_margin_m
+        u_start = (f.u_min - margin) if direction > 0 else (f.u_max + margin)
+        u_end = (f.u_max + margin) if direction > 0 else (f.u_min - margin)
+        v_guess = self._legs[-1].v_m + max(self.spacing_m, self.rule.cell_m) if self._legs else f.v_min
+        cov0 = self._leg_start_cov(belief, pose_cov, index, f.to_en(u_start, v_guess), False)
+        yaw = math.atan2(direction * f.along[1], direction * f.along[0])
+        sig = self._sigma_rows(cov0, yaw, u_start, direction, abs(u_end - u_start), 0.0)
+        return bool(np.max(sig) > bound)
 
     def revise(
         self, belief: PoseBelief, coverage_map: CoverageView, *, pose_cov: FloatArray | None = None
@@ -674,8 +721,8 @@ class AdaptivePlanner:
             return leg
         cov = world_pose_cov(belief, pose_cov, math.radians(self._est.prior_sigma_deg))
         sig_rows = self._sigma_rows(cov, leg.yaw_rad, u0, leg.direction, length, max(s_now, 0.0))
-        p, unc = self._planning_state(coverage_map)
-        vstar = self.rule.offsets(rows.v_m, p, unc, rows.start, sig_rows, row_mask=ahead)
+        p, unc, tgt = self._planning_state(coverage_map, leg.index)
+        vstar = self.rule.offsets(rows.v_m, p, unc, rows.start, sig_rows, row_mask=ahead, target=tgt)
         target = np.where(np.isfinite(vstar), vstar - self._pc.eta_m, np.inf)[ahead]
         if not np.any(np.isfinite(target)):
             return leg
@@ -752,9 +799,9 @@ class AdaptivePlanner:
         yaw = math.atan2(direction * f.along[1], direction * f.along[0])
         sig_rows = self._sigma_rows(cov0, yaw, u_start, direction, abs(u_end - u_start), 0.0)
         # Before the leg, a surfacing's fixes are in the map once the guidance asks for a revision.
-        smoothed = not fixes_ahead and surfaces_before_leg(index, self._pc.surface_every_tracks)
-        p, unc = self._planning_state(coverage_map, smoothed=smoothed)
-        vstar = self.rule.offsets(rows.v_m, p, unc, rows.start, sig_rows)
+        smoothed = not fixes_ahead and self.surfaces_before(index)
+        p, unc, tgt = self._planning_state(coverage_map, index, smoothed=smoothed)
+        vstar = self.rule.offsets(rows.v_m, p, unc, rows.start, sig_rows, target=tgt)
         if not np.any(np.isfinite(vstar)):
             if index < len(self._legs):
                 del self._legs[index:]  # a revision found nothing left: the leg is not flown
@@ -878,7 +925,7 @@ class AdaptivePlanner:
         k = max(1, math.ceil(t_turn / self._est.keyframe_s))
         for _ in range(k):
             cov = propagate_pose_cov(cov, d_e / k, d_n / k, t_turn / k, self._noise, self._est.keyframe_s)
-        if fixes_ahead and surfaces_before_leg(index, self._pc.surface_every_tracks):
+        if fixes_ahead and self.surfaces_before(index):
             n_fixes = max(1.0, math.floor(self._pc.surface_duration_s / self._pc.gps_fix_interval_s))
             var = self._noise.gps_sigma_m**2 / n_fixes
             out = np.zeros((3, 3))
@@ -905,11 +952,12 @@ class AdaptivePlanner:
         del leg  # its per-row offsets and sigmas are the planner's own record
         if self._last is not None:
             self._base = 1.0 - (1.0 - self._base) * (1.0 - self._last_credit)
+            self._base_full = 1.0 - (1.0 - self._base_full) * (1.0 - self._last_full)
             self._base_touched |= self._last_touched
         v = self._cur_v.copy()
         s = np.where(np.isfinite(v), self._cur_sigma, np.nan)
         self._last = _Booked(v, s, v.copy(), s.copy(), self._smoothed_sigma_rows(s))
-        self._last_credit, self._last_touched = self._credit(v, s)
+        self._last_credit, self._last_touched, self._last_full = self._credit(v, s)
         self._started = False
 
     def _smoothed_sigma_rows(self, sigma_plan: FloatArray) -> FloatArray:
@@ -917,7 +965,7 @@ class AdaptivePlanner:
 
         The plan's sigma where no surfacing follows the leg (NaN where it does not cross a row).
         """
-        if not surfaces_before_leg(len(self._legs), self._pc.surface_every_tracks):
+        if not self.surfaces_before(len(self._legs)):
             return sigma_plan.copy()
         cov0, yaw, u_start, direction, length = self._cur_start
         n_fixes = max(1.0, math.floor(self._pc.surface_duration_s / self._pc.gps_fix_interval_s))
@@ -955,27 +1003,31 @@ class AdaptivePlanner:
         s_map = np.where(resolved, sig, np.minimum(sig, b.sigma_plan_m))
         b.v_used_m = np.where(ok, v_map, b.v_plan_m)
         b.sigma_used_m = np.where(ok, s_map, b.sigma_smoothed_m if smoothed else b.sigma_plan_m)
-        self._last_credit, self._last_touched = self._credit(b.v_used_m, b.sigma_used_m)
+        self._last_credit, self._last_touched, self._last_full = self._credit(b.v_used_m, b.sigma_used_m)
 
-    def _credit(self, v_rows: FloatArray, sigma_rows: FloatArray) -> tuple[FloatArray, BoolArray]:
-        """Planning credit (behind only) of one leg at per-row offsets and sigmas; and the cells it reached."""
+    def _credit(self, v_rows: FloatArray, sigma_rows: FloatArray) -> tuple[FloatArray, BoolArray, FloatArray]:
+        """One leg at per-row offsets and sigmas: its planning credit (behind only), the cells it reached, and
+        its credit on both sides."""
         rows = self._rows
         on = np.isfinite(v_rows)[rows.row]
         delta = rows.v_m[on] - v_rows[rows.row[on]]
+        full = np.zeros(rows.v_m.size)
+        full[on] = self.rule.credit_cells(delta, sigma_rows[rows.row[on]])
         credit = np.zeros(rows.v_m.size)
-        credit[on] = self.rule.behind_credit_cells(delta, sigma_rows[rows.row[on]])
+        credit[on] = np.where(delta < 0.0, full[on], 0.0)
         touched = np.zeros(rows.v_m.size, dtype=bool)
         touched[np.flatnonzero(on)[np.abs(delta) <= self.rule.model.max_range_m]] = True
-        return credit, touched
+        return credit, touched, full
 
     def _planning_state(
-        self, coverage_map: CoverageView, *, smoothed: bool = False
-    ) -> tuple[FloatArray, BoolArray]:
-        """P per cell (rows order) as the planner sees it, and the cells it must still cover.
+        self, coverage_map: CoverageView, leg_index: int, *, smoothed: bool = False
+    ) -> tuple[FloatArray, BoolArray, FloatArray]:
+        """P per cell (rows order) as the planner sees it, the cells it must still cover, and their target.
 
         The map's value, capped by the planning credit of the legs flown within sonar range of the cell
         (see the module docstring); per row, cells more than a nadir gap and a cell behind the last leg are
-        left behind.
+        left behind. The target is P2, or ``planner.single_pass_p2`` for a cell that no flown leg reaches
+        even on the side ahead of it (the near edge, the first leg's nadir): only the next pass covers it.
         """
         grid = np.asarray(coverage_map.prob_covered_grid)
         if grid.shape != self._ws.shape:
@@ -994,7 +1046,11 @@ class AdaptivePlanner:
             floor = b.v_used_m - gaps - self.rule.cell_m
             floor = np.where(np.isfinite(floor), floor, np.nanmin(floor))
             unc &= rows.v_m >= floor[rows.row]
-        return p, unc
+        target: FloatArray = np.full(p.shape, self.rule.p2)
+        if leg_index <= 1:
+            reached = 1.0 - (1.0 - self._base_full) * (1.0 - self._last_full)
+            target[reached < self.rule.p2 - COVERED_TOL] = self._p_single
+        return p, unc, target
 
 
 def _profile_knots(

@@ -78,7 +78,7 @@ class SpacingRule:
         ends = [b for _, b in self.intervals if math.isfinite(b)]
         self.reach_m = max(ends) if ends else model.max_range_m  # beyond it a pass credits nothing
         self.alpha = float(ndtri(0.5 * (1.0 + p2)))  # Theorem 1: Φ_N(α) = P2 in one dimension
-        self._gap_cache: dict[float, float] = {}
+        self._gap_cache: dict[tuple[float, float], float] = {}
 
     # -------------------------------------------------------------------------------- one pass
 
@@ -95,19 +95,21 @@ class SpacingRule:
         out: FloatArray = np.where(d > 0.0, 2.0 * ndtr(d / sigma_m) - 1.0, 0.0)
         return out
 
-    def nadir_gap_m(self, sigma_m: float) -> float:
-        """Half-width of the band around a pass's nadir it leaves below P2 on its own (m).
+    def nadir_gap_m(self, sigma_m: float, p: float | None = None) -> float:
+        """Half-width of the band around a pass's nadir it leaves below ``p`` (default P2) on its own (m).
 
-        If no range reaches P2 in one pass (very large sigma), the range of the largest credit instead, so
+        If no range reaches ``p`` in one pass (very large sigma), the range of the largest credit instead, so
         that a pass still puts the frontier where it helps most.
         """
+        level = self.p2 if p is None else max(float(p), self.p2)
         # Cached per sigma rounded up to a millimetre (a slightly wider gap; keeps the cache bounded).
-        key = math.ceil(max(sigma_m, 0.0) * 1000.0 - 1e-6) / 1000.0
+        key = (math.ceil(max(sigma_m, 0.0) * 1000.0 - 1e-6) / 1000.0, level)
         hit = self._gap_cache.get(key)
         if hit is not None:
             return hit
+        sig = key[0]
         if self.credit_kind == "theorem1":
-            s = self.alpha * key
+            s = float(ndtri(0.5 * (1.0 + level))) * sig
             best = math.inf
             for a, b in self.intervals:
                 lo, hi = max(a + s, 0.0), b - s
@@ -118,8 +120,8 @@ class SpacingRule:
                 best = max(0.5 * (widest[0] + widest[1]), 0.0)
         else:
             y = np.arange(0.0, self.reach_m + 1.0, 1.0 / 64.0)
-            c = self.credit(y, key)
-            ok = np.flatnonzero(c >= self.p2 - 1e-9)
+            c = self.credit(y, sig)
+            ok = np.flatnonzero(c >= level - 1e-9)
             best = float(y[ok[0]]) if ok.size else float(y[int(np.argmax(c))])
         self._gap_cache[key] = best
         return best
@@ -138,13 +140,19 @@ class SpacingRule:
     def behind_credit_cells(self, delta_m: FloatArray, sigma_m: FloatArray) -> FloatArray:
         """:meth:`behind_credit` with a sigma per cell: ``delta_m`` and ``sigma_m`` both (n,)."""
         d = np.asarray(delta_m, dtype=np.float64)
+        res: FloatArray = np.where(d < 0.0, self.credit_cells(d, sigma_m), 0.0)
+        return res
+
+    def credit_cells(self, delta_m: FloatArray, sigma_m: FloatArray) -> FloatArray:
+        """:meth:`credit` (both sides of the pass) with a sigma per cell: ``delta_m`` and ``sigma_m`` both (n,)."""
+        d = np.asarray(delta_m, dtype=np.float64)
         s = np.asarray(sigma_m, dtype=np.float64)
         if self.credit_kind != "theorem1":
             out = np.zeros(d.shape)
             key = np.round(s, 2)  # Lemma 1 is evaluated per sigma: group them on a 1 cm grid
             for k in np.unique(key):
                 sel = key == k
-                out[sel] = self.behind_credit(d[sel], float(k))
+                out[sel] = self.credit(d[sel], float(k))
             return out
         x = np.abs(d)
         dist = np.full(x.shape, -np.inf)
@@ -153,9 +161,8 @@ class SpacingRule:
         exact = s <= _SIGMA_ZERO_M
         with np.errstate(divide="ignore", invalid="ignore"):
             soft = np.where(dist > 0.0, 2.0 * ndtr(dist / np.where(exact, 1.0, s)) - 1.0, 0.0)
-        credit = np.where(exact, (dist >= -1e-12).astype(np.float64), soft)
-        res: FloatArray = np.where(d < 0.0, credit, 0.0)
-        return res
+        credit: FloatArray = np.where(exact, (dist >= -1e-12).astype(np.float64), soft)
+        return credit
 
     def apply(self, v_cells_m: FloatArray, p: FloatArray, v_track_m: float, sigma_m: float) -> FloatArray:
         """Planning P(W >= w_th) of cells after a pass at ``v_track_m`` (MAX combination, behind only)."""
@@ -166,7 +173,12 @@ class SpacingRule:
     # -------------------------------------------------------------------------------- offsets
 
     def row_offset(
-        self, v_m: FloatArray, p: FloatArray, uncovered: npt.NDArray[np.bool_], sigma_m: float
+        self,
+        v_m: FloatArray,
+        p: FloatArray,
+        uncovered: npt.NDArray[np.bool_],
+        sigma_m: float,
+        target: FloatArray | None = None,
     ) -> float:
         """v*(row): the largest offset on the search grid whose pass closes this row's frontier.
 
@@ -175,6 +187,7 @@ class SpacingRule:
             p: (m,) their P(W >= w_th) as the planner sees it.
             uncovered: (m,) bool, True for the cells the pass may have to cover; at least one.
             sigma_m: cross-track sigma of the pass at this row.
+            target: (m,) the probability each cell must reach (default P2 everywhere; see :meth:`offsets`).
         """
         unc = np.asarray(uncovered, dtype=bool)
         f = float(v_m[unc][0])
@@ -186,9 +199,12 @@ class SpacingRule:
         if not np.any(sel):
             return float(cand[-1])
         vc = v_m[sel]
-        need = 1.0 - (1.0 - self.p2) / (1.0 - np.minimum(p[sel], self.p2 - 1e-12))
+        need = self._need(p[sel], None if target is None else target[sel])
         delta = cand[:, None] - vc[None, :]
-        required = delta >= gap - 1e-9
+        gaps: FloatArray | float = gap
+        if target is not None:  # a cell asked more of is left for the next pass over a wider nadir band
+            gaps = np.array([self.nadir_gap_m(sigma_m, float(t)) for t in target[sel]])[None, :]
+        required = delta >= gaps - 1e-9
         ok = ~required | self._reaches(delta, sigma_m, need)
         feasible = np.flatnonzero(ok.all(axis=1))
         return float(cand[feasible[-1]]) if feasible.size else f
@@ -217,9 +233,10 @@ class SpacingRule:
         row_start: IntArray,
         sigma_rows_m: FloatArray,
         row_mask: npt.NDArray[np.bool_] | None = None,
+        target: FloatArray | None = None,
     ) -> float | None:
         """min over rows of v*(row), or None when no row has an uncovered cell (arguments as :meth:`offsets`)."""
-        per_row = self.offsets(v_m, p, uncovered, row_start, sigma_rows_m, row_mask)
+        per_row = self.offsets(v_m, p, uncovered, row_start, sigma_rows_m, row_mask, target)
         if not np.any(np.isfinite(per_row)):
             return None
         return float(np.nanmin(per_row))
@@ -232,6 +249,7 @@ class SpacingRule:
         row_start: IntArray,
         sigma_rows_m: FloatArray,
         row_mask: npt.NDArray[np.bool_] | None = None,
+        target: FloatArray | None = None,
     ) -> FloatArray:
         """v*(row) of every row: (n_rows,), NaN for rows without an uncovered cell or outside ``row_mask``.
 
@@ -240,6 +258,8 @@ class SpacingRule:
             row_start: (n_rows + 1,) index of each row's first cell, then n.
             sigma_rows_m: (n_rows,) cross-track sigma of the pass at each row.
             row_mask: (n_rows,) rows to consider (default all).
+            target: (n,) the probability each uncovered cell must reach, at least P2 (default P2 everywhere);
+                the adaptive planner asks more where no other pass will come.
         """
         n_rows = row_start.size - 1
         out: FloatArray = np.full(n_rows, np.nan)
@@ -253,11 +273,18 @@ class SpacingRule:
         if rows.size == 0:
             return out
         if self.credit_kind == "theorem1":
-            out[rows] = self._row_offsets(v_m, p, uncovered, row_start, sigma_rows_m, rows)
+            out[rows] = self._row_offsets(v_m, p, uncovered, row_start, sigma_rows_m, rows, target)
             return out
         for r in rows.tolist():
             a, b = int(row_start[r]), int(row_start[r + 1])
-            out[r] = self.row_offset(v_m[a:b], p[a:b], uncovered[a:b], float(sigma_rows_m[r]))
+            tgt = None if target is None else target[a:b]
+            out[r] = self.row_offset(v_m[a:b], p[a:b], uncovered[a:b], float(sigma_rows_m[r]), tgt)
+        return out
+
+    def _need(self, p: FloatArray, target: FloatArray | None) -> FloatArray:
+        """Credit one more pass must give cells at ``p`` to bring them to ``target`` (P2 if None), MAX rule."""
+        t = np.full(p.shape, self.p2) if target is None else np.maximum(target, self.p2)
+        out: FloatArray = 1.0 - (1.0 - t) / (1.0 - np.minimum(p, t - 1e-12))
         return out
 
     def _row_offsets(
@@ -268,6 +295,7 @@ class SpacingRule:
         row_start: IntArray,
         sigma_rows_m: FloatArray,
         rows: IntArray,
+        target: FloatArray | None = None,
     ) -> FloatArray:
         """:meth:`row_offset` of many rows at once (Theorem 1 credit): (r,) v* of ``rows``."""
         starts, ends = row_start[rows], row_start[rows + 1]
@@ -294,10 +322,19 @@ class SpacingRule:
         idx = np.minimum(idx, v_m.size - 1)
         vc = v_m[idx]
         sel = valid & uncovered[idx]
-        need = 1.0 - (1.0 - self.p2) / (1.0 - np.minimum(p[idx], self.p2 - 1e-12))
+        need = self._need(p[idx], None if target is None else target[idx])
         t = sig[:, None] * ndtri(0.5 * (1.0 + np.clip(need, 0.0, 1.0 - 1e-12)))  # (r, m)
         delta = cand[:, :, None] - vc[:, None, :]  # (r, k, m)
-        required = (delta >= gap[:, None, None] - 1e-9) & sel[:, None, :]
+        gap_req = gap[:, None, None]
+        if target is not None:  # a cell asked more of is left for the next pass over a wider nadir band
+            tc = np.maximum(target[idx], self.p2)
+            gap_cells = np.empty(tc.shape)
+            for level in np.unique(tc).tolist():
+                g = np.array([self.nadir_gap_m(float(x), level) for x in sig])
+                at = tc == level
+                gap_cells[at] = np.broadcast_to(g[:, None], tc.shape)[at]
+            gap_req = gap_cells[:, None, :]
+        required = (delta >= gap_req - 1e-9) & sel[:, None, :]
         reach = np.zeros(delta.shape, dtype=bool)
         for a, b in self.intervals:
             reach |= (delta >= a + t[:, None, :] - 1e-9) & (delta <= b - t[:, None, :] + 1e-9)

@@ -14,7 +14,7 @@ from fleet.config import CoverageConfig, PlannerConfig, VehicleConfig
 from tests.conftest import FIELD_CURVE
 from vehicle_agent.beliefs import PoseBelief, wrap_angle
 from vehicle_agent.guidance import GuidanceOutput, SurveyGuidance, los_yaw, track_errors
-from vehicle_agent.planner import CoverageView, LawnmowerPlanner, Leg, TrackFrame
+from vehicle_agent.planner import CoverageView, LawnmowerPlanner, Leg, TrackFrame, surfaces_before_leg
 from vehicle_agent.reading_model import ConfidenceLevels, SingleReadingModel
 from vehicle_agent.sensor_curve import SensorCurve
 
@@ -123,6 +123,7 @@ class CountingPlanner:
     updates: list[float] = field(default_factory=list)
     revisions: list[float] = field(default_factory=list)
     served: bool = False
+    surface_every: int = 0
 
     kind = "adaptive"
     spacing_m = 20.0
@@ -167,12 +168,16 @@ class CountingPlanner:
     def planned_tracks(self) -> list[Leg]:
         return [self.leg]
 
+    def surfaces_before(self, leg_index: int) -> bool:
+        return surfaces_before_leg(leg_index, self.surface_every)
+
 
 @pytest.mark.parametrize("surface_every_tracks", [0, 1])
 def test_feedback_on_the_leg_and_revisions_in_transit_are_requested_periodically(surface_every_tracks: int) -> None:
     frame = TrackFrame(RECT.polygon, 0.0, -10.0, -10.0)
     legs = [frame.make_leg(0, 0.0, 1, -15.0, 115.0), frame.make_leg(1, 20.0, -1, -15.0, 115.0)]
     planner = SequencePlanner(legs)
+    planner.surface_every = surface_every_tracks
     guidance = SurveyGuidance(
         planner,  # type: ignore[arg-type]
         NoMap(),

@@ -10,6 +10,7 @@ import numpy.typing as npt
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.special import ndtri
 
 from fleet.config import CoverageConfig, EstimatorConfig, NoiseConfig, PlannerConfig, VehicleConfig
 from tests.conftest import FIELD_CURVE
@@ -53,7 +54,8 @@ class Grid:
 def adaptive(
     vehicle: VehicleConfig = SMALL, *, noise: NoiseConfig = QUIET, **planner: float
 ) -> AdaptivePlanner:
-    pc = PlannerConfig(**{"surface_every_tracks": 0, **planner})  # type: ignore[arg-type]
+    # The paper's rule (P2 everywhere) unless a test asks for the single-pass target.
+    pc = PlannerConfig(**{"surface_every_tracks": 0, "single_pass_p2": COVERAGE.p2, **planner})  # type: ignore[arg-type]
     ws = Workspace.from_polygon(vehicle.polygon, COVERAGE.cell_m)
     return AdaptivePlanner(
         workspace=ws,
@@ -591,3 +593,70 @@ def test_smoothed_sigma_is_about_the_fix_sigma_along_the_whole_leg() -> None:
     assert ss == pytest.approx(s2)
     assert np.all(smooth <= forward + 1e-9)
     assert forward[-1] > 8.0 and smooth.max() < 1.2 and smooth[0] == pytest.approx(0.85, abs=0.01)
+
+
+# ---------------------------------------------------------------------------------------------- single-pass cells
+
+
+def _first_three_legs(single_pass_p2: float, sigma: float) -> list[float]:
+    """Offsets of the first three legs at a constant sigma, each flown exactly on its plan."""
+    planner = adaptive(single_pass_p2=single_pass_p2)
+    cmap = CoverageMap(MODEL, Workspace.from_polygon(SMALL.polygon, 1.0), COVERAGE)
+    b, cov = belief_cov(-5.0, -5.0, 0.0, sigma)
+    out = []
+    for _ in range(3):
+        leg = planner.next_leg(b, cmap, pose_cov=cov)
+        assert leg is not None and leg.straight
+        out.append(leg.v_m)
+        b = fly(cmap, leg, sigma)
+    return out
+
+
+@pytest.mark.parametrize("sigma", [1.0, 3.0])
+def test_cells_only_one_pass_covers_are_planned_at_the_single_pass_p2(sigma: float) -> None:
+    paper = _first_three_legs(COVERAGE.p2, sigma)
+    single = _first_three_legs(0.9, sigma)
+    # Theorem 1 credit 2Φ(d/σ) − 1 >= P: the margin from the swath's edge is σ Φ⁻¹((1 + P)/2).
+    shift = sigma * (float(ndtri(0.95)) - float(ndtri(0.75)))
+    # Leg 0: the near edge (x = 0) is covered by it alone, so it moves in by the extra margin.
+    assert single[0] == pytest.approx(paper[0] - shift, abs=RULE.step_m)
+    assert RULE.credit(np.array([single[0] - 0.5]), sigma)[0] >= 0.9  # the edge cell
+    # Leg 1: leg 0's nadir band is covered by it alone (leg 0 leaves it below P2 and nothing comes before
+    # it); with leg 0's own credit behind it (MAX rule), every cell of the band reaches 0.9.
+    band = single[0] + np.arange(-RULE.nadir_gap_m(sigma), RULE.nadir_gap_m(sigma), 0.25)
+    own = RULE.behind_credit(band - single[0], sigma)
+    assert np.all(1.0 - (1.0 - own) * (1.0 - RULE.credit(band - single[1], sigma)) >= 0.9)
+    assert single[1] - single[0] < paper[1] - paper[0] - shift + RULE.step_m
+    # Leg 2 onwards: leg 1's nadir is also inside leg 0's swath, and the paper's spacing comes back.
+    assert single[2] - single[1] == pytest.approx(paper[2] - paper[1], abs=RULE.step_m)
+
+
+def test_the_single_pass_target_widens_the_nadir_band_a_pass_leaves_to_the_next() -> None:
+    for sigma in (0.5, 2.0, 5.0):
+        assert RULE.nadir_gap_m(sigma, 0.9) == pytest.approx(RULE.nadir_gap_m(0.0) + sigma * float(ndtri(0.95)))
+        assert RULE.nadir_gap_m(sigma, 0.3) == RULE.nadir_gap_m(sigma)  # never below P2
+
+
+# ---------------------------------------------------------------------------------------------- surfacing on demand
+
+
+def test_surfaces_before_a_leg_whose_predicted_sigma_exceeds_the_bound() -> None:
+    noise = NoiseConfig(dvl_sigma_mps=0.02, heading_rw_sigma_deg_per_sqrt_s=0.06, gps_sigma_m=1.7)
+    grid = Grid(np.zeros((120, 80), np.float32))
+    outcomes = {}
+    for bound in (0.0, 5.5, 9.0):
+        planner = adaptive(noise=noise, surface_above_sigma_m=bound)
+        b, cov = belief_cov(-5.0, -5.0, 0.0, 2.0)
+        cov[2, 2] = math.radians(0.5) ** 2
+        leg = planner.next_leg(b, grid, pose_cov=cov)
+        assert leg is not None and not planner.surfaces_before(0)  # never before the first leg
+        # At its end: 5 m and 1.5 degrees; without fixes the next leg would end above 5.5 m, below 9 m.
+        end = PoseBelief(0.0, leg.end_east_m, leg.end_north_m, leg.yaw_rad, np.eye(2) * 25.0)
+        end_cov = np.diag([25.0, 25.0, math.radians(1.5) ** 2])
+        leg2 = planner.next_leg(end, grid, pose_cov=end_cov)
+        assert leg2 is not None
+        outcomes[bound] = (planner.surfaces_before(1), planner.last_sigma_rows_m.copy())
+    assert outcomes[5.5][0] and not outcomes[0.0][0] and not outcomes[9.0][0]
+    # Planned with the fixes of the surfacing: the leg starts at the fixes' sigma, not at 5 m.
+    assert outcomes[5.5][1].min() < 1.5 < 5.0 <= outcomes[0.0][1].min()
+    assert outcomes[9.0][1].max() > 5.5
