@@ -636,10 +636,12 @@ class AdaptivePlanner:
 
     @property
     def spacing_m(self) -> float:
-        if not self._legs:
+        """Offset of the last boustrophedon leg from the one before it; completion legs do not count."""
+        legs = self._legs if self._first_completion is None else self._legs[: self._first_completion]
+        if not legs:
             return math.nan
-        prev = self._legs[-2].v_m if len(self._legs) > 1 else self._frame.v_min
-        return self._legs[-1].v_m - prev
+        prev = legs[-2].v_m if len(legs) > 1 else self._frame.v_min
+        return legs[-1].v_m - prev
 
     def current_leg(self) -> Leg | None:
         return self._cur

@@ -1,7 +1,7 @@
 """Two vehicles, in process: cooperation pays, the estimates stay consistent, and loss costs little.
 
-Full-length missions of configs/two_vehicles.toml (no GPS, as in the field trial), two seeds each, run
-once for the module in two worker processes.
+Full-length missions of configs/two_vehicles.toml (no scheduled surfacing; GPS only when a leg's predicted
+cross-track sigma would exceed 10 m), two seeds each, run once for the module in two worker processes.
 """
 
 from __future__ import annotations
@@ -50,6 +50,8 @@ def test_cooperation_shortens_the_survey_and_both_complete_in_truth(results: dic
     assert path_coop < 0.95 * path_alone, (path_coop, path_alone)
     for v in coop:
         assert v["acomms"]["received"] > 100 and v["acomms"]["max_packet_bytes"] <= 64
+        # Cooperation keeps the predicted cross-track sigma under the surfacing bound: no GPS needed.
+        assert v["gps_fixes"] == 0
 
 
 def test_estimates_are_consistent_at_0_and_50_percent_loss(results: dict[str, list[dict[str, Any]]]) -> None:

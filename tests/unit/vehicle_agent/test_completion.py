@@ -181,6 +181,8 @@ def test_a_strip_behind_the_frontier_gets_a_completion_leg_and_the_survey_ends_c
     flown = _survey(planner, view, SMALL)
     assert planner.done and flown == list(range(n_plain + 1))
     assert _fraction(view) == 1.0
+    # The spacing reported is the boustrophedon's, not the jump back to the strip.
+    assert planner.spacing_m == pytest.approx(ref.spacing_m) and planner.spacing_m > 0.0
     last = planner.planned_tracks()[-1]
     assert last.index == n_plain and not last.projected
     u = planner._rows.u_m
