@@ -455,6 +455,32 @@ class TrajectorySmoother:
         """
         return self._covs[self._check_in_window(k, "cov_pose")].copy()
 
+    def joint_position_cov(self, keys: list[int]) -> npt.NDArray[np.float64]:
+        """(2m, 2m) joint covariance of the positions of ``keys`` (own or foreign), local (east, north) frame.
+
+        Solved from the window's graph at the current estimate (a full marginal computation: for tests and
+        diagnostics, not for every keyframe).
+
+        Raises:
+            ValueError: a key is not in the window.
+            EstimatorError: GTSAM failed.
+        """
+        for k in keys:
+            if not self._values.exists(k):
+                raise ValueError(f"joint_position_cov: {gtsam.DefaultKeyFormatter(k)} is not in the window")
+        m = len(keys)
+        out: npt.NDArray[np.float64] = np.zeros((2 * m, 2 * m))
+        try:
+            joint = gtsam.Marginals(self._graph, self._values).jointMarginalCovariance(gtsam.KeyVector(keys))
+            rots = [_rot(self._values.atPose2(k).theta()) for k in keys]
+            for i, ki in enumerate(keys):
+                for j, kj in enumerate(keys):
+                    block = np.asarray(joint.at(ki, kj))[:2, :2]
+                    out[2 * i : 2 * i + 2, 2 * j : 2 * j + 2] = rots[i] @ block @ rots[j].T
+        except _GTSAM_ERRORS as exc:
+            raise EstimatorError(f"joint marginal of {m} poses failed: {exc}") from exc
+        return 0.5 * (out + out.T)
+
     def trace_position_cov(self, k: int) -> float:
         """Trace of keyframe ``k``'s position covariance (m²); the same in body and world frames."""
         c = self._covs[self._check_in_window(k, "trace_position_cov")]

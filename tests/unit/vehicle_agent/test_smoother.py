@@ -188,6 +188,21 @@ def test_belief_rotates_the_position_covariance_into_the_world_frame() -> None:
     assert sm.trace_position_cov(0) == pytest.approx(5.0)
 
 
+def test_joint_position_cov_holds_each_belief_and_their_correlation() -> None:
+    sm, _ = _dead_reckoned(40)
+    sm.add_position_fix(39, PositionFix(t_s=sm.belief(39).t_s, east_m=sm.belief(39).east_m, north_m=sm.belief(39).north_m, sigma_m=1.0))
+    assert sm.optimize() is not None
+    keys = [sm.key(5), sm.key(30)]
+    joint = sm.joint_position_cov(keys)
+    np.testing.assert_allclose(joint[:2, :2], sm.belief(5).cov_en_m2, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(joint[2:, 2:], sm.belief(30).cov_en_m2, rtol=1e-6, atol=1e-9)
+    # Dead reckoning joins them: the difference is far better known than either pose.
+    d = np.hstack([np.eye(2), -np.eye(2)])
+    assert np.trace(d @ joint @ d.T) < np.trace(joint[:2, :2]) + np.trace(joint[2:, 2:])
+    with pytest.raises(ValueError, match="not in the window"):
+        sm.joint_position_cov([int(gtsam.symbol("q", 1))])
+
+
 # ---------------------------------------------------------------------------------------------- window vs batch
 
 
