@@ -21,6 +21,7 @@ CASES = {
     "alone": ('mission.planner="adaptive"', "channel.comms=false"),
     "loss0": ('mission.planner="zero-error"', "channel.comms=true", "channel.loss_probability=0.0"),
     "loss50": ('mission.planner="zero-error"', "channel.comms=true", "channel.loss_probability=0.5"),
+    "loss100": ('mission.planner="zero-error"', "channel.comms=true", "channel.loss_probability=1.0"),
 }
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(1800)]
@@ -66,6 +67,5 @@ def test_half_the_packets_lost_costs_little_uncertainty(results: dict[str, list[
         return float(np.mean([v["history"]["smoothed_trace_m2"][-1] for v in _vehicles(results, label)]))
 
     assert final("loss50") <= 1.15 * final("loss0"), (final("loss50"), final("loss0"))
-    # And it is communication that keeps it small: the same path without any is far worse.
-    alone_final = np.mean([v["final_cov_trace_m2"] for v in _vehicles(results, "alone")])
-    assert alone_final > 2 * final("loss0")
+    # And it is communication that keeps it small: the same path with every packet lost is far worse.
+    assert final("loss100") > 2 * final("loss0")
