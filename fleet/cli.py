@@ -56,7 +56,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             f"{name}: planner {result['planner']}, path {v['path_length_m']:.0f} m, "
             f"{v['duration_s']:.0f} s; estimate covered {v['estimate']['fraction_covered']:.3f} "
             f"(mean {v['estimate']['mean_confidence']:.3f}); truth covered {v['truth']['fraction_covered']:.3f} "
-            f"(mean {v['truth']['mean_confidence']:.3f}); complete: {v['complete']}"
+            f"(mean {v['truth']['mean_confidence']:.3f}); complete: {v['complete']}; GPS fixes {v['gps_fixes']}"
         )
     if "traffic" in result:
         tr = result["traffic"]

@@ -476,7 +476,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(
             f"{name}: path {v['path_length_m']:.0f} m, {v['duration_s']:.0f} s; estimate covered "
             f"{v['estimate']['fraction_covered']:.3f}; {truth_text}; complete: {v['complete']}; "
-            f"acomms sent {v['acomms']['sent']} received {v['acomms']['received']}"
+            f"GPS fixes {v.get('gps_fixes', 0)}; acomms sent {v['acomms']['sent']} received {v['acomms']['received']}"
         )
     if "traffic" in result:
         tr = result["traffic"]
