@@ -74,8 +74,9 @@ two nadir bands overlap: at the sigma where the spacing has shrunk so far, no si
 Surfacing on demand. Without fixes the dead-reckoned sigma grows without bound, and the spacing with it
 shrinks (Theorem 1's band closes at sigma = 15.6 m for P2 = 0.5): a vehicle alone at sigma 12 m advances a
 few metres per leg. With ``planner.surface_above_sigma_m`` > 0, :meth:`AdaptivePlanner.next_leg`
-predicts the cross-track sigma of the next leg without fixes and, if it would exceed the bound anywhere,
-surfaces for fixes before that leg (as ``surface_every_tracks`` does) and plans the leg with them.
+predicts the cross-track sigma of the next leg (a completion leg too) without fixes and, if it would
+exceed the bound anywhere, surfaces for fixes before that leg (as ``surface_every_tracks`` does) and plans
+the leg with them.
 
 Planning and feedback. :meth:`AdaptivePlanner.next_leg` plans the next leg at the end of the current one,
 predicting the GPS fixes of a surfacing before it; :meth:`AdaptivePlanner.revise` replans it once those fixes
@@ -655,6 +656,8 @@ class AdaptivePlanner:
         direction = self._frame.first_direction if index == 0 else -self._legs[-1].direction
         if self._completing:
             self._completion_started = False
+            if self._needs_fixes(belief, pose_cov, index, direction):
+                self._surface_on_demand.add(index)
             return self._plan_completion(belief, coverage_map, pose_cov, index, direction, fixes_ahead=True)
         if self._cur is not None:
             self._book(self._cur)
