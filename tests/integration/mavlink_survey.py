@@ -158,7 +158,9 @@ def survey_config(overrides: Sequence[str]) -> tuple[Path, list[str], Config]:
     return CONFIG, ov, load_config(CONFIG, ov)
 
 
-def start_driver(cfg: Config, scale: float) -> MavlinkAgentDriver:
-    drv = MavlinkAgentDriver("auv1", cfg, ScaledClock(scale))
+def start_driver(cfg: Config, scale: float, epoch_wall_s: float | None = None) -> MavlinkAgentDriver:
+    """The agent's driver on its own clock: mission time 0 at ``epoch_wall_s`` (now by default); give
+    mavsim the same ``--epoch`` to share mission time, as ``fleet up`` does."""
+    drv = MavlinkAgentDriver("auv1", cfg, ScaledClock(scale, epoch_wall_s))
     drv.start()
     return drv

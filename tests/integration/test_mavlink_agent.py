@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import statistics
+import time
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +30,10 @@ from tests.integration.mavlink_survey import (
 )
 from vehicle_agent.agent_core import VehicleCore
 
-SCALE = 20.0  # simulated seconds per wall second, mavsim and agent clock alike
+# Simulated seconds per wall second, mavsim and agent clock alike. The agent's loop must keep up with the
+# autopilot for the path to be the sim runner's: on a slow 2-core machine at 20x, seed 1 sent 847
+# setpoints for 884 keyframes and flew 825 m; at 10x, 834 for 844 and 792 m (sim runner: 761-794 m).
+SCALE = 10.0
 # The link-loss survey: 30 simulated seconds down are 3 wall s at 10x, three times its heartbeat timeout.
 LOSS_SCALE = 10.0
 LOSS_TIMEOUT_S = 1.0  # wall s
@@ -57,11 +61,15 @@ def fly_survey(tmp_path: Path, seed: int, extra: list[str]) -> tuple[Config, Veh
     path, overrides, cfg = survey_config([*DRIVER, f"mission.seed={seed}", *extra])
     state, truth_log = tmp_path / "auv1.state.json", tmp_path / "auv1.truth.csv"
     log = SurveyLog()
-    with start_driver(cfg, SCALE) as drv:
+    # Agent and autopilot share mission time 0 a little ahead, as under ``fleet up``: the survey starts
+    # with the vehicle's first keyframe, not with the time the autopilot took to start (which the
+    # estimator would rightly count as motion it did not measure).
+    epoch = time.time() + 2.0
+    with start_driver(cfg, SCALE, epoch) as drv:
         port = drv.local_port
         assert port
         with process(mavsim_args(path, overrides, port=port, scale=SCALE, state=state, truth_log=truth_log,
-                                 seed=seed)):
+                                 seed=seed, extra=["--epoch", repr(epoch)])):
             core = VehicleCore("auv1", cfg, model_of(cfg), initial_heading_rad=drv.wait_ready(20.0))
             fly(drv, core, log, wall_timeout_s=240.0)
             stats = drv.stats()
@@ -84,6 +92,7 @@ def test_survey_over_mavlink_matches_the_sim_runner(tmp_path: Path) -> None:
           f"link {stats['link']}; rejected {stats['rejected']}")
     assert summary["complete"]
     assert stats["link"]["losses"] == 0 and stats["rejected"] == {}
+    assert stats["agent"].get("dvl_gap_frames", 0) == 0  # an undisturbed link, like the sim runner's
     assert stats["agent"]["targets_confirmed"] >= 0.9 * stats["agent"]["targets_sent"]
     # Within the noise of the seeds (their range, widened by half of it and a small floor).
     for value, lo, hi, floor in ((truth.fraction_covered(), f_lo, f_hi, 0.005),
