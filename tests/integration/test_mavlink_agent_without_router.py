@@ -16,6 +16,8 @@ from pathlib import Path
 
 import pytest
 
+from fleet.config import load_config
+from fleet.launcher import mavsim_args
 from tests.conftest import REPO
 from tests.integration.fleet_processes import env, fleet_argv, free_port, started, wait_for, with_sets
 
@@ -36,9 +38,10 @@ def test_mavlink_agent_surveys_without_its_router_and_joins_when_it_starts(tmp_p
     common = ["--config", str(CONFIG), "--epoch", epoch, *with_sets(sets)]
     agent_log, emu_log = tmp_path / "agent.log", tmp_path / "emu.log"
     with ExitStack() as stack:
+        # The autopilot on the vehicle's endpoint, started as ``fleet up`` starts it.
         stack.enter_context(started(
-            fleet_argv("mavsim", *common, "--vehicle", "auv1", "--listen", f"tcp:127.0.0.1:{port}",
-                       "--time-scale", str(SCALE), "--truth-log", str(tmp_path / "truth.csv")),
+            fleet_argv("mavsim", *common, *mavsim_args(load_config(CONFIG, sets), "auv1"),
+                       "--truth-log", str(tmp_path / "truth.csv")),
             tmp_path / "mavsim.log", env=env()))
         assert wait_for(lambda: "mavsim auv1:" in (tmp_path / "mavsim.log").read_text(), 30.0), \
             (tmp_path / "mavsim.log").read_text()
