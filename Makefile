@@ -28,8 +28,8 @@ test: $(BIN)/fleet
 
 ## check: lint and type-check the packages
 check: $(BIN)/fleet
-	$(BIN)/ruff check fleet vehicle_agent shoreside channel_emulator tests bench scripts
-	$(BIN)/mypy fleet vehicle_agent shoreside channel_emulator
+	$(BIN)/ruff check fleet vehicle_agent channel_emulator shoreside simulation commands tests bench scripts
+	$(BIN)/mypy fleet vehicle_agent channel_emulator shoreside simulation commands
 
 ## bench: speed and memory benchmarks, JSON under bench/out
 bench: $(BIN)/fleet

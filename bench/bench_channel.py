@@ -35,7 +35,7 @@ if str(_ROOT) not in sys.path:
 
 from bench.common import machine_info  # noqa: E402
 from channel_emulator.channel_model import ChannelModel, ChannelParams  # noqa: E402
-from channel_emulator.modem import MODEM_RATES  # noqa: E402
+from fleet.modem import MODEM_RATES  # noqa: E402
 
 FLEETS = (2, 4, 8)
 TRANSMISSIONS = 20000

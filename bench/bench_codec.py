@@ -23,7 +23,7 @@ if str(_ROOT) not in sys.path:
     sys.path.insert(0, str(_ROOT))
 
 from bench.common import machine_info  # noqa: E402
-from fleet.packet_codec import (  # noqa: E402
+from fleet.wire.packet import (  # noqa: E402
     CoopPacket,
     FixReport,
     PoseChange,

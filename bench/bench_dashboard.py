@@ -1,6 +1,6 @@
 """End-to-end cost of the dashboard: agent publish -> browser receive latency, bytes/s to a browser, CPU.
 
-For 2 and 4 vehicles: a synthetic fleet (``shoreside.synthetic_fleet``: the real channel emulator on
+For 2 and 4 vehicles: a synthetic fleet (``simulation.synthetic_fleet``: the real channel emulator on
 loopback Zenoh, each vehicle's own core building its map, at the config's time scale of 10) publishes
 maps at ``[runtime].map_rate_hz`` (1 Hz per vehicle), pose graphs, plans, status, truth and acoustic
 traffic; ``fleet dashboard`` runs as its own process; Debian's chromium (Python playwright) opens it.
@@ -47,7 +47,7 @@ if str(_ROOT) not in sys.path:
 
 from bench.common import machine_info  # noqa: E402
 from fleet.config import load_config  # noqa: E402
-from shoreside.synthetic_fleet import SyntheticFleet  # noqa: E402
+from simulation.synthetic_fleet import SyntheticFleet  # noqa: E402
 
 FLEETS = (2, 4)
 WARMUP_S = 15.0
@@ -110,7 +110,7 @@ def measure(n: int, tmp: Path, browser: Any) -> dict[str, Any]:
         fleet.record_publish_times = True
         port = free_port()
         proc = subprocess.Popen(
-            [sys.executable, "-m", "fleet.cli", "dashboard", "--config", str(cfg_path), "--router", fleet.endpoint,
+            [sys.executable, "-m", "commands.cli", "dashboard", "--config", str(cfg_path), "--router", fleet.endpoint,
              "--port", str(port)],
             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL, text=True, cwd=_ROOT,
         )
@@ -205,7 +205,7 @@ def stall_measure(condition: str, tmp: Path, browser: Any) -> dict[str, Any]:
 
     out = tmp / f"up_{condition}"
     cmd = [
-        sys.executable, "-m", "fleet.cli", "up", str(_ROOT / "configs" / "two_vehicles.toml"), "--out", str(out),
+        sys.executable, "-m", "commands.cli", "up", str(_ROOT / "configs" / "two_vehicles.toml"), "--out", str(out),
         "--time-scale", str(STALL_TIME_SCALE), "--timeout", str(STALL_WINDOW_S),
         "--set", f'runtime.router_listen="tcp/127.0.0.1:{free_port()}"', "--set", f"runtime.dashboard_port={free_port()}",
     ]

@@ -25,7 +25,7 @@ if str(_ROOT) not in sys.path:
 
 from bench.common import machine_info  # noqa: E402
 from fleet.config import Config, _build  # noqa: E402
-from fleet.runner import FleetRun  # noqa: E402
+from simulation.runner import FleetRun  # noqa: E402
 
 TEAMS = (2, 4, 8)
 DURATION_S = 900.0

@@ -78,7 +78,7 @@ def cpu_s(pid: int) -> float | None:
 
 
 def _child_running(parent: int, piece: str) -> int | None:
-    """The pid of the child of ``parent`` running ``fleet.cli <piece>``, if any (Linux ``/proc``)."""
+    """The pid of the child of ``parent`` running ``commands.cli <piece>``, if any (Linux ``/proc``)."""
     for d in Path("/proc").iterdir():
         if not d.name.isdigit():
             continue
@@ -87,7 +87,7 @@ def _child_running(parent: int, piece: str) -> int | None:
             argv = (d / "cmdline").read_bytes().split(b"\0")
         except (OSError, ValueError, IndexError):
             continue
-        if ppid == parent and b"fleet.cli" in argv and piece.encode() in argv:
+        if ppid == parent and b"commands.cli" in argv and piece.encode() in argv:
             return int(d.name)
     return None
 
@@ -126,7 +126,7 @@ def write_config(cfg: Config, path: Path, **runtime: Any) -> Path:
 
 def run_up(cfg_path: Path, scale: float, out: Path, *, dashboard: bool, timeout_s: float) -> dict[str, Any]:
     """One ``fleet up`` run; what it measured."""
-    argv = [sys.executable, "-m", "fleet.cli", "up", str(cfg_path), "--out", str(out), "--time-scale", repr(scale),
+    argv = [sys.executable, "-m", "commands.cli", "up", str(cfg_path), "--out", str(out), "--time-scale", repr(scale),
             "--start-delay", repr(START_DELAY_S + (4.0 if dashboard else 0.0)), "--timeout", repr(timeout_s)]
     if not dashboard:
         argv.append("--no-dashboard")
@@ -245,8 +245,9 @@ def emulator_throughput(n: int, scale: float, tmp: Path) -> dict[str, Any]:
     from fleet import telemetry_codec as tc
     from fleet.clock import ScaledClock
     from fleet.keys import FleetKeys
-    from fleet.transport import TransportError, ZenohTransport
-    from fleet.zenoh_config import tool_config
+    from fleet.transport.port import TransportError
+    from fleet.transport.zenoh_config import tool_config
+    from fleet.transport.zenoh_transport import ZenohTransport
 
     cfg = team_config(n, comms=True, duration_s=DURATION_S)
     cfg = dataclasses.replace(cfg, channel=dataclasses.replace(
@@ -256,7 +257,7 @@ def emulator_throughput(n: int, scale: float, tmp: Path) -> dict[str, Any]:
     epoch = time.time() + 3.0
     out = tmp / f"emu_{n}_{scale:g}"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "fleet.cli", "emulator", "--config", str(path), "--epoch", repr(epoch), "--out",
+        [sys.executable, "-m", "commands.cli", "emulator", "--config", str(path), "--epoch", repr(epoch), "--out",
          str(out), "--no-exit-when-done"],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=_ROOT,
     )

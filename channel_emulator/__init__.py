@@ -19,10 +19,8 @@ from channel_emulator.loss_models import (
     gilbert_from,
     loss_from,
 )
-from channel_emulator.modem import MODEM_RATES, airtime_s, project_range_2d
 
 __all__ = [
-    "MODEM_RATES",
     "BernoulliLoss",
     "ChannelCounters",
     "ChannelModel",
@@ -34,9 +32,7 @@ __all__ = [
     "RangeLoss",
     "RxEvent",
     "TxEvent",
-    "airtime_s",
     "gilbert_from",
     "loss_from",
     "measured_range_m",
-    "project_range_2d",
 ]

@@ -60,8 +60,8 @@ from channel_emulator.loss_models import (
     RangeLoss,
     draw_loss,
 )
-from channel_emulator.modem import MODEM_RATES, airtime_s, distance_3d_m, modem_rate, owtt_range_m
 from fleet.errors import ConfigError
+from fleet.modem import MODEM_RATES, airtime_s, distance_3d_m, modem_rate, owtt_range_m
 
 __all__ = [
     "DROP_REASONS",

@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from fleet.errors import ConfigError
-from fleet.mavlink_config import MavlinkDriverConfig
+from fleet.mavlink.config import MavlinkDriverConfig
 
 __all__ = [
     "ChannelConfig",

@@ -8,13 +8,13 @@ Foreign errors (tomllib, gtsam, msgpack, zenoh, pymavlink) are translated at the
     ├── InputError               a log, CSV or other input file cannot be used at all
     ├── RejectedInput            one reading or packet was rejected at a boundary (counted, not fatal)
     │   ├── NonFiniteReading     a sensor reading held NaN or infinity
-    │   ├── DecodeError          an acoustic packet failed to decode (fleet.bitpack)
-    │   └── TelemetryDecodeError a msgpack message failed to decode (fleet.telemetry_codec)
-    ├── EncodeError              a value is outside a packet field's declared bounds (fleet.bitpack)
-    ├── TelemetryEncodeError     a message cannot be encoded (fleet.telemetry_codec)
+    │   ├── DecodeError          an acoustic packet failed to decode (fleet.wire.bitpack)
+    │   └── MessageDecodeError a msgpack message failed to decode (fleet.wire.messages)
+    ├── EncodeError              a value is outside a packet field's declared bounds (fleet.wire.bitpack)
+    ├── MessageEncodeError     a message cannot be encoded (fleet.wire.messages)
     ├── EstimatorError           the smoother could not produce an estimate
-    ├── TransportError           a Zenoh session or publication failed (fleet.transport)
-    └── RouterError              the channel emulator's owner thread failed (channel_emulator.router)
+    ├── TransportError           a Zenoh session or publication failed (fleet.transport.port)
+    └── RouterError              the channel emulator's owner thread failed (channel_emulator.runtime.router)
 
 The subclasses defined elsewhere live beside the code that raises them.
 """

@@ -6,7 +6,7 @@ Layout, under a fleet id (``fleet/<fleet>``)::
     vehicle/<name>/acoustic/rx          arrivals, channel emulator -> agent (at the arrival time)
     vehicle/<name>/telemetry/<topic>    telemetry for shoreside (map, graph, plan, status)
     vehicle/<name>/state/<topic>        queryable latest state (a restarted dashboard catches up)
-    vehicle/<name>/guidance             guidance setpoints, agent -> simulator (sim-driven vehicles)
+    vehicle/<name>/setpoint             guidance setpoints, agent -> simulator (sim-driven vehicles)
     sim/truth/<name>                    simulator truth (sim only)
     sim/frames/<name>                   sensor keyframes, simulator -> agent
     sim/history/<name>/<first>          queryable: the keyframes from index <first> on (a late agent catches up)
@@ -80,12 +80,12 @@ class FleetKeys:
     def all_state(self) -> str:
         return f"{self.root}/vehicle/*/state/*"
 
-    def guidance(self, name: str) -> str:
-        return f"{self._vehicle(name)}/guidance"
+    def setpoint(self, name: str) -> str:
+        return f"{self._vehicle(name)}/setpoint"
 
     @property
-    def all_guidance(self) -> str:
-        return f"{self.root}/vehicle/*/guidance"
+    def all_setpoints(self) -> str:
+        return f"{self.root}/vehicle/*/setpoint"
 
     @property
     def all_status(self) -> str:

@@ -27,7 +27,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from fleet.experiments import run_cases, summarize_by_label  # noqa: E402
+from simulation.experiments import run_cases, summarize_by_label  # noqa: E402
 
 CONFIG = str(REPO / "configs" / "two_vehicles.toml")
 TABLE1 = (

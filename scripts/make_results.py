@@ -19,8 +19,8 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 from fleet.config import load_config  # noqa: E402
-from fleet.experiments import PLANNERS, compare_planners, summarize  # noqa: E402
-from fleet.runner import run_mission  # noqa: E402
+from simulation.experiments import PLANNERS, compare_planners, summarize  # noqa: E402
+from simulation.runner import run_mission  # noqa: E402
 
 
 def main() -> None:

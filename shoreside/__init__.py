@@ -1,7 +1,8 @@
 """shoreside: the operator's dashboard in the browser (viser), over the fleet's Zenoh telemetry.
 
-``state`` is the pure model of what the operator sees, ``feed`` the Zenoh subscriber side, ``app`` the
-viser rendering and fault console, ``dashboard`` the ``fleet dashboard`` entry point.
+``state`` is the pure model of what the operator sees (with ``scenarios``, ``view`` and ``colormap``),
+``feed`` the Zenoh subscriber side, ``ui`` the viser rendering and fault console, and
+``dashboard_process`` the ``fleet dashboard`` entry point.
 """
 
 from shoreside.feed import TelemetryFeed

@@ -9,7 +9,7 @@ blocks, decodes or renders in a Zenoh callback, so a slow or closed browser cann
 * What is counted (packet events, fault answers, liveliness): a bounded FIFO; what a full one refuses is
   counted in :attr:`TelemetryFeed.dropped` and shown to the operator.
 
-:meth:`drain` (render thread) decodes with a :class:`~fleet.telemetry_codec.MessageDecoder`, which counts
+:meth:`drain` (render thread) decodes with a :class:`~fleet.wire.codec.MessageDecoder`, which counts
 bad payloads (strict mode raises). :meth:`catch_up` queries the agents' latest-state queryables and the
 emulator's applied faults, so a restarted dashboard shows the current state within one query.
 """
@@ -24,17 +24,9 @@ from typing import Any
 
 from fleet.keys import FleetKeys
 from fleet.rejections import RejectionCounter
-from fleet.telemetry_codec import (
-    FaultsApplied,
-    MapImage,
-    MessageDecoder,
-    PacketEvent,
-    Plan,
-    PoseGraph,
-    Status,
-    Truth,
-)
-from fleet.transport import Handle, Transport, TransportError
+from fleet.transport.port import Handle, Transport, TransportError
+from fleet.wire.codec import MessageDecoder
+from fleet.wire.messages import FaultsApplied, MapImage, PacketEvent, Plan, PoseGraph, Status, Truth
 
 __all__ = ["FeedItem", "TelemetryFeed"]
 

@@ -1,8 +1,8 @@
-"""The fault console's requests and one-click scenarios, as :class:`~fleet.telemetry_codec.FaultCommand` values.
+"""The fault console's requests and one-click scenarios, as :class:`~fleet.wire.messages.FaultCommand` values.
 
 Pure: a scenario is a list of commands to send now and, for a timed one, the mission duration after
 which the console clears them again. What the emulator actually applies comes back as
-:class:`~fleet.telemetry_codec.FaultsApplied`; the console shows that, never the request.
+:class:`~fleet.wire.messages.FaultsApplied`; the console shows that, never the request.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Final, Literal
 
-from fleet.telemetry_codec import FaultCommand, FaultSpec
+from fleet.wire.messages import FaultCommand, FaultSpec
 
 __all__ = [
     "ALL_LINKS",

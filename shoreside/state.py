@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from fleet.keys import FleetKeys
-from fleet.telemetry_codec import (
+from fleet.wire.messages import (
     FaultCommand,
     FaultsApplied,
     MapImage,

@@ -4,7 +4,7 @@
 the guidance of one vehicle, and (in a team) its cooperative estimator. It is a pure object: no threads, no
 I/O, no clock. The same core runs
 
-* in the deterministic in-process runner (:mod:`fleet.runner`), fed by a :class:`~fleet.simulator.VehicleSimulator`;
+* in the deterministic in-process runner (:mod:`simulation.runner`), fed by a :class:`~simulation.vehicle.VehicleSimulator`;
 * in the vehicle agent process, fed by a driver: the simulator over Zenoh, or an autopilot over MAVLink.
 
 One step of the loop, per keyframe::
@@ -29,9 +29,8 @@ import numpy as np
 
 from fleet.config import Config, VehicleConfig
 from fleet.rejections import RejectionCounter
-from fleet.simulator import SensorFrame
-from fleet.telemetry_codec import AcousticRx
-from vehicle_agent.beliefs import Odometry, PoseBelief, PositionFix, yaw_from_heading
+from fleet.wire.messages import AcousticRx
+from vehicle_agent.beliefs import Odometry, PoseBelief, PositionFix, SensorFrame, yaw_from_heading
 from vehicle_agent.cooperative import CooperativeEstimator
 from vehicle_agent.coverage_estimator import CoverageEstimator
 from vehicle_agent.coverage_map import CoverageMap
@@ -198,7 +197,7 @@ class VehicleCore:
         return slot
 
     def make_packet(self, slot: int) -> bytes | None:
-        """The cooperative packet for ``slot`` (bit-packed, :mod:`fleet.packet_codec`); None: nothing to send."""
+        """The cooperative packet for ``slot`` (bit-packed, :mod:`fleet.wire.packet`); None: nothing to send."""
         if self.coop is None:
             return None
         return self.coop.make_packet(slot, self.depth_m)

@@ -83,3 +83,29 @@ class PoseBelief:
     north_m: float
     yaw_rad: float
     cov_en_m2: npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class SensorFrame:
+    """What the vehicle's sensors report for one keyframe interval.
+
+    Attributes:
+        t_s: end of the interval (s).
+        dt_s: length of the interval (s).
+        dvl_body_mps: mean velocity over ground over the interval, body frame (x forward, y left) of the
+            vehicle at the start of the interval, plus noise (m/s).
+        compass_heading_rad: compass heading at ``t_s``, clockwise from north, in [0, 2 pi), with its
+            random-walk error.
+        depth_m: depth at ``t_s`` plus noise (m).
+        gps: a position fix at ``t_s`` when at the surface and one is due, else None.
+        dvl_gap_s: the part of the interval with no DVL data (a lost link, a late start), s; the odometry
+            treats its motion as unmeasured. Always 0 from the simulator.
+    """
+
+    t_s: float
+    dt_s: float
+    dvl_body_mps: tuple[float, float]
+    compass_heading_rad: float
+    depth_m: float
+    gps: PositionFix | None
+    dvl_gap_s: float = 0.0

@@ -6,7 +6,7 @@ teammates' own dead-reckoning (change-in-pose factors they composed and sent), t
 one-way travel times, and the GPS fixes they shared. :class:`CooperativeEstimator` builds the packets a
 vehicle sends and turns the packets it receives into factors of its :class:`TrajectorySmoother`.
 
-What a packet from j tells receiver i (``fleet.packet_codec``; the design is ``docs/cooperative_estimation.md``):
+What a packet from j tells receiver i (``fleet.wire.packet``; the design is ``docs/cooperative_estimation.md``):
 
 * j's change in pose from its *outgoing contact point* for i (j's last transmission i confirmed, by the ack
   bits in i's packets; j's start pose before any) to j's pose at this slot;
@@ -54,10 +54,12 @@ import gtsam
 import numpy as np
 import numpy.typing as npt
 
-from channel_emulator.modem import owtt_range_m, project_range_2d
 from fleet.config import Config
 from fleet.errors import FleetError
-from fleet.packet_codec import (
+from fleet.modem import owtt_range_m, project_range_2d
+from fleet.rejections import RejectionCounter
+from fleet.wire.messages import AcousticRx
+from fleet.wire.packet import (
     CoopPacket,
     EncodeError,
     FixReport,
@@ -67,8 +69,6 @@ from fleet.packet_codec import (
     TeammateReport,
     encode,
 )
-from fleet.rejections import RejectionCounter
-from fleet.telemetry_codec import AcousticRx
 from vehicle_agent.beliefs import Odometry, PositionFix, yaw_from_heading
 from vehicle_agent.smoother import TrajectorySmoother
 

@@ -1,7 +1,7 @@
 """Dead-reckoning odometry from DVL and compass readings, with rejection of bad readings.
 
 One keyframe interval's odometry is (dx, dy) = DVL body velocity × dt and dθ = the change of yaw between
-consecutive compass readings, with covariance diag((σ_v dt)², (σ_v dt)², q dt) (see :mod:`fleet.simulator`
+consecutive compass readings, with covariance diag((σ_v dt)², (σ_v dt)², q dt) (see :mod:`simulation.vehicle`
 for why the heading error is a random walk). A NaN or infinite reading is rejected and counted: a missing
 DVL reading is replaced by the last good velocity with a large standard deviation (``fallback_dvl_sigma_mps``),
 a missing compass reading by no turn with the heading variance of a full turn-rate limit over the interval,
@@ -10,7 +10,7 @@ so the trajectory stays connected and its uncertainty honest.
 Every variance comes from the interval's real length ``dt_s``, never from the nominal keyframe interval:
 a keyframe that spans a lost link (tens of seconds) gets that many seconds' worth of DVL and heading
 variance. The part of it with no DVL data at all (``dvl_gap_s``, from
-:class:`~vehicle_agent.mavlink_keyframes.Keyframe`) is unmeasured motion: it gets the fallback standard
+:class:`~vehicle_agent.drivers.mavlink.keyframes.Keyframe`) is unmeasured motion: it gets the fallback standard
 deviation, as a missing reading does.
 """
 

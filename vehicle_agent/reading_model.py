@@ -19,6 +19,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.special import ndtr
 
+from fleet.config import Config
 from vehicle_agent.sensor_curve import SensorCurve
 
 __all__ = ["ConfidenceLevels", "SingleReadingModel"]
@@ -82,6 +83,11 @@ class SingleReadingModel:
         # Beyond the lowest level's level set no reading can raise any level.
         ends = [b for _, b in self._intervals[0] if math.isfinite(b)]
         self.max_range_m = max(ends) if ends else curve.max_range_m
+
+    @classmethod
+    def from_config(cls, cfg: Config) -> SingleReadingModel:
+        """The mission's reading model: its sensor curve on its ``coverage.levels`` above ``coverage.w_th``."""
+        return cls(SensorCurve.from_config(cfg), ConfidenceLevels(cfg.coverage.levels, cfg.coverage.w_th))
 
     # ------------------------------------------------------------------------------------ exact
 

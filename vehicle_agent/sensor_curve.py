@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
+from fleet.config import Config
 from fleet.errors import InputError
 
 __all__ = ["SensorCurve"]
@@ -170,6 +171,20 @@ class SensorCurve:
             else:
                 out.append((a, b))
         return sorted(out)
+
+    @classmethod
+    def from_config(cls, cfg: Config) -> SensorCurve:
+        """The mission's curve: ``[sensor]`` as a CSV file (relative to the config file) or parametric."""
+        s = cfg.sensor
+        if s.model == "csv":
+            return cls.from_csv(cfg.resolve(s.csv_path))
+        return cls.parametric(
+            nadir_confidence=s.nadir_confidence,
+            plateau_confidence=s.plateau_confidence,
+            plateau_start_m=s.plateau_start_m,
+            plateau_end_m=s.plateau_end_m,
+            fade_end_m=s.fade_end_m,
+        )
 
     def knots(self) -> Sequence[tuple[float, float]]:
         return list(zip(self.y_m.tolist(), self.confidence.tolist(), strict=True))

@@ -24,8 +24,8 @@ import numpy as np
 import pytest
 
 from fleet.config import Config, load_config
-from shoreside.app import scene_bounds
 from shoreside.colormap import palette_values
+from shoreside.ui.app import scene_bounds
 from shoreside.view import TopView, top_view
 from vehicle_agent.workspace import Workspace
 
@@ -89,7 +89,7 @@ class DashboardProcess:
     """``fleet dashboard`` as a child process; ``url`` once it printed its line."""
 
     def __init__(self, config: Path, router: str, port: int, extra: list[str] | None = None) -> None:
-        cmd = [sys.executable, "-m", "fleet.cli", "dashboard", "--config", str(config), "--router", router,
+        cmd = [sys.executable, "-m", "commands.cli", "dashboard", "--config", str(config), "--router", router,
                "--port", str(port), *(extra or [])]
         self.proc = subprocess.Popen(
             cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True, cwd=REPO
@@ -128,7 +128,7 @@ def workspaces(cfg: Config) -> dict[str, Workspace]:
 
 
 def dashboard_view(cfg: Config) -> TopView:
-    """The camera the dashboard opens with (``shoreside.app``), for the viewport of these tests."""
+    """The camera the dashboard opens with (``shoreside.ui.app``), for the viewport of these tests."""
     return top_view(scene_bounds(workspaces(cfg)), aspect=VIEWPORT["width"] / VIEWPORT["height"])
 
 

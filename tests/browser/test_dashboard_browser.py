@@ -35,7 +35,7 @@ from dashboard_helpers import (
     wait_for,
 )
 
-from shoreside.synthetic_fleet import SyntheticFleet
+from simulation.synthetic_fleet import SyntheticFleet
 
 pytestmark = pytest.mark.timeout(300)
 TIME_SCALE = 20.0

@@ -29,10 +29,10 @@ from dashboard_helpers import (
     wait_for,
 )
 
-from shoreside.app import LAYER_MEAN, LAYER_P
 from shoreside.colormap import palette_values
-from shoreside.synthetic_fleet import SyntheticFleet
-from vehicle_agent import telemetry
+from shoreside.ui.app import LAYER_MEAN, LAYER_P
+from simulation.synthetic_fleet import SyntheticFleet
+from vehicle_agent.runtime import telemetry
 
 pytestmark = pytest.mark.timeout(300)
 TIME_SCALE = 20.0

@@ -50,7 +50,7 @@ class FleetUp:
         router = free_port()
         dash = free_port()
         cmd = [
-            sys.executable, "-m", "fleet.cli", "up", str(TWO_VEHICLES), "--out", str(out),
+            sys.executable, "-m", "commands.cli", "up", str(TWO_VEHICLES), "--out", str(out),
             "--time-scale", str(TIME_SCALE), "--timeout", "400",
             "--set", f'runtime.router_listen="tcp/127.0.0.1:{router}"',
             "--set", f"runtime.dashboard_port={dash}",

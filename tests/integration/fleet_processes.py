@@ -46,7 +46,7 @@ def endpoint_sets(fleet_id: str) -> list[str]:
 
 
 def fleet_argv(*args: str) -> list[str]:
-    return [sys.executable, "-m", "fleet.cli", *args]
+    return [sys.executable, "-m", "commands.cli", *args]
 
 
 def with_sets(sets: Sequence[str]) -> list[str]:

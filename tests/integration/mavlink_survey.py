@@ -1,4 +1,4 @@
-"""Helpers for surveys flown by a :class:`VehicleCore` through :class:`MavlinkAgentDriver` against a
+"""Helpers for surveys flown by a :class:`VehicleCore` through :class:`MavlinkVehicleDriver` against a
 ``fleet mavsim`` process over UDP on 127.0.0.1, with the ground truth from mavsim's truth log."""
 
 from __future__ import annotations
@@ -18,12 +18,11 @@ import numpy as np
 
 from fleet.clock import ScaledClock
 from fleet.config import Config, load_config
-from fleet.runner import build_sensor_curve
 from tests.conftest import REPO
 from vehicle_agent.agent_core import VehicleCore
 from vehicle_agent.beliefs import wrap_angle
-from vehicle_agent.mavlink_agent_driver import MavlinkAgentDriver
-from vehicle_agent.reading_model import ConfidenceLevels, SingleReadingModel
+from vehicle_agent.drivers.mavlink.driver import MavlinkVehicleDriver
+from vehicle_agent.reading_model import SingleReadingModel
 from vehicle_agent.truth_coverage import TruthCoverage
 
 CONFIG = REPO / "configs" / "single_auv.toml"
@@ -36,7 +35,7 @@ SHORT = [
 
 def mavsim_args(cfg_path: Path, overrides: Sequence[str], *, port: int, scale: float, state: Path,
                 truth_log: Path, seed: int, extra: Sequence[str] = ()) -> list[str]:
-    args = [sys.executable, "-m", "fleet.mavsim", "--config", str(cfg_path), "--vehicle", "auv1",
+    args = [sys.executable, "-m", "simulation.mavsim_process", "--config", str(cfg_path), "--vehicle", "auv1",
             "--listen", "none", "--out", f"udpout:127.0.0.1:{port}", "--time-scale", str(scale),
             "--state-file", str(state), "--truth-log", str(truth_log), "--seed", str(seed), *extra]
     for o in overrides:
@@ -76,10 +75,10 @@ class SurveyLog:
 
 
 def model_of(cfg: Config) -> SingleReadingModel:
-    return SingleReadingModel(build_sensor_curve(cfg), ConfidenceLevels(cfg.coverage.levels, cfg.coverage.w_th))
+    return SingleReadingModel.from_config(cfg)
 
 
-def fly(drv: MavlinkAgentDriver, core: VehicleCore, log: SurveyLog, *, wall_timeout_s: float,
+def fly(drv: MavlinkVehicleDriver, core: VehicleCore, log: SurveyLog, *, wall_timeout_s: float,
         on_frame: Callable[[float], None] | None = None) -> None:
     """The agent's loop until the core is done: command, poll, feed the frames. ``on_frame(t_s)`` after
     each frame (the test's hook for faults)."""
@@ -158,9 +157,9 @@ def survey_config(overrides: Sequence[str]) -> tuple[Path, list[str], Config]:
     return CONFIG, ov, load_config(CONFIG, ov)
 
 
-def start_driver(cfg: Config, scale: float, epoch_wall_s: float | None = None) -> MavlinkAgentDriver:
+def start_driver(cfg: Config, scale: float, epoch_wall_s: float | None = None) -> MavlinkVehicleDriver:
     """The agent's driver on its own clock: mission time 0 at ``epoch_wall_s`` (now by default); give
     mavsim the same ``--epoch`` to share mission time, as ``fleet up`` does."""
-    drv = MavlinkAgentDriver("auv1", cfg, ScaledClock(scale, epoch_wall_s))
+    drv = MavlinkVehicleDriver("auv1", cfg, ScaledClock(scale, epoch_wall_s))
     drv.start()
     return drv

@@ -11,8 +11,9 @@ from pathlib import Path
 import pytest
 
 from fleet.keys import FleetKeys
-from fleet.transport import TransportError, ZenohTransport
-from fleet.zenoh_config import tool_config
+from fleet.transport.port import TransportError
+from fleet.transport.zenoh_config import tool_config
+from fleet.transport.zenoh_transport import ZenohTransport
 from tests.integration.fleet_processes import (
     ONE,
     SMALL_ONE,

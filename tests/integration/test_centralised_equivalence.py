@@ -19,7 +19,7 @@ import pytest
 
 import vehicle_agent.cooperative as coop
 from fleet.config import load_config
-from fleet.runner import FleetRun
+from simulation.runner import FleetRun
 from tests.conftest import REPO
 
 T_S = 1500.0  # the time both estimates are compared at

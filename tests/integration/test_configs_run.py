@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from fleet.config import load_config
-from fleet.runner import run_mission
+from simulation.runner import run_mission
 from tests.conftest import REPO
 
 CONFIGS = sorted((REPO / "configs").glob("*.toml"))

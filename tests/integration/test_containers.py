@@ -18,7 +18,7 @@ from typing import Any
 
 import pytest
 
-from fleet.cli import _MODULES
+from commands.cli import _MODULES
 from fleet.config import load_config
 from tests.conftest import REPO
 from tests.integration.fleet_processes import env, fleet_argv, free_port, started, wait_for

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from fleet.experiments import run_cases
+from simulation.experiments import run_cases
 from tests.conftest import REPO
 
 CONFIG = str(REPO / "configs" / "two_vehicles.toml")

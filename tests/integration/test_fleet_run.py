@@ -10,11 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fleet.cli import main
+from commands.cli import main
 from fleet.config import load_config
-from fleet.runner import VehicleRun, build_sensor_curve
+from simulation.runner import VehicleRun
 from tests.conftest import REPO
-from vehicle_agent.reading_model import ConfidenceLevels, SingleReadingModel
+from vehicle_agent.reading_model import SingleReadingModel
 
 CONFIG = str(REPO / "configs" / "single_auv.toml")
 
@@ -48,7 +48,7 @@ def test_same_seed_same_result(tmp_path: Path) -> None:
 
 def test_bad_config_is_one_line_on_stderr(tmp_path: Path) -> None:
     proc = subprocess.run(
-        [sys.executable, "-m", "fleet.cli", "run", CONFIG, "--out", str(tmp_path), "--set", "vehicles.auv1.speed_mps=-2"],
+        [sys.executable, "-m", "commands.cli", "run", CONFIG, "--out", str(tmp_path), "--set", "vehicles.auv1.speed_mps=-2"],
         capture_output=True, text=True, timeout=120,
     )
     assert proc.returncode == 2
@@ -59,7 +59,7 @@ def test_bad_config_is_one_line_on_stderr(tmp_path: Path) -> None:
 def test_nonfinite_readings_are_rejected_counted_and_the_mission_continues(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("FLEET_STRICT", "0")
     cfg = load_config(CONFIG, ["mission.max_duration_s=700"])
-    model = SingleReadingModel(build_sensor_curve(cfg), ConfidenceLevels(cfg.coverage.levels, cfg.coverage.w_th))
+    model = SingleReadingModel.from_config(cfg)
     run = VehicleRun("auv1", cfg, cfg.vehicles["auv1"], model, np.random.default_rng(1))
     for _ in range(100):
         run.step()

@@ -17,10 +17,12 @@ from pathlib import Path
 
 import pytest
 
-from fleet import telemetry_codec as tc
 from fleet.keys import FleetKeys
-from fleet.transport import TransportError, ZenohTransport
-from fleet.zenoh_config import tool_config
+from fleet.transport.port import TransportError
+from fleet.transport.zenoh_config import tool_config
+from fleet.transport.zenoh_transport import ZenohTransport
+from fleet.wire.codec import decode
+from fleet.wire.messages import PacketEvent
 from tests.integration.fleet_processes import (
     SMALL_TWO,
     TWO,
@@ -61,9 +63,9 @@ def test_fleet_up_survey_through_the_emulator_with_a_fault(tmp_path: Path) -> No
     with started(argv, tmp_path / "up.log", env=env()) as up:
         client = _open_client(ep, 30.0)
         try:
-            client.subscribe(keys.emulator_events, lambda k, p: events.add(tc.decode(p, tc.PacketEvent)))
+            client.subscribe(keys.emulator_events, lambda k, p: events.add(decode(p, PacketEvent)))
 
-            def delivered() -> list[tc.PacketEvent]:
+            def delivered() -> list[PacketEvent]:
                 return [e for e in events.snapshot() if e.kind == "rx" and e.fate != "dropped"]
 
             assert wait_for(lambda: len(delivered()) >= 6, 120.0), "no deliveries through the emulator"

@@ -38,7 +38,7 @@ def test_two_vehicles_on_mavlink_complete_through_fleet_up(tmp_path: Path) -> No
     for name in ("auv1", "auv2"):
         overrides.append(f'vehicles.{name}.mavlink.endpoint="tcp:127.0.0.1:{free_port()}"')
     out = tmp_path / "up"
-    cmd = [sys.executable, "-m", "fleet.cli", "up", str(CONFIG), "--out", str(out), "--no-dashboard",
+    cmd = [sys.executable, "-m", "commands.cli", "up", str(CONFIG), "--out", str(out), "--no-dashboard",
            "--time-scale", str(SCALE), "--start-delay", "3", "--timeout", "300"]
     for o in overrides:
         cmd += ["--set", o]

@@ -1,4 +1,4 @@
-"""A vehicle's core flown through :class:`MavlinkAgentDriver` against ``fleet mavsim`` over UDP on 127.0.0.1.
+"""A vehicle's core flown through :class:`MavlinkVehicleDriver` against ``fleet mavsim`` over UDP on 127.0.0.1.
 
 * The survey completes, and its ground-truth coverage (mavsim's true track through the sensor curve)
   matches the in-process sim runner's over a few seeds.
@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from fleet.config import Config
-from fleet.runner import run_mission
+from simulation.runner import run_mission
 from tests.integration.mavlink_survey import (
     SurveyLog,
     fly,

@@ -18,11 +18,11 @@ import numpy as np
 from fleet.clock import SimClock
 from fleet.config import load_config
 from fleet.rejections import RejectionCounter
-from fleet.simulator import SensorFrame
 from tests.conftest import REPO
 from tests.unit.vehicle_agent.test_mavlink_driver import _mutated_stream
+from vehicle_agent.beliefs import SensorFrame
+from vehicle_agent.drivers.mavlink.driver import MavlinkVehicleDriver
 from vehicle_agent.guidance import GuidanceOutput
-from vehicle_agent.mavlink_agent_driver import MavlinkAgentDriver
 
 RANDOM_BYTES = 5_000_000
 MUTATED_BYTES = 5_500_000
@@ -36,7 +36,7 @@ def test_fuzz_into_the_agent_drivers_port() -> None:
     cfg = load_config(REPO / "configs" / "single_auv.toml", ['vehicles.auv1.mavlink.endpoint="udpin:127.0.0.1:0"',
                                                             "vehicles.auv1.mavlink.queue_size=100000"])
     clock = SimClock()
-    drv = MavlinkAgentDriver("auv1", cfg, clock, rejections=RejectionCounter("fuzz", strict=False))
+    drv = MavlinkVehicleDriver("auv1", cfg, clock, rejections=RejectionCounter("fuzz", strict=False))
     frames: list[SensorFrame] = []
     events: list[str] = []
     out = GuidanceOutput(t_s=0.0, yaw_rad=0.3, speed_mps=1.0, surface=False, recording=True, phase="leg",

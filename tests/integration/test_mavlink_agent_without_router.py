@@ -16,8 +16,8 @@ from pathlib import Path
 
 import pytest
 
+from commands.up import mavsim_args
 from fleet.config import load_config
-from fleet.launcher import mavsim_args
 from tests.conftest import REPO
 from tests.integration.fleet_processes import env, fleet_argv, free_port, started, wait_for, with_sets
 

@@ -21,12 +21,12 @@ from pathlib import Path
 import pytest
 
 from fleet.clock import ScaledClock
-from fleet.mavlink_config import MavlinkDriverConfig
+from fleet.mavlink.config import MavlinkDriverConfig
 from tests.conftest import REPO
-from vehicle_agent.mavlink_decoder import GlobalPosition, Heartbeat
-from vehicle_agent.mavlink_driver import LinkEvent, MavlinkDriver
-from vehicle_agent.mavlink_guidance import MissionWaypoint
-from vehicle_agent.mavlink_keyframes import Keyframe
+from vehicle_agent.drivers.mavlink.commands import MissionWaypoint
+from vehicle_agent.drivers.mavlink.decode import GlobalPosition, Heartbeat
+from vehicle_agent.drivers.mavlink.keyframes import Keyframe
+from vehicle_agent.drivers.mavlink.link import LinkEvent, MavlinkLink
 
 CONFIG = REPO / "configs" / "single_auv.toml"
 SCALE = 5.0  # simulated seconds per wall second, for mavsim and the agent's clock alike
@@ -35,10 +35,10 @@ HEARTBEAT_TIMEOUT_S = 3.0  # wall seconds (the default), whatever the time scale
 
 @contextmanager
 def mavsim(*args: str) -> Iterator[tuple[subprocess.Popen[str], str]]:
-    """Start ``python -m fleet.mavsim`` and yield it with its first line (where it listens or sends)."""
+    """Start ``python -m simulation.mavsim_process`` and yield it with its first line (where it listens or sends)."""
     env = dict(os.environ, PYTHONPATH=str(REPO))
     proc = subprocess.Popen(
-        [sys.executable, "-m", "fleet.mavsim", "--config", str(CONFIG), "--vehicle", "auv1",
+        [sys.executable, "-m", "simulation.mavsim_process", "--config", str(CONFIG), "--vehicle", "auv1",
          "--time-scale", str(SCALE), *args],
         cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
@@ -62,7 +62,7 @@ class Log:
     heartbeats: list[Heartbeat] = field(default_factory=list)
 
 
-def pump(drv: MavlinkDriver, log: Log, until: Callable[[], bool], *, timeout_s: float, what: str) -> None:
+def pump(drv: MavlinkLink, log: Log, until: Callable[[], bool], *, timeout_s: float, what: str) -> None:
     """Poll the driver into ``log`` until ``until()`` holds; fail after ``timeout_s`` wall seconds."""
     deadline = time.monotonic() + timeout_s
     while not until():
@@ -85,7 +85,7 @@ def assert_finite(keyframes: list[Keyframe]) -> None:
         assert all(math.isfinite(v) for v in values), kf
 
 
-def exercise_link(drv: MavlinkDriver, log: Log) -> None:
+def exercise_link(drv: MavlinkLink, log: Log) -> None:
     """Telemetry, GUIDED to a position target, and a mission upload."""
     pump(drv, log, lambda: drv.link_up and len(log.keyframes) >= 5 and bool(log.positions), timeout_s=15,
          what="heartbeats and keyframes")
@@ -116,7 +116,7 @@ def exercise_link(drv: MavlinkDriver, log: Log) -> None:
     assert_finite(log.keyframes)
 
 
-def kill_and_restart(drv: MavlinkDriver, log: Log, proc: subprocess.Popen[str], restart: Callable[[], object]) -> None:
+def kill_and_restart(drv: MavlinkLink, log: Log, proc: subprocess.Popen[str], restart: Callable[[], object]) -> None:
     """Kill mavsim: lost within the watchdog time. Restart it: recovered, and the reboot is reported."""
     proc.kill()
     proc.wait(timeout=10)
@@ -151,7 +151,7 @@ def test_driver_and_mavsim_over_tcp(tmp_path: Path) -> None:
         port = int(m.group(1))
         cfg = MavlinkDriverConfig(endpoint=f"tcp:127.0.0.1:{port}", heartbeat_timeout_s=HEARTBEAT_TIMEOUT_S)
         log = Log()
-        with MavlinkDriver(cfg, clock=ScaledClock(SCALE), keyframe_s=1.0, gps_sigma_m=1.7) as drv:
+        with MavlinkLink(cfg, clock=ScaledClock(SCALE), keyframe_s=1.0, gps_sigma_m=1.7) as drv:
             exercise_link(drv, log)
             with ExitStack() as later:
                 kill_and_restart(drv, log, proc, lambda: later.enter_context(
@@ -162,7 +162,7 @@ def test_driver_and_mavsim_over_udp(tmp_path: Path) -> None:
     state = tmp_path / "auv1.state.json"
     cfg = MavlinkDriverConfig(endpoint="udpin:127.0.0.1:0", heartbeat_timeout_s=HEARTBEAT_TIMEOUT_S)
     log = Log()
-    with MavlinkDriver(cfg, clock=ScaledClock(SCALE), keyframe_s=1.0, gps_sigma_m=1.7) as drv:
+    with MavlinkLink(cfg, clock=ScaledClock(SCALE), keyframe_s=1.0, gps_sigma_m=1.7) as drv:
         port = drv.local_port
         assert port
         args = ("--listen", "none", "--out", f"udpout:127.0.0.1:{port}", "--state-file", str(state))

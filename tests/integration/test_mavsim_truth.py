@@ -5,10 +5,11 @@ from __future__ import annotations
 import queue
 import sys
 
-from fleet import zenoh_config
 from fleet.keys import FleetKeys
-from fleet.telemetry_codec import Truth, decode
-from fleet.transport import ZenohTransport
+from fleet.transport import zenoh_config
+from fleet.transport.zenoh_transport import ZenohTransport
+from fleet.wire.codec import decode
+from fleet.wire.messages import Truth
 from tests.conftest import REPO
 from tests.integration.mavlink_survey import process
 from tests.integration.test_fleet_up_mavlink import free_port
@@ -21,7 +22,7 @@ def test_mavsim_publishes_its_truth_over_zenoh() -> None:
     router_cfg = zenoh_config.router_config(listen=ep, keys=keys, vehicles=["auv1"], shared_memory=False)
     with ZenohTransport(router_cfg, name="router") as router:
         router.subscribe(keys.all_truth, lambda k, p: got.put_nowait((k, p)) if not got.full() else None)
-        args = [sys.executable, "-m", "fleet.mavsim", "--config", str(REPO / "configs" / "single_auv.toml"),
+        args = [sys.executable, "-m", "simulation.mavsim_process", "--config", str(REPO / "configs" / "single_auv.toml"),
                 "--vehicle", "auv1", "--listen", "tcp:127.0.0.1:0", "--time-scale", "10", "--router", ep]
         with process(args):
             key, payload = got.get(timeout=20.0)

@@ -6,7 +6,7 @@ from typing import Any
 
 import pytest
 
-from fleet.experiments import compare_planners
+from simulation.experiments import compare_planners
 from tests.conftest import REPO
 
 SEEDS = [1, 2, 3, 4, 5]

@@ -7,10 +7,10 @@ from pathlib import Path
 
 import numpy as np
 
-from fleet.alog import read_alog_series
-from fleet.cli import main
+from commands.alog import read_alog_series
+from commands.cli import main
+from commands.replay import read_authors_csv, replay_alog
 from fleet.config import parse_polygon
-from fleet.replay import read_authors_csv, replay_alog
 from vehicle_agent.sensor_curve import SensorCurve
 
 WORKSPACE = "50,-60:250,-60:250,-310:50,-310"

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from fleet.config import load_config
-from fleet.runner import VehicleRun, build_sensor_curve
+from simulation.runner import VehicleRun
 from tests.conftest import REPO
 from vehicle_agent.coverage_estimator import CoverageEstimator
 from vehicle_agent.coverage_map import CoverageMap
-from vehicle_agent.reading_model import ConfidenceLevels, SingleReadingModel
+from vehicle_agent.reading_model import SingleReadingModel
 from vehicle_agent.smoother import TrajectorySmoother
 
 
@@ -20,7 +20,7 @@ from vehicle_agent.smoother import TrajectorySmoother
 def test_window_matches_full_batch_on_a_mission() -> None:
     # A mission of several legs with a surfacing (GPS fixes, global updates) after each.
     cfg = load_config(REPO / "configs" / "single_auv.toml", ["mission.max_duration_s=2400"])
-    model = SingleReadingModel(build_sensor_curve(cfg), ConfidenceLevels(cfg.coverage.levels, cfg.coverage.w_th))
+    model = SingleReadingModel.from_config(cfg)
     run = VehicleRun("auv1", cfg, cfg.vehicles["auv1"], model, np.random.default_rng(4), record_events=True)
     while not run.done:
         run.step()

@@ -19,12 +19,14 @@ import pytest
 
 from channel_emulator.channel_model import ChannelModel, ChannelParams
 from channel_emulator.loss_models import NO_LOSS
-from channel_emulator.router import ChannelRouter
-from fleet import telemetry_codec as tc
-from fleet import zenoh_config
+from channel_emulator.runtime.router import ChannelRouter
 from fleet.clock import ScaledClock
 from fleet.keys import FleetKeys
-from fleet.transport import TransportError, ZenohTransport
+from fleet.transport import zenoh_config
+from fleet.transport.port import TransportError
+from fleet.transport.zenoh_transport import ZenohTransport
+from fleet.wire.codec import decode, encode
+from fleet.wire.messages import AcousticRx, AcousticTx, FaultCommand, FaultsApplied, PacketEvent, TxReport
 
 KEYS = FleetKeys("itest")
 VEHICLES = ("a", "b")
@@ -231,15 +233,15 @@ def test_the_emulator_delivers_over_zenoh(stack: contextlib.ExitStack, tmp_path:
     a = stack.enter_context(agent_transport("a", ep))
     b = stack.enter_context(agent_transport("b", ep))
     reports, b_rx, eavesdrop, events = Inbox(), Inbox(), Inbox(), Inbox()
-    a.subscribe(KEYS.acoustic_rx("a"), lambda k, p: reports.add(tc.decode(p)))
-    b.subscribe(KEYS.acoustic_rx("b"), lambda k, p: b_rx.add(tc.decode(p)))
+    a.subscribe(KEYS.acoustic_rx("a"), lambda k, p: reports.add(decode(p)))
+    b.subscribe(KEYS.acoustic_rx("b"), lambda k, p: b_rx.add(decode(p)))
     b.subscribe(KEYS.acoustic_tx("a"), eavesdrop.add)
-    b.subscribe(KEYS.emulator_events, lambda k, p: events.add(tc.decode(p, tc.PacketEvent)))
+    b.subscribe(KEYS.emulator_events, lambda k, p: events.add(decode(p, PacketEvent)))
     payload = bytes(range(24))
 
     def transmit(i: int) -> None:
-        msg = tc.AcousticTx(payload=payload, seq=i)
-        a.publish(KEYS.acoustic_tx("a"), tc.encode(msg), reliable=True)
+        msg = AcousticTx(payload=payload, seq=i)
+        a.publish(KEYS.acoustic_tx("a"), encode(msg), reliable=True)
 
     stop = threading.Event()
     deadline = time.monotonic() + TIMEOUT_S
@@ -250,9 +252,9 @@ def test_the_emulator_delivers_over_zenoh(stack: contextlib.ExitStack, tmp_path:
         stop.wait(0.2)  # 4 mission s apart: the modem is never busy
     assert reports.snapshot(), "the emulator never answered agent a"
     report = reports.snapshot()[0]
-    assert isinstance(report, tc.TxReport) and report.accepted and report.receivers == ("b",)
+    assert isinstance(report, TxReport) and report.accepted and report.receivers == ("b",)
     assert b_rx.wait_for(
-        lambda items: any(isinstance(m, tc.AcousticRx) and m.packet_id == report.packet_id for m in items)
+        lambda items: any(isinstance(m, AcousticRx) and m.packet_id == report.packet_id for m in items)
     ), "b never received a's packet through the emulator"
     rx = next(m for m in b_rx.snapshot() if m.packet_id == report.packet_id)
     assert rx.fate == "delivered" and rx.payload == payload and rx.sender == "a"
@@ -283,8 +285,8 @@ def test_a_tool_sets_faults_and_reads_them_back(stack: contextlib.ExitStack) -> 
         ZenohTransport(zenoh_config.tool_config(router=ep, shared_memory=False), name="tool")
     )
     answers = Inbox()
-    tool.subscribe(KEYS.faults_applied, lambda k, p: answers.add(tc.decode(p, tc.FaultsApplied)))
-    cmd = tc.encode(tc.FaultCommand(request_id="t1", loss_model="bernoulli", loss_probability=1.0))
+    tool.subscribe(KEYS.faults_applied, lambda k, p: answers.add(decode(p, FaultsApplied)))
+    cmd = encode(FaultCommand(request_id="t1", loss_model="bernoulli", loss_probability=1.0))
     ok = keep_publishing(
         lambda i: tool.publish(KEYS.faults_set, cmd, reliable=True), lambda: bool(answers.snapshot())
     )
@@ -292,7 +294,7 @@ def test_a_tool_sets_faults_and_reads_them_back(stack: contextlib.ExitStack) -> 
     applied = answers.snapshot()[0]
     assert applied.ok and applied.request_id == "t1"
     ((key, data),) = tool.get(KEYS.faults_applied, timeout_s=5.0)
-    assert key == KEYS.faults_applied and tc.decode(data, tc.FaultsApplied).active == applied.active
+    assert key == KEYS.faults_applied and decode(data, FaultsApplied).active == applied.active
 
 
 def test_a_tool_without_a_router_fails_fast() -> None:

@@ -31,8 +31,8 @@ from channel_emulator.loss_models import (
     gilbert_from,
     loss_from,
 )
-from channel_emulator.modem import MODEM_RATES, airtime_s, project_range_2d, split_frames
 from fleet.errors import ConfigError
+from fleet.modem import MODEM_RATES, airtime_s, project_range_2d, split_frames
 
 Positions = Mapping[str, Sequence[float]]
 EXACT = ChannelParams(range_sigma_m=0.0, loss=NO_LOSS)

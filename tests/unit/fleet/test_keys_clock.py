@@ -23,7 +23,7 @@ def test_keys_are_built_in_one_scheme() -> None:
 
 def test_runtime_keys() -> None:
     k = FleetKeys("trial")
-    assert k.guidance("v1") == "fleet/trial/vehicle/v1/guidance"
+    assert k.setpoint("v1") == "fleet/trial/vehicle/v1/setpoint"
     assert k.sim_frames("v1") == "fleet/trial/sim/frames/v1"
     assert k.sim_history("v1", 12) == "fleet/trial/sim/history/v1/12"
     assert k.parse_history_index(k.sim_history("v1", 12)) == ("v1", 12)
@@ -32,7 +32,7 @@ def test_runtime_keys() -> None:
     with pytest.raises(ValueError):
         k.sim_history("v1", -1)
     assert k.clock == "fleet/trial/emulator/clock"
-    assert k.parse_vehicle(k.guidance("auv2")) == "auv2"
+    assert k.parse_vehicle(k.setpoint("auv2")) == "auv2"
 
 
 @pytest.mark.parametrize("bad", ["", "a/b", "*", "v$1", "x" * 65])

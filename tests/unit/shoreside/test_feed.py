@@ -7,8 +7,10 @@ import pytest
 
 from fleet.errors import RejectedInput
 from fleet.keys import FleetKeys
-from fleet.telemetry_codec import FaultsApplied, MapImage, PacketEvent, encode
-from fleet.transport import InMemoryBus, InMemoryTransport, LatestState
+from fleet.transport.memory import InMemoryBus, InMemoryTransport
+from fleet.transport.port import LatestState
+from fleet.wire.codec import encode
+from fleet.wire.messages import FaultsApplied, MapImage, PacketEvent
 from shoreside.feed import TelemetryFeed
 
 KEYS = FleetKeys("t")

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fleet.telemetry_codec import FaultCommand, decode, encode
+from fleet.wire.codec import decode, encode
+from fleet.wire.messages import FaultCommand
 from shoreside.colormap import LUT, colorize, legend_html, palette_values
 from shoreside.scenarios import ALL_LINKS, clear_command, link_choices, parse_link, scenarios, set_command
 from shoreside.view import top_view

@@ -7,7 +7,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from fleet.keys import FleetKeys
-from fleet.telemetry_codec import FaultsApplied, FaultSpec, LossSpec, MapImage, PacketEvent, Status, Truth
+from fleet.wire.messages import FaultsApplied, FaultSpec, LossSpec, MapImage, PacketEvent, Status, Truth
 from shoreside.scenarios import set_command
 from shoreside.state import FleetState, History
 from vehicle_agent.sensor_curve import SensorCurve

@@ -11,8 +11,8 @@ import pytest
 
 from fleet.config import load_config
 from fleet.rejections import RejectionCounter
-from fleet.runner import FleetRun
-from fleet.telemetry_codec import AcousticRx
+from fleet.wire.messages import AcousticRx
+from simulation.runner import FleetRun
 from tests.conftest import REPO
 from vehicle_agent.cooperative import TdmaSchedule, compose_chain, subtract_head, subtract_tail
 
@@ -197,7 +197,7 @@ def test_packet_size_is_linear_in_the_team_and_fits_the_modem(n_vehicles: int) -
     assert max(sizes) <= budget
     # Bounded by the schema's constant maximum whatever the time or the losses (optional parts: the
     # ranges, the fix); the bound is linear in N.
-    from fleet.packet_codec import max_packet_bytes, min_packet_bytes
+    from fleet.wire.packet import max_packet_bytes, min_packet_bytes
 
     assert min_packet_bytes(n_vehicles) <= min(sizes)
     assert max(sizes) <= max_packet_bytes(n_vehicles, with_fix=True)

@@ -1,0 +1,182 @@
+"""``fleet emulator``: the channel emulator process, the fleet's Zenoh router with the acoustic channel inside.
+
+Builds the channel from ``[channel]`` (TDMA slots owned by the vehicles in config order, the loss model of
+:func:`~channel_emulator.loss_models.loss_from`), seeds its model from the mission seed, keeps mission time
+on a :class:`~fleet.clock.ScaledClock` at ``runtime.time_scale`` (epoch: ``--epoch``, else now; served to
+the fleet on ``emulator/clock``), and runs a :class:`~channel_emulator.runtime.router.ChannelRouter` listening on
+``runtime.router_listen`` (or ``--listen``). It runs until SIGINT/SIGTERM, or until every vehicle's agent
+reported its survey finished (a ``Status`` with ``done``) and has left (its liveliness token is gone:
+the agent still writes its results and closes its session after its last status, through this router;
+at most ``_LEAVE_GRACE_S`` is waited for that); then it writes the traffic summary (``traffic.json``)
+into ``--out``.
+
+Concurrency: the router has its own owner thread; this module's main thread only waits. The status and
+liveliness callbacks only record vehicle names (``_done_lock`` guards the sets).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from channel_emulator.channel_model import ChannelModel
+from channel_emulator.params import channel_params
+from channel_emulator.runtime.router import ChannelRouter
+from fleet import process_kit
+from fleet.clock import ScaledClock
+from fleet.config import Config
+from fleet.keys import FleetKeys
+from fleet.transport.port import LatestState
+from fleet.wire.codec import MessageDecoder, encode
+from fleet.wire.messages import MissionClock, Status
+
+__all__ = ["main", "make_router"]
+
+_log = logging.getLogger(__name__)
+
+def make_router(
+    cfg: Config, clock: ScaledClock, *, listen: str, summary_path: Path | None, strict: bool | None = None
+) -> ChannelRouter:
+    """The channel router of this fleet, listening on ``listen`` (not started)."""
+    # The channel's random stream is the one after the vehicles' (as the in-process runner seeds it).
+    rng = np.random.default_rng(np.random.SeedSequence(cfg.mission.seed).spawn(len(cfg.vehicles) + 1)[-1])
+    model = ChannelModel(channel_params(cfg), rng)
+    return ChannelRouter(
+        model=model,
+        vehicles=tuple(cfg.vehicles),
+        clock=clock,
+        keys=FleetKeys(cfg.runtime.fleet_id),
+        listen=listen,
+        shared_memory=cfg.runtime.shared_memory,
+        initial_positions={n: (v.start_east_m, v.start_north_m, 0.0) for n, v in cfg.vehicles.items()},
+        summary_path=summary_path,
+        # A declared send time (the slot start) is trusted for the whole slot: an agent busy with a global
+        # update publishes its packet late, but the range must come from the slot start.
+        max_send_lag_s=cfg.channel.tdma_slot_s,
+        strict=strict,
+    )
+
+
+_LEAVE_GRACE_S = 10.0  # wall s an agent may take from its last status to leaving
+
+
+class _DoneWatch:
+    """Records which vehicles reported their survey finished and whose agents are up (callbacks only record)."""
+
+    def __init__(self, keys: FleetKeys, vehicles: Sequence[str]) -> None:
+        self._keys = keys
+        self._vehicles = frozenset(vehicles)
+        self._agent_keys = {keys.alive("agent", v): v for v in vehicles}
+        self._done_lock = threading.Lock()  # guards done, alive and _decoder
+        self._decoder = MessageDecoder("emulator status watch", strict=False)
+        self.done: set[str] = set()
+        self.alive: set[str] = set()
+        self.changed = threading.Event()
+
+    def on_join(self, key: str) -> None:
+        name = self._agent_keys.get(key)
+        if name is not None:
+            with self._done_lock:
+                self.alive.add(name)
+
+    def on_leave(self, key: str) -> None:
+        name = self._agent_keys.get(key)
+        if name is not None:
+            with self._done_lock:
+                self.alive.discard(name)
+
+    @property
+    def all_left(self) -> bool:
+        with self._done_lock:
+            return not self.alive
+
+    def on_status(self, key: str, payload: bytes) -> None:
+        name = self._keys.parse_vehicle(key)
+        if name not in self._vehicles:
+            return
+        with self._done_lock:
+            if name in self.done:
+                return
+            msg = self._decoder.decode(payload, Status)
+            if msg is not None and msg.done and msg.vehicle == name:
+                self.done.add(name)
+                self.changed.set()
+
+    @property
+    def all_done(self) -> bool:
+        with self._done_lock:
+            return self.done == self._vehicles
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="fleet emulator", description="The acoustic channel emulator with the fleet's Zenoh router."
+    )
+    process_kit.add_common_args(p)
+    p.add_argument("--listen", help="endpoint to listen on (default runtime.router_listen), e.g. tcp/0.0.0.0:7447")
+    p.add_argument("--no-exit-when-done", action="store_true", help="keep running after every agent finished")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    process_kit.setup_logging(args.verbose)
+    cfg = process_kit.config_from_args(args)
+    listen = args.listen or cfg.runtime.router_listen
+    epoch = process_kit.parse_epoch(args.epoch)
+    out = process_kit.out_dir(args.out)
+    clock = process_kit.clock_from_epoch(cfg, epoch)
+    keys = FleetKeys(cfg.runtime.fleet_id)
+    summary_path = out / "traffic.json" if out is not None else None
+    watch = _DoneWatch(keys, tuple(cfg.vehicles))
+    summary: dict[str, Any]
+    with process_kit.StopOnSignal() as sig:
+        router = make_router(cfg, clock, listen=listen, summary_path=summary_path)
+        with router:
+            t = router.transport
+            served = LatestState(t, keys.clock)
+            served.update(keys.clock, encode(MissionClock(epoch_wall_s=clock.epoch_wall_s, time_scale=clock.scale)))
+            status_sub = t.subscribe(keys.all_status, watch.on_status)
+            alive_sub = t.liveliness_subscribe(keys.all_alive, watch.on_join, watch.on_leave)
+            print(
+                f"emulator: router on {listen}, {len(cfg.vehicles)} vehicles ({', '.join(cfg.vehicles)}), "
+                f"TDMA {cfg.channel.tdma_slot_s:g} s, loss {cfg.channel.loss_model} {cfg.channel.loss_probability:g}, "
+                f"{clock.scale:g}x real time",
+                flush=True,
+            )
+            all_done_at: float | None = None
+            try:
+                while not sig.event.is_set():
+                    if router.failure is not None:
+                        break
+                    if not args.no_exit_when_done and watch.all_done:
+                        if all_done_at is None:
+                            all_done_at = time.monotonic()
+                            print("emulator: every agent finished its survey", flush=True)
+                        if watch.all_left or time.monotonic() - all_done_at > _LEAVE_GRACE_S:
+                            break
+                    sig.event.wait(0.05 if all_done_at is not None else 0.2)
+            finally:
+                alive_sub.close()
+                status_sub.close()
+                served.close()
+        summary = router.close()
+    tr = summary["traffic"]
+    dropped = ", ".join(f"{k} {v}" for k, v in tr["dropped"].items()) or "none"
+    print(
+        f"emulator: {tr['transmitted']} transmissions, {tr['sent']} copies: delivered {tr['delivered']}, "
+        f"partial {tr['partial']}, range only {tr['range_only']}, dropped {dropped}"
+        + (f"; summary {summary_path}" if summary_path is not None else ""),
+        flush=True,
+    )
+    if summary_path is None:
+        print(json.dumps(summary["traffic"], sort_keys=True))
+    return 0

@@ -1,0 +1,237 @@
+"""What every process of the distributed fleet shares: its command line, the mission clock, and stopping.
+
+* **Command line.** Every process takes ``--config FILE``, ``--set key=value`` (repeatable),
+  ``--router tcp/HOST:PORT`` (default ``runtime.connect_endpoint``), ``--epoch UNIX_S`` and ``--out DIR``.
+  Environment variables stand in for the options a container sets: ``FLEET_CONFIG``, ``FLEET_ROUTER``,
+  ``FLEET_EPOCH``, ``FLEET_OUT`` (and ``FLEET_VEHICLE`` for the agent).
+* **Mission clock.** Acoustic ranging is one-way travel time with synchronised clocks, so every process of
+  a simulated fleet must agree on mission time 0 and the time scale: mission time =
+  ``runtime.time_scale`` x (wall time - epoch). The epoch is ``--epoch`` / ``FLEET_EPOCH`` when given (the
+  launcher gives every process the same); otherwise the emulator takes its own start time and serves it
+  on ``emulator/clock``, and the simulator asks it there.
+* **Stopping.** SIGINT and SIGTERM set a :class:`threading.Event` that the process's loop watches; the
+  loop then closes everything and writes its results.
+* **Timing.** :class:`Durations` collects how long a process's recurring work took (wall ms), for its
+  results: how close to its deadlines the fleet runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import logging
+import math
+import os
+import signal
+import threading
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from types import FrameType, TracebackType
+from typing import Self
+
+from fleet.clock import ScaledClock
+from fleet.config import Config, load_config
+from fleet.errors import ConfigError, FleetError
+from fleet.keys import FleetKeys
+from fleet.transport.port import Transport, TransportError
+from fleet.wire.codec import MessageDecoder
+from fleet.wire.messages import MissionClock
+
+__all__ = [
+    "Durations",
+    "StopOnSignal",
+    "add_common_args",
+    "clock_from_epoch",
+    "config_from_args",
+    "fetch_clock",
+    "out_dir",
+    "parse_epoch",
+    "router_endpoint",
+    "setup_logging",
+    "wait_until",
+]
+
+_log = logging.getLogger(__name__)
+
+
+def add_common_args(p: argparse.ArgumentParser, *, out_default: str | None = None) -> None:
+    """The options every fleet process takes (environment variables as defaults, for containers)."""
+    p.add_argument("--config", default=os.environ.get("FLEET_CONFIG"), help="mission TOML file (env FLEET_CONFIG)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value")
+    p.add_argument(
+        "--router",
+        default=os.environ.get("FLEET_ROUTER") or None,
+        help="the emulator's router endpoint, tcp/HOST:PORT (env FLEET_ROUTER; default runtime.router_connect)",
+    )
+    p.add_argument(
+        "--epoch",
+        default=os.environ.get("FLEET_EPOCH") or None,
+        help="wall time (Unix s) of mission time 0, shared by the fleet (env FLEET_EPOCH)",
+    )
+    p.add_argument(
+        "--out", default=os.environ.get("FLEET_OUT") or out_default, help="folder for this process's results"
+    )
+    p.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
+
+
+def setup_logging(verbose: bool) -> None:
+    logging.basicConfig(
+        level=logging.INFO if verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s"
+    )
+
+
+def config_from_args(args: argparse.Namespace) -> Config:
+    """The mission config of ``--config`` with ``--set`` overrides.
+
+    Raises:
+        ConfigError: No config given, or it is invalid.
+    """
+    if not args.config:
+        raise ConfigError("no mission config: give --config FILE (or set FLEET_CONFIG)")
+    return load_config(args.config, list(args.set or []))
+
+
+def router_endpoint(cfg: Config, override: str | None) -> str:
+    """The router endpoint to connect to: ``--router`` when given, else the config's."""
+    ep = override or cfg.runtime.connect_endpoint
+    if not ep.startswith(("tcp/", "udp/", "tls/", "quic/")) or ":" not in ep:
+        raise ConfigError(f"--router must look like tcp/HOST:PORT, got {ep!r}")
+    return ep
+
+
+def parse_epoch(text: str | None) -> float | None:
+    """``--epoch`` as a float (Unix s), or None when not given.
+
+    Raises:
+        ConfigError: Not a finite number.
+    """
+    if text is None or text == "":
+        return None
+    try:
+        value = float(text)
+    except ValueError as exc:
+        raise ConfigError(f"--epoch must be a Unix time in seconds, got {text!r}") from exc
+    if not math.isfinite(value) or value < 0:
+        raise ConfigError(f"--epoch must be a Unix time in seconds, got {text!r}")
+    return value
+
+
+def clock_from_epoch(cfg: Config, epoch_wall_s: float | None) -> ScaledClock:
+    """The mission clock at the config's time scale; epoch now when None."""
+    return ScaledClock(cfg.runtime.time_scale, epoch_wall_s)
+
+
+def fetch_clock(
+    transport: Transport, keys: FleetKeys, stop: threading.Event, *, retry_s: float = 0.5
+) -> ScaledClock | None:
+    """Ask the emulator for the mission clock until it answers; None if ``stop`` is set first."""
+    decoder = MessageDecoder("mission clock", strict=False)
+    while not stop.is_set():
+        try:
+            replies = transport.get(keys.clock, timeout_s=1.0)
+        except TransportError as exc:
+            _log.info("mission clock not available yet: %s", exc)
+            replies = []
+        for _key, payload in replies:
+            msg = decoder.decode(payload, MissionClock)
+            if msg is not None and msg.time_scale > 0:
+                return ScaledClock(msg.time_scale, msg.epoch_wall_s)
+        stop.wait(retry_s)
+    return None
+
+
+class StopOnSignal:
+    """A context manager: SIGINT and SIGTERM set :attr:`event` (and restore the old handlers on exit).
+
+    Install it from the main thread only (Python delivers signals there).
+    """
+
+    def __init__(self, signals: Sequence[int] = (signal.SIGINT, signal.SIGTERM)) -> None:
+        self.event = threading.Event()
+        self.received: int | None = None
+        self._signals = tuple(signals)
+        self._old: dict[int, object] = {}
+
+    def _handler(self, signum: int, frame: FrameType | None) -> None:
+        self.received = signum
+        self.event.set()
+
+    def __enter__(self) -> Self:
+        if threading.current_thread() is threading.main_thread():
+            for s in self._signals:
+                self._old[s] = signal.signal(s, self._handler)
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        for s, old in self._old.items():
+            signal.signal(s, old)  # type: ignore[arg-type]
+        self._old.clear()
+
+
+def out_dir(text: str | None) -> Path | None:
+    """``--out`` as a created folder, or None."""
+    if not text:
+        return None
+    p = Path(text)
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise FleetError(f"cannot create the output folder {text!r}: {exc.strerror}") from exc
+    return p
+
+
+def wait_until(
+    pred: Callable[[], bool], timeout_s: float, stop: threading.Event | None = None, step_s: float = 0.05
+) -> bool:
+    """Poll ``pred()`` until it holds or ``timeout_s`` (wall) passes; False on timeout or stop."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        if stop is not None and stop.wait(step_s):
+            return False
+        if stop is None:
+            time.sleep(step_s)
+    return bool(pred())
+
+
+class Durations:
+    """Wall durations of recurring work, by name: count, mean, max and percentiles, in ms.
+
+    Not thread-safe: one owner thread records and summarises. At most ``max_samples`` samples per name are
+    kept for the percentiles (the oldest go first); count, mean and max cover every sample.
+    """
+
+    def __init__(self, max_samples: int = 200_000) -> None:
+        self._max_samples = max_samples
+        self._samples: dict[str, collections.deque[float]] = {}
+        self._count: dict[str, int] = {}
+        self._sum: dict[str, float] = {}
+        self._max: dict[str, float] = {}
+
+    def add(self, name: str, seconds: float) -> None:
+        """Record one duration of ``name`` (s)."""
+        ms = 1000.0 * seconds
+        box = self._samples.get(name)
+        if box is None:
+            box = self._samples[name] = collections.deque(maxlen=self._max_samples)
+            self._count[name], self._sum[name], self._max[name] = 0, 0.0, 0.0
+        box.append(ms)
+        self._count[name] += 1
+        self._sum[name] += ms
+        self._max[name] = max(self._max[name], ms)
+
+    def summary(self, *, percentiles: Sequence[float] = (50.0, 95.0, 99.0)) -> dict[str, dict[str, float]]:
+        """Per name: ``count``, ``mean``, ``max`` and ``p50``... (ms), names sorted."""
+        out: dict[str, dict[str, float]] = {}
+        for name in sorted(self._samples):
+            n = self._count[name]
+            row: dict[str, float] = {"count": n, "mean": self._sum[name] / n, "max": self._max[name]}
+            ordered = sorted(self._samples[name])
+            for q in percentiles:
+                row[f"p{q:g}"] = ordered[min(len(ordered) - 1, math.ceil(q / 100.0 * len(ordered)) - 1)]
+            out[name] = row
+        return out

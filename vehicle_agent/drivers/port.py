@@ -1,0 +1,64 @@
+"""The interface between a vehicle agent and its vehicle: sensor keyframes in, guidance out.
+
+Two implementations make the simulated and the real vehicle interchangeable per vehicle (``driver`` in the
+``[vehicles.NAME]`` table):
+
+* ``sim``: the project's simulator, over Zenoh (:mod:`simulation.sim_process`), or in process;
+* ``mavlink``: an ArduPilot autopilot (or ``fleet mavsim``) over MAVLink
+  (:class:`vehicle_agent.drivers.mavlink.link.MavlinkLink`).
+
+The agent's owner thread calls :meth:`VehicleDriver.poll` for the keyframes measured since the last call,
+feeds each to :meth:`vehicle_agent.agent_core.VehicleCore.on_frame`, then hands the core's next
+:class:`~vehicle_agent.guidance.GuidanceOutput` to :meth:`VehicleDriver.command`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+from vehicle_agent.beliefs import SensorFrame
+from vehicle_agent.guidance import GuidanceOutput
+
+__all__ = ["DriverPoll", "VehicleDriver"]
+
+
+@dataclass(frozen=True, slots=True)
+class DriverPoll:
+    """What one :meth:`VehicleDriver.poll` returns.
+
+    Attributes:
+        frames: keyframes measured since the last poll, oldest first (consecutive: each ``t_s - dt_s`` is
+            the previous one's ``t_s``).
+        link_up: whether the vehicle is reachable (heartbeats, or the simulator's frames, arrive).
+        events: human-readable link events since the last poll (``lost``, ``recovered``, ``reboot``...).
+        depth_m: latest measured depth, m (nan when unknown).
+    """
+
+    frames: Sequence[SensorFrame]
+    link_up: bool
+    events: Sequence[str] = ()
+    depth_m: float = float("nan")
+
+
+class VehicleDriver(Protocol):
+    """A vehicle the agent can read and steer; owned by the agent's owner thread."""
+
+    def start(self) -> None:
+        """Open the link (non-blocking; a vehicle not yet there is ``link_up = False``)."""
+
+    def poll(self, timeout_s: float) -> DriverPoll:
+        """Keyframes ready since the last call, waiting at most ``timeout_s`` (wall) for the first one."""
+
+    def command(self, out: GuidanceOutput) -> None:
+        """Ask the vehicle to follow ``out`` over the next keyframe (not sent while the link is down)."""
+
+    def finish(self) -> None:
+        """The survey is over: hold position or surface, as the vehicle type does."""
+
+    def stats(self) -> dict[str, Any]:
+        """Counters for ``result.json`` (rejections, link losses, guidance sent/confirmed)."""
+
+    def close(self) -> None:
+        """Release the link."""

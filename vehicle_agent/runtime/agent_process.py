@@ -1,0 +1,499 @@
+"""``fleet agent``: one vehicle's agent, a Zenoh peer that runs the vehicle's core against its driver.
+
+:class:`VehicleAgent` runs the loop of :mod:`vehicle_agent.agent_core` against a
+:class:`~vehicle_agent.drivers.port.VehicleDriver` (``sim``: :class:`~vehicle_agent.drivers.sim.SimDriver`;
+``mavlink``: ``vehicle_agent.drivers.mavlink.driver.MavlinkVehicleDriver``)::
+
+    out = core.command()  ->  driver.command(out)
+    for each keyframe the driver measured: core.on_frame(frame); out = core.command() -> driver.command(out);
+                                           a TDMA slot due? transmit core.make_packet(slot);
+                                           every arrival up to the frame's time -> core.on_arrival(rx)
+    then at most one telemetry message
+
+The guidance for the next keyframe goes out before anything that can take long: an arrival's global
+update (window re-solve and coverage recompute) or telemetry encoding. The simulator steps the next
+keyframe one keyframe interval (``1 / runtime.time_scale`` wall s) after it published this one, so that
+is the agent's whole budget. The estimator sees exactly the in-process runner's sequence (an arrival is
+handed over at the first keyframe at or after its arrival time, after that keyframe and its slot); only
+the guidance sees an arrival's update one keyframe later than in process.
+
+Acoustic transmissions go out as :class:`~fleet.wire.messages.AcousticTx` on the vehicle's
+``acoustic/tx`` key with ``send_time_s`` = the slot's start; the emulator answers with a
+:class:`~fleet.wire.messages.TxReport` and delivers teammates' packets as
+:class:`~fleet.wire.messages.AcousticRx` on ``acoustic/rx``. Telemetry for shoreside (``MapImage``,
+``PoseGraph``, ``Plan``, ``Status``) is published best effort (newest wins) at most at the
+``runtime.*_rate_hz`` rates, and each latest copy is served on ``vehicle/<name>/state/<topic>`` so that
+a dashboard that starts late catches up. The agent announces itself on ``alive/agent/<name>``.
+
+The agent is a peer that keeps retrying its router: if the router is unreachable it keeps running its
+vehicle (with MAVLink the vehicle link does not depend on Zenoh: it keeps dead-reckoning and surveying;
+with the sim driver the simulated vehicle is on the other side of the router, so it waits for keyframes,
+see :mod:`vehicle_agent.drivers.sim`), and it joins as soon as the router appears.
+
+At the end it writes ``agent_<name>.json`` (the core's summary, acomms, driver and runtime counters, the
+estimated track, GPS fixes and planned legs) and ``agent_<name>_coverage.npz`` (``prob_covered`` and
+``mean_confidence`` grids) into ``--out``.
+
+Telemetry is coalesced: each topic keeps its rate, and one pass of the loop publishes at most one of
+them (the most overdue), so the topics never pile up between two keyframes.
+
+The agent times its own work per keyframe (``runtime.timing_ms`` in its results: frame, command, slot,
+arrivals, telemetry per topic; count, mean, max, and for the response from a frame's hand-over to its
+guidance p50/p95/p99).
+
+Concurrency: the owner thread (the caller of :meth:`VehicleAgent.run`) owns the core, the driver and all
+counters. Zenoh callbacks only push raw bytes onto the bounded ``_rx_inbox`` (an overflow is counted).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import json
+import logging
+import math
+import queue
+import threading
+import time
+from collections import Counter
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fleet import process_kit
+from fleet.config import Config
+from fleet.errors import ConfigError, FleetError
+from fleet.keys import FleetKeys
+from fleet.rejections import RejectionCounter
+from fleet.transport.port import Handle, LatestState, Transport, TransportError
+from fleet.wire.codec import MessageDecoder, MessageEncodeError, encode
+from fleet.wire.messages import AcousticRx, AcousticTx, MapImage, Plan, PoseGraph, Status, TxReport
+from vehicle_agent.agent_core import VehicleCore
+from vehicle_agent.drivers.port import VehicleDriver
+from vehicle_agent.guidance import GuidanceOutput
+from vehicle_agent.runtime import telemetry
+
+__all__ = ["VehicleAgent", "main", "make_driver"]
+
+_log = logging.getLogger(__name__)
+
+
+class VehicleAgent:
+    """One vehicle's agent: core, driver, acoustic link and telemetry; a context manager.
+
+    Concurrency: see the module docstring (one owner thread; callbacks only enqueue).
+
+    Args:
+        name: The vehicle.
+        cfg: The mission.
+        transport: The agent's session (not closed here).
+        driver: The vehicle (started and closed by the agent).
+        keys: The fleet's key expressions.
+        core: The vehicle's core (default: built by :meth:`run` once the driver knows the initial heading:
+            ``wait_ready`` for a driver that has it, such as MAVLink, else ``initial_heading_rad``).
+        router_connected: Reports whether the session reaches the router (for the status); None: always.
+        strict: Rejections raise (None: from ``FLEET_STRICT``).
+    """
+
+    def __init__(
+        self,
+        name: str,
+        cfg: Config,
+        transport: Transport,
+        driver: VehicleDriver,
+        keys: FleetKeys,
+        *,
+        core: VehicleCore | None = None,
+        router_connected: Any = None,
+        strict: bool | None = None,
+        rx_queue_size: int = 4096,
+    ) -> None:
+        self.name = name
+        self.cfg = cfg
+        self._transport = transport
+        self.driver = driver
+        self._keys = keys
+        self._core = core
+        self._router_connected = router_connected
+        self.rejections = RejectionCounter(f"agent {name}", strict=strict)
+        self._decoder = MessageDecoder(f"agent {name}", rejections=self.rejections)
+        self._rx_inbox: queue.Queue[bytes] = queue.Queue(maxsize=rx_queue_size)
+        self._rx_overflow = 0  # written by the callback thread only
+        self._handles: list[Handle] = []
+        self._state: dict[str, LatestState] = {}
+        self.counts: Counter[str] = Counter()
+        self._tx_seq = 0
+        self._last_pub: dict[str, float] = {}
+        self._connected: bool | None = None
+        self.done = False
+        self._out: GuidanceOutput | None = None
+        self._arrivals: list[AcousticRx] = []  # decoded, waiting for the keyframe at their arrival time
+        self.timing = process_kit.Durations()
+
+    @property
+    def core(self) -> VehicleCore:
+        if self._core is None:
+            raise FleetError(f"agent {self.name}: the vehicle never became ready, so there is no core yet")
+        return self._core
+
+    @property
+    def has_core(self) -> bool:
+        return self._core is not None
+
+    def _build_core(self, stop: threading.Event) -> bool:
+        """Build the core from the driver's initial heading; False if ``stop`` came first."""
+        if self._core is not None:
+            return True
+        from vehicle_agent.reading_model import SingleReadingModel
+
+        cfg = self.cfg
+        heading: float | None = None
+        wait_ready = getattr(self.driver, "wait_ready", None)
+        if callable(wait_ready):
+            while heading is None:
+                if stop.is_set():
+                    return False
+                try:
+                    heading = float(wait_ready(1.0))
+                except FleetError as exc:  # not ready yet: keep waiting, say so once in a while
+                    self.counts["wait_ready_timeouts"] += 1
+                    if self.counts["wait_ready_timeouts"] % 30 == 1:
+                        print(f"agent {self.name}: waiting for the vehicle: {exc}", flush=True)
+        else:
+            h = getattr(self.driver, "initial_heading_rad", None)
+            heading = float(h) if h is not None else math.radians(cfg.vehicles[self.name].start_heading_deg)
+        model = SingleReadingModel.from_config(cfg)
+        self._core = VehicleCore(self.name, cfg, model, initial_heading_rad=heading)
+        return True
+
+    # --------------------------------------------------------------------------------- lifecycle
+
+    def start(self) -> VehicleAgent:
+        t = self._transport
+        self._handles.append(t.subscribe(self._keys.acoustic_rx(self.name), self._on_rx))
+        for topic in ("map", "graph", "plan", "status"):
+            self._state[topic] = LatestState(t, self._keys.state(self.name, topic))
+        self._handles.append(t.declare_liveliness(self._keys.alive("agent", self.name)))
+        self.driver.start()
+        return self
+
+    def close(self) -> None:
+        try:
+            self.driver.close()
+        finally:
+            for h in self._handles:
+                h.close()
+            self._handles.clear()
+            for s in self._state.values():
+                s.close()
+            self._state.clear()
+
+    def __enter__(self) -> VehicleAgent:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _on_rx(self, key: str, payload: bytes) -> None:
+        try:
+            self._rx_inbox.put_nowait(payload)
+        except queue.Full:
+            self._rx_overflow += 1
+
+    # --------------------------------------------------------------------------------- the loop
+
+    def run(self, stop: threading.Event, *, poll_s: float = 0.05) -> bool:
+        """Survey until the core is done or ``stop`` is set; True when the survey finished."""
+        if not self._build_core(stop):
+            return False
+        self._out = self.core.command()
+        if self._out is None:
+            self.done = True
+        else:
+            self.driver.command(self._out)
+        clock = time.perf_counter
+        while not self.done and not stop.is_set():
+            poll = self.driver.poll(poll_s)
+            for ev in poll.events:
+                _log.info("%s: vehicle link %s", self.name, ev)
+            self._drain_rx()
+            for frame in poll.frames:
+                t0 = clock()
+                self.core.on_frame(frame)
+                self.counts["frames"] += 1
+                t1 = clock()
+                self._out = self.core.command()
+                if self._out is None:
+                    self.done = True
+                else:
+                    self.driver.command(self._out)  # first: the simulator steps the next keyframe on time
+                t2 = clock()
+                self._acoustic_slot(frame.t_s)
+                t3 = clock()
+                self._drain_rx()
+                used = self._use_arrivals(frame.t_s)
+                t4 = clock()
+                self.timing.add("frame", t1 - t0)
+                self.timing.add("command", t2 - t1)
+                self.timing.add("response", t2 - t0)
+                self.timing.add("slot", t3 - t2)
+                if used:
+                    self.timing.add("arrivals", t4 - t3)
+                if self.done:
+                    break
+            self._check_router()
+            self._telemetry(final=False)
+        self._drain_rx()
+        if self.done:
+            self.driver.finish()
+        self._await_reports(stop)
+        self._telemetry(final=True)
+        return self.done
+
+    def _await_reports(self, stop: threading.Event, timeout_s: float = 2.0) -> None:
+        """Wait (bounded) for the emulator's report on every transmission published, so the counts close."""
+        deadline = time.monotonic() + timeout_s
+        while not stop.is_set() and time.monotonic() < deadline:
+            c = self.counts
+            if c["tx_published"] <= c["tx_accepted"] + c["tx_refused"]:
+                return
+            if self._connected is False:  # no router: no report is coming
+                return
+            time.sleep(0.01)
+            self._drain_rx()
+
+    def _use_arrivals(self, t_s: float) -> int:
+        """Hand the core every arrival up to mission time ``t_s``, in arrival order; how many.
+
+        As in the in-process runner, an arrival is used at the first keyframe at or after its arrival time.
+        """
+        if not self._arrivals:
+            return 0
+        due = [rx for rx in self._arrivals if rx.arrival_time_s <= t_s + 1e-6]
+        if not due:
+            return 0
+        self._arrivals = [rx for rx in self._arrivals if rx.arrival_time_s > t_s + 1e-6]
+        for rx in sorted(due, key=lambda r: r.arrival_time_s):
+            self.core.on_arrival(rx)
+        return len(due)
+
+    def _check_router(self) -> None:
+        if self._router_connected is None:
+            return
+        try:
+            up = bool(self._router_connected())
+        except Exception:  # a closed session: report it as not connected
+            up = False
+        if up != self._connected:
+            if self._connected is not None or up:  # no message for "not connected" at the start
+                print(f"agent {self.name}: router {'connected' if up else 'lost'}", flush=True)
+                self.counts["router_connects" if up else "router_losses"] += 1
+            self._connected = up
+
+    # --------------------------------------------------------------------------------- acoustics
+
+    def _acoustic_slot(self, t_s: float) -> None:
+        slot = self.core.slot_due(t_s)
+        if slot is None:
+            return
+        payload = self.core.make_packet(slot)
+        if payload is None:
+            return
+        self._tx_seq += 1
+        msg = AcousticTx(payload=payload, send_time_s=slot * self.cfg.channel.tdma_slot_s, seq=self._tx_seq)
+        try:
+            self._transport.publish(self._keys.acoustic_tx(self.name), encode(msg), reliable=True)
+            self.counts["tx_published"] += 1
+        except TransportError as exc:  # the router is away: the packet is lost on the water, as it would be
+            self.counts["tx_failed"] += 1
+            _log.info("%s: transmission not published: %s", self.name, exc)
+
+    def _drain_rx(self) -> None:
+        while True:
+            try:
+                payload = self._rx_inbox.get_nowait()
+            except queue.Empty:
+                return
+            msg = self._decoder.decode(payload)
+            if msg is None:
+                continue
+            if isinstance(msg, TxReport):
+                if msg.sender != self.name:
+                    self.rejections.reject("report_not_ours", f"TxReport of {msg.sender!r}")
+                    continue
+                self.counts["tx_accepted" if msg.accepted else "tx_refused"] += 1
+            elif isinstance(msg, AcousticRx):
+                if msg.receiver != self.name or msg.sender == self.name or msg.sender not in self.cfg.vehicles:
+                    self.rejections.reject("arrival_not_ours", f"arrival {msg.sender!r} -> {msg.receiver!r}")
+                    continue
+                self.counts[f"rx_{msg.fate}"] += 1
+                self._arrivals.append(msg)
+            else:
+                self.rejections.reject("unexpected_message", f"{type(msg).__name__} on the rx key")
+
+    # --------------------------------------------------------------------------------- telemetry
+
+    def _publish(self, topic: str, msg: Any, *, reliable: bool = False) -> None:
+        try:
+            data = encode(msg)
+        except MessageEncodeError as exc:  # a NaN in an estimate: skip this copy, count it
+            self.counts[f"telemetry_unencodable_{topic}"] += 1
+            _log.warning("%s: %s telemetry not encodable: %s", self.name, topic, exc)
+            return
+        key = self._keys.telemetry(self.name, topic)  # type: ignore[arg-type]
+        try:
+            self._transport.publish(key, data, reliable=reliable)
+            self.counts[f"telemetry_{topic}"] += 1
+        except TransportError as exc:
+            self.counts["telemetry_failed"] += 1
+            _log.debug("%s: telemetry not published: %s", self.name, exc)
+        state = self._state.get(topic)
+        if state is not None:
+            state.update(self._keys.state(self.name, topic), data)  # type: ignore[arg-type]
+
+    def _telemetry(self, *, final: bool) -> None:
+        """Publish the most overdue telemetry topic (every topic when ``final``)."""
+        rt = self.cfg.runtime
+        rates = {"status": rt.status_rate_hz, "map": rt.map_rate_hz, "graph": rt.graph_rate_hz,
+                 "plan": rt.graph_rate_hz}
+        now = time.monotonic()
+        if final:
+            topics = list(rates)
+        else:
+            overdue = {t: now - self._last_pub.get(t, -math.inf) - 1.0 / r for t, r in rates.items()}
+            best = max(overdue, key=lambda t: overdue[t])
+            topics = [best] if overdue[best] >= 0.0 else []
+        make = {"status": self.status_message, "map": self.map_message, "graph": self.graph_message,
+                "plan": self.plan_message}
+        for topic in topics:
+            self._last_pub[topic] = now
+            t0 = time.perf_counter()
+            self._publish(topic, make[topic](), reliable=final and topic == "status")
+            self.timing.add(f"telemetry_{topic}", time.perf_counter() - t0)
+
+    def status_message(self) -> Status:
+        return telemetry.status(
+            self.core,
+            done=self.done,
+            acomms_sent=self.counts["tx_published"],
+            acomms_received=self.counts["rx_delivered"] + self.counts["rx_partial"] + self.counts["rx_range_only"],
+            router_connected=bool(self._connected) if self._router_connected is not None else True,
+        )
+
+    def map_message(self) -> MapImage:
+        return telemetry.map_image(self.core)
+
+    def graph_message(self) -> PoseGraph:
+        return telemetry.pose_graph(self.core)
+
+    def plan_message(self) -> Plan:
+        return telemetry.plan(self.core)
+
+    # --------------------------------------------------------------------------------- results
+
+    def result(self) -> dict[str, Any]:
+        core = self.core
+        b = core.belief()
+        counts = dict(sorted(self.counts.items()))
+        counts["rx_queue_overflow"] = self._rx_overflow
+        counts["arrivals_unused"] = len(self._arrivals)
+        return {
+            "vehicle": self.name,
+            "driver": self.cfg.vehicles[self.name].driver,
+            "finished": self.done,
+            "summary": core.summary(),
+            "acomms": core.acomms_summary(),
+            "runtime": {"counts": counts, "rejected": self.rejections.as_dict(), "timing_ms": self.timing.summary()},
+            "driver_stats": self.driver.stats(),
+            "final_belief": {"t_s": b.t_s, "east_m": b.east_m, "north_m": b.north_m},
+            "est_path_m": core.est_path_m,
+            "est_track": [list(p) for p in core.est_track],
+            "fixes": [list(p) for p in core.fixes],
+            "planned": [[list(p) for p in leg] for leg in core.planned_polylines()],
+        }
+
+    def write(self, out: Path) -> dict[str, Any]:
+        out.mkdir(parents=True, exist_ok=True)
+        res = self.result()
+        cmap = self.core.coverage
+        np.savez(
+            out / f"agent_{self.name}_coverage.npz",
+            prob_covered=np.asarray(cmap.prob_covered_grid, dtype=np.float32),
+            mean_confidence=np.asarray(cmap.mean_confidence_grid, dtype=np.float32),
+        )
+        (out / f"agent_{self.name}.json").write_text(json.dumps(res, indent=2, default=float) + "\n")
+        return res
+
+
+def make_driver(name: str, cfg: Config, transport: Transport, keys: FleetKeys, clock_factory: Any) -> VehicleDriver:
+    """The vehicle's driver from ``vehicles.<name>.driver``.
+
+    Raises:
+        FleetError: ``mavlink`` without the MAVLink agent driver installed.
+    """
+    kind = cfg.vehicles[name].driver
+    if kind == "sim":
+        from vehicle_agent.drivers.sim import SimDriver
+
+        return SimDriver(name, cfg, transport, keys)
+    if importlib.util.find_spec("vehicle_agent.drivers.mavlink.driver") is None:
+        raise FleetError(f"vehicles.{name}.driver is \"mavlink\" but this installation has no MAVLink agent driver")
+    module = importlib.import_module("vehicle_agent.drivers.mavlink.driver")
+    driver: VehicleDriver = module.MavlinkVehicleDriver(name, cfg, clock_factory())
+    return driver
+
+
+def _parser() -> argparse.ArgumentParser:
+    import os
+
+    p = argparse.ArgumentParser(prog="fleet agent", description="One vehicle's agent (a Zenoh peer).")
+    process_kit.add_common_args(p)
+    p.add_argument("--vehicle", default=os.environ.get("FLEET_VEHICLE"), help="the vehicle (env FLEET_VEHICLE)")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from fleet.transport.zenoh_config import agent_config
+    from fleet.transport.zenoh_transport import ZenohTransport
+
+    args = _parser().parse_args(argv)
+    process_kit.setup_logging(args.verbose)
+    cfg = process_kit.config_from_args(args)
+    name = args.vehicle
+    if not name:
+        raise ConfigError("no vehicle: give --vehicle NAME (or set FLEET_VEHICLE)")
+    if name not in cfg.vehicles:
+        raise ConfigError(f"--vehicle {name!r} is not in the config (vehicles: {', '.join(cfg.vehicles)})")
+    keys = FleetKeys(cfg.runtime.fleet_id)
+    ep = process_kit.router_endpoint(cfg, args.router)
+    epoch = process_kit.parse_epoch(args.epoch)
+    out = process_kit.out_dir(args.out)
+    with process_kit.StopOnSignal() as sig, ZenohTransport(
+        agent_config(vehicle=name, router=ep, shared_memory=cfg.runtime.shared_memory), name=f"agent-{name}"
+    ) as transport:
+
+        def clock_factory() -> Any:
+            if epoch is not None:
+                return process_kit.clock_from_epoch(cfg, epoch)
+            return process_kit.clock_from_epoch(cfg, None)  # a real vehicle on its own clock
+
+        driver = make_driver(name, cfg, transport, keys, clock_factory)
+        print(f"agent {name}: driver {cfg.vehicles[name].driver}, router {ep}", flush=True)
+        agent = VehicleAgent(name, cfg, transport, driver, keys, router_connected=transport.router_connected)
+        with agent:
+            finished = agent.run(sig.event)
+            if not agent.has_core:
+                print(f"agent {name}: stopped before the vehicle was ready; no results", flush=True)
+                return 130
+            res = agent.write(out) if out is not None else agent.result()
+    s = res["summary"]
+    print(
+        f"agent {name}: {'finished' if finished else 'stopped'} at {s['duration_s']:.0f} s, estimate covered "
+        f"{s['estimate']['fraction_covered']:.3f}, complete: {s['complete']}, acomms sent {res['acomms']['sent']} "
+        f"received {res['acomms']['received']}",
+        flush=True,
+    )
+    return 0
