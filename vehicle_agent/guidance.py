@@ -41,7 +41,8 @@ import numpy.typing as npt
 
 from fleet.config import PlannerConfig, VehicleConfig
 from vehicle_agent.beliefs import PoseBelief, wrap_angle
-from vehicle_agent.planner import CoverageView, Leg, SurveyPlanner
+from vehicle_agent.planner import CoverageView, SurveyPlanner
+from vehicle_agent.track_frame import Leg
 
 __all__ = ["GuidanceOutput", "Phase", "SurveyGuidance", "los_yaw", "track_errors"]
 

@@ -19,7 +19,7 @@ from fleet.clock import SimClock
 from fleet.config import load_config
 from fleet.rejections import RejectionCounter
 from tests.conftest import REPO
-from tests.unit.vehicle_agent.test_mavlink_driver import _mutated_stream
+from tests.unit.vehicle_agent.drivers.test_mavlink_driver import _mutated_stream
 from vehicle_agent.beliefs import SensorFrame
 from vehicle_agent.drivers.mavlink.driver import MavlinkVehicleDriver
 from vehicle_agent.guidance import GuidanceOutput

@@ -21,9 +21,9 @@ from tests.unit.vehicle_agent.test_planner import (
     belief_cov,
     fly,
 )
+from vehicle_agent.adaptive_planner import AdaptivePlanner
 from vehicle_agent.completion import _row_counts, completion_leg, pass_reaches
 from vehicle_agent.coverage_map import CoverageMap
-from vehicle_agent.planner import AdaptivePlanner
 from vehicle_agent.workspace import Workspace
 
 F32 = npt.NDArray[np.float32]
@@ -143,7 +143,7 @@ class StripView:
         return out
 
     def fly(self, leg: object, sigma_m: float) -> object:
-        from vehicle_agent.planner import Leg
+        from vehicle_agent.track_frame import Leg
 
         assert isinstance(leg, Leg)
         end = fly(self.all, leg, sigma_m)

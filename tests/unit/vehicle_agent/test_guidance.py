@@ -14,9 +14,11 @@ from fleet.config import CoverageConfig, PlannerConfig, VehicleConfig
 from tests.conftest import FIELD_CURVE
 from vehicle_agent.beliefs import PoseBelief, wrap_angle
 from vehicle_agent.guidance import GuidanceOutput, SurveyGuidance, los_yaw, track_errors
-from vehicle_agent.planner import CoverageView, LawnmowerPlanner, Leg, TrackFrame, surfaces_before_leg
+from vehicle_agent.lawnmower import LawnmowerPlanner
+from vehicle_agent.planner import CoverageView, surfaces_before_leg
 from vehicle_agent.reading_model import ConfidenceLevels, SingleReadingModel
 from vehicle_agent.sensor_curve import SensorCurve
+from vehicle_agent.track_frame import Leg, TrackFrame
 
 MODEL = SingleReadingModel(SensorCurve.from_csv(FIELD_CURVE), ConfidenceLevels(64, 0.95))
 RECT = VehicleConfig(

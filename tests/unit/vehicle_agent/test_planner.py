@@ -14,26 +14,21 @@ from scipy.special import ndtri
 
 from fleet.config import CoverageConfig, EstimatorConfig, NoiseConfig, PlannerConfig, VehicleConfig
 from tests.conftest import FIELD_CURVE
+from vehicle_agent.adaptive_planner import AdaptivePlanner, swath_edge_fit
 from vehicle_agent.beliefs import PoseBelief
 from vehicle_agent.coverage_map import CoverageMap
-from vehicle_agent.planner import (
-    FEEDBACK_RATE_M_PER_M,
-    AdaptivePlanner,
-    LawnmowerPlanner,
-    Leg,
-    SpacingRule,
-    TrackFrame,
-    _cross_track_profile,
-    make_planner,
-    nominal_track_offsets,
-    propagate_pose_cov,
-    smoothed_cross_track_sigma,
-    surfaces_before_leg,
-    swath_edge_fit,
-    world_pose_cov,
-)
+from vehicle_agent.lawnmower import LawnmowerPlanner
+from vehicle_agent.planner import FEEDBACK_RATE_M_PER_M, make_planner, surfaces_before_leg
 from vehicle_agent.reading_model import ConfidenceLevels, SingleReadingModel
 from vehicle_agent.sensor_curve import SensorCurve
+from vehicle_agent.spacing import SpacingRule, nominal_track_offsets
+from vehicle_agent.track_frame import Leg, TrackFrame
+from vehicle_agent.uncertainty import (
+    cross_track_profile,
+    propagate_pose_cov,
+    smoothed_cross_track_sigma,
+    world_pose_cov,
+)
 from vehicle_agent.workspace import Workspace
 
 CURVE = SensorCurve.from_csv(FIELD_CURVE)
@@ -589,7 +584,7 @@ def test_a_revision_that_finds_nothing_left_ends_the_survey_without_the_leg() ->
 def test_smoothed_sigma_is_about_the_fix_sigma_along_the_whole_leg() -> None:
     cov = np.diag([0.85**2, 0.85**2, math.radians(1.5) ** 2])
     ss, smooth = smoothed_cross_track_sigma(cov, math.pi / 2, 310.0, 1.0, FIELD_NOISE, 1.0, 1.7**2 / 4, 20.0)
-    s2, forward = _cross_track_profile(cov, math.pi / 2, 310.0, 1.0, FIELD_NOISE, 1.0)
+    s2, forward = cross_track_profile(cov, math.pi / 2, 310.0, 1.0, FIELD_NOISE, 1.0)
     assert ss == pytest.approx(s2)
     assert np.all(smooth <= forward + 1e-9)
     assert forward[-1] > 8.0 and smooth.max() < 1.2 and smooth[0] == pytest.approx(0.85, abs=0.01)
