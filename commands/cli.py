@@ -39,7 +39,7 @@ _MODULES: dict[str, tuple[str, str]] = {
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from simulation.runner import run_mission
+    from commands.run import run_and_write
 
     overrides = list(args.set or [])
     if args.seed is not None:
@@ -50,7 +50,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         overrides.append(f"channel.comms={'true' if args.comms == 'on' else 'false'}")
     cfg = load_config(args.config, overrides)
     out = Path(args.out)
-    result = run_mission(cfg, out, progress=not args.quiet)
+    result = run_and_write(cfg, out, progress=not args.quiet).as_dict()
     for name, v in result["vehicles"].items():
         print(
             f"{name}: planner {result['planner']}, path {v['path_length_m']:.0f} m, "

@@ -114,22 +114,15 @@ def _command(args: argparse.Namespace, vehicles: Sequence[str]) -> FaultCommand:
     if args.action != "set":
         return FaultCommand(request_id=rid, action=args.action, link=link, both_ways=both)
     model = args.model
-    if args.loss is not None and not 0.0 <= args.loss <= 1.0:
-        raise ConfigError(f"--loss must be a probability in [0, 1], got {args.loss}")
     if model is None and args.loss is not None:
         model = "bernoulli"
-    if model not in (None, "none") and args.loss is None:
-        raise ConfigError(f"--model {model} needs --loss P")
-    if args.rate is not None and not 0 <= args.rate <= 5:
-        raise ConfigError(f"--rate must be a modem rate in [0, 5], got {args.rate}")
-    if args.range_limit is not None and not args.range_limit > 0:
-        raise ConfigError(f"--range-limit must be > 0 m, got {args.range_limit}")
-    if args.burst is not None and not args.burst >= 1:
-        raise ConfigError(f"--burst must be >= 1 packet, got {args.burst}")
-    cmd = FaultCommand(
-        request_id=rid, action="set", link=link, both_ways=both, loss_model=model, loss_probability=args.loss,
-        burst_packets=args.burst, rate=args.rate, blackout=args.blackout, range_limit_m=args.range_limit,
-    )
+    try:
+        cmd = FaultCommand(
+            request_id=rid, action="set", link=link, both_ways=both, loss_model=model, loss_probability=args.loss,
+            burst_packets=args.burst, rate=args.rate, blackout=args.blackout, range_limit_m=args.range_limit,
+        )
+    except ValueError as exc:
+        raise ConfigError(f"fleet faults set: {exc}") from exc
     if all(getattr(cmd, f) is None for f in ("loss_model", "rate", "blackout", "range_limit_m")):
         raise ConfigError("fleet faults set needs at least one of --loss, --model, --rate, --blackout, --range-limit")
     return cmd

@@ -1,4 +1,4 @@
-"""PNG pictures of coverage maps and tracks (matplotlib, off-screen)."""
+"""PNG pictures of a mission's coverage maps and tracks (matplotlib, off-screen)."""
 
 from __future__ import annotations
 
@@ -12,9 +12,10 @@ import matplotlib.pyplot as plt
 import numpy as np
 import numpy.typing as npt
 
+from fleet.results import VehicleMaps
 from vehicle_agent.workspace import Workspace
 
-__all__ = ["save_map_png", "save_tracks_png"]
+__all__ = ["save_map_png", "save_tracks_png", "write_vehicle_pictures"]
 
 
 def save_map_png(
@@ -79,3 +80,32 @@ def save_tracks_png(
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
+
+
+def write_vehicle_pictures(out: Path, maps: VehicleMaps) -> list[Path]:
+    """The pictures of one vehicle into ``out``: its estimated map, the true map (when known) and the tracks.
+
+    The one writer of a mission's pictures (``fleet run`` and ``fleet up`` alike). Returns the files written.
+    """
+    ws = Workspace.from_polygon(maps.polygon, maps.cell_m)
+    name, est = maps.name, maps.estimate
+    paths = [out / f"{name}_estimate_coverage.png"]
+    save_map_png(
+        maps.prob_covered, ws, paths[-1], vmin=0.0, vmax=1.0,
+        title=f"{name} estimated P(W ≥ w_th): covered {est.fraction_covered:.3f}, mean conf {est.mean_confidence:.3f}",
+        label="P(W ≥ w_th)",
+    )
+    if maps.truth_confidence is not None and maps.truth is not None:
+        t = maps.truth
+        paths.append(out / f"{name}_truth_coverage.png")
+        save_map_png(
+            maps.truth_confidence, ws, paths[-1],
+            title=f"{name} ground truth: covered {t.fraction_covered:.3f}, mean conf {t.mean_confidence:.3f}",
+            label="true confidence",
+        )
+    paths.append(out / f"{name}_tracks.png")
+    save_tracks_png(
+        ws, paths[-1], true_track=maps.true_track, estimated_track=maps.estimated_track, planned=maps.planned,
+        gps_fixes=maps.gps_fixes if len(maps.gps_fixes) else None, title=f"{name}: {maps.title}",
+    )
+    return paths

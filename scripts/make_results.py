@@ -18,9 +18,9 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
+from commands.run import run_and_write  # noqa: E402
 from fleet.config import load_config  # noqa: E402
 from simulation.experiments import PLANNERS, compare_planners, summarize  # noqa: E402
-from simulation.runner import run_mission  # noqa: E402
 
 
 def main() -> None:
@@ -41,7 +41,7 @@ def main() -> None:
     pics.mkdir(parents=True, exist_ok=True)
     for planner in PLANNERS:  # pictures of the first seed for each planner
         cfg = load_config(args.config, [f"mission.seed={seeds[0]}", f'mission.planner="{planner}"'])
-        run_mission(cfg, pics / planner)
+        run_and_write(cfg, pics / planner)
     (pics / "planners.json").write_text(json.dumps({"seeds": seeds, "runs": res}, indent=1) + "\n")
 
     def fmt(p: str, key: str, scale: float = 1.0, digits: int = 0) -> str:

@@ -77,12 +77,7 @@ def set_command(
     if loss_model not in LOSS_MODELS:
         raise ValueError(f"loss model must be one of {LOSS_MODELS}, got {loss_model!r}")
     model: LossModelName | None = None if loss_model == "keep" else loss_model  # type: ignore[assignment]
-    p = loss_probability
-    if model is not None and model != "none":
-        if p is None or not 0.0 <= p <= 1.0:
-            raise ValueError(f"loss probability must be in [0, 1] with model {model!r}, got {p!r}")
-    else:
-        p = None
+    p = loss_probability if model is not None and model != "none" else None
     return FaultCommand(
         request_id=_request_id(prefix),
         action="set",

@@ -20,7 +20,7 @@ PLANNERS: tuple[str, ...] = ("adaptive", "zero-error", "worst-case")
 def _one(args: tuple[str, str, int, tuple[str, ...]]) -> dict[str, Any]:
     config, planner, seed, overrides = args
     cfg = load_config(config, [*overrides, f"mission.seed={seed}", f'mission.planner="{planner}"'])
-    return run_mission(cfg, None)
+    return run_mission(cfg)
 
 
 def compare_planners(
@@ -72,7 +72,7 @@ Case = tuple[str, str, int, tuple[str, ...]]  # (label, config path, seed, overr
 def _case(args: tuple[Case, bool]) -> dict[str, Any]:
     (label, config, seed, overrides), history = args
     cfg = load_config(config, [*overrides, f"mission.seed={seed}"])
-    result = run_mission(cfg, None, history=history)
+    result = run_mission(cfg, history=history)
     result["label"] = label
     return result
 

@@ -6,18 +6,16 @@ estimator, the cooperative estimator, the planner and the guidance). Time is sim
 every vehicle in lockstep. With a team and ``channel.comms``, each vehicle transmits at the start of its
 TDMA slots through the same pure :class:`~channel_emulator.channel_model.ChannelModel` the emulator
 process uses, and arrivals are handed to the receivers at the first keyframe at or after their arrival
-time. :func:`run_mission` runs every vehicle to the end of its survey and writes ``result.json`` and the
-pictures.
+time. :func:`run_fleet` runs every vehicle to the end of its survey; :meth:`FleetRun.result` is the
+mission's record (``fleet run`` writes it, with the pictures, in :mod:`commands.run`).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import logging
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -28,6 +26,8 @@ from channel_emulator.params import channel_params
 from channel_emulator.runtime.router import arrival_message
 from fleet.config import Config, VehicleConfig
 from fleet.rejections import RejectionCounter
+from fleet.results import CoverageFigures, MissionResult, VehicleMaps, VehicleResult
+from fleet.seeds import channel_rng, vehicle_rngs
 from simulation.vehicle import HelmCommand, VehicleSimulator
 from vehicle_agent.agent_core import VehicleCore
 from vehicle_agent.beliefs import Odometry, PositionFix
@@ -36,7 +36,7 @@ from vehicle_agent.reading_model import SingleReadingModel
 from vehicle_agent.truth_coverage import TruthCoverage
 from vehicle_agent.workspace import Workspace
 
-__all__ = ["FleetRun", "VehicleRun", "result_header", "run_mission"]
+__all__ = ["FleetRun", "VehicleRun", "run_fleet", "run_mission"]
 
 _log = logging.getLogger(__name__)
 
@@ -168,51 +168,48 @@ class VehicleRun:
         t = self.sim.truth
         return (t.east_m, t.north_m, t.depth_m)
 
-    def summary(self) -> dict[str, Any]:
+    def result(self) -> VehicleResult:
+        """This vehicle's record: the core's own figures, the truth, and the NEES of its estimate."""
         tr = self.true_track()
-        path = float(np.hypot(np.diff(tr[:, 0]), np.diff(tr[:, 1])).sum())
         b = self.core.belief()
-        err = math.hypot(b.east_m - self.sim.truth.east_m, b.north_m - self.sim.truth.north_m)
-        core = self.core.summary()
-        out: dict[str, Any] = {"path_length_m": path, "duration_s": core.pop("duration_s"), "complete": core.pop("complete")}
-        out["estimate"] = core.pop("estimate")
-        out["truth"] = {"fraction_covered": self.truth.fraction_covered(), "mean_confidence": self.truth.mean_confidence()}
-        out.update(core)
-        out["final_position_error_m"] = err
         h = np.array(self.history) if self.history else np.zeros((0, 3))
         # Position NEES (2 dof) of the filtered estimate against truth, per keyframe: the fraction inside
         # the 95 % chi-square band [0.0506, 7.378].
-        out["nees"] = {
-            "keyframes": int(h.shape[0]),
-            "mean": float(h[:, 1].mean()) if h.size else float("nan"),
-            "inside_95": float(((h[:, 1] >= 0.0506) & (h[:, 1] <= 7.378)).mean()) if h.size else float("nan"),
+        extra: dict[str, Any] = {
+            "nees": {
+                "keyframes": int(h.shape[0]),
+                "mean": float(h[:, 1].mean()) if h.size else float("nan"),
+                "inside_95": float(((h[:, 1] >= 0.0506) & (h[:, 1] <= 7.378)).mean()) if h.size else float("nan"),
+            }
         }
         if len(self.cfg.vehicles) > 1:
-            out["acomms"] = self.core.acomms_summary()
-        return out
+            extra["acomms"] = self.core.acomms_summary()
+        return VehicleResult.from_core(
+            self.core.summary(),
+            path_length_m=float(np.hypot(np.diff(tr[:, 0]), np.diff(tr[:, 1])).sum()),
+            truth=CoverageFigures(fraction_covered=self.truth.fraction_covered(), mean_confidence=self.truth.mean_confidence()),
+            final_position_error_m=math.hypot(b.east_m - self.sim.truth.east_m, b.north_m - self.sim.truth.north_m),
+            extra=extra,
+        )
 
-
-def _write_pictures(run: VehicleRun, out: Path) -> None:
-    from commands.pictures import save_map_png, save_tracks_png
-
-    cmap = run.estimator.coverage
-    m = cmap.metrics()
-    save_map_png(
-        cmap.prob_covered_grid, run.workspace, out / f"{run.name}_estimate_coverage.png", vmin=0.0, vmax=1.0,
-        title=f"{run.name} estimated P(W ≥ w_th): covered {m.fraction_covered:.3f}, mean conf {m.mean_confidence:.3f}",
-        label="P(W ≥ w_th)",
-    )
-    save_map_png(
-        run.truth.confidence, run.workspace, out / f"{run.name}_truth_coverage.png",
-        title=f"{run.name} ground truth: covered {run.truth.fraction_covered():.3f}, mean conf {run.truth.mean_confidence():.3f}",
-        label="true confidence",
-    )
-    planned = run.core.planned_polylines()
-    save_tracks_png(
-        run.workspace, out / f"{run.name}_tracks.png", true_track=run.true_track(), estimated_track=np.array(run.est_track),
-        planned=planned, gps_fixes=np.array(run.fixes) if run.fixes else None,
-        title=f"{run.name}: {run.cfg.mission.planner} planner",
-    )
+    def maps(self) -> VehicleMaps:
+        """What this vehicle's pictures show."""
+        cmap = self.estimator.coverage
+        m = cmap.metrics()
+        return VehicleMaps(
+            name=self.name,
+            title=f"{self.cfg.mission.planner} planner",
+            polygon=tuple(self.vehicle.polygon),
+            cell_m=self.cfg.coverage.cell_m,
+            prob_covered=cmap.prob_covered_grid,
+            estimate=CoverageFigures(fraction_covered=m.fraction_covered, mean_confidence=m.mean_confidence),
+            truth_confidence=self.truth.confidence,
+            truth=CoverageFigures(fraction_covered=self.truth.fraction_covered(), mean_confidence=self.truth.mean_confidence()),
+            true_track=self.true_track(),
+            estimated_track=np.array(self.est_track, dtype=np.float64).reshape(-1, 2),
+            planned=self.core.planned_polylines(),
+            gps_fixes=np.array(self.fixes, dtype=np.float64).reshape(-1, 2),
+        )
 
 
 class FleetRun:
@@ -220,17 +217,13 @@ class FleetRun:
 
     def __init__(self, cfg: Config) -> None:
         self.cfg = cfg
-        ss = np.random.SeedSequence(cfg.mission.seed)
         model = SingleReadingModel.from_config(cfg)
-        children = ss.spawn(len(cfg.vehicles) + 1)
-        self.runs = [
-            VehicleRun(name, cfg, v, model, np.random.default_rng(child))
-            for (name, v), child in zip(cfg.vehicles.items(), children[:-1], strict=True)
-        ]
+        rngs = vehicle_rngs(cfg)
+        self.runs = [VehicleRun(name, cfg, v, model, rngs[name]) for name, v in cfg.vehicles.items()]
         self.by_name = {r.name: r for r in self.runs}
         self.channel: ChannelModel | None = None
         if len(self.runs) > 1 and cfg.channel.comms:
-            self.channel = ChannelModel(channel_params(cfg), np.random.default_rng(children[-1]))
+            self.channel = ChannelModel(channel_params(cfg), channel_rng(cfg))
         self.t_s = 0.0
         self.after_end = 0
 
@@ -278,27 +271,23 @@ class FleetRun:
         self.after_end += sum(1 for ev in self.channel.due(math.inf) if ev.fate != "dropped")
         return {**self.channel.counters.as_dict(), "arrivals_after_end": self.after_end}
 
+    def result(self, *, history: bool = False) -> MissionResult:
+        """The mission's record (call once, at the end: the copies still on the water land first)."""
+        vehicles: dict[str, VehicleResult] = {}
+        for r in self.runs:
+            v = r.result()
+            if history:
+                more: dict[str, Any] = {"history": r.history_dict(), "gps_fix_times_s": list(r.fix_times)}
+                if r.core.coop is not None:
+                    more["packets_used_at_s"] = list(r.core.coop.used_at)
+                v = dataclasses.replace(v, extra={**v.extra, **more})
+            vehicles[r.name] = v
+        return MissionResult.for_mission(self.cfg, vehicles, traffic=self.traffic())
 
-def result_header(cfg: Config) -> dict[str, Any]:
-    """The mission-wide fields of ``result.json`` (``fleet run`` and ``fleet up`` alike)."""
-    return {
-        "mission": cfg.mission.name,
-        "planner": cfg.mission.planner,
-        "seed": cfg.mission.seed,
-        "pass_credit": cfg.coverage.pass_credit,
-        "criterion": {"w_th": cfg.coverage.w_th, "p1": cfg.coverage.p1, "p2": cfg.coverage.p2},
-        "comms": bool(len(cfg.vehicles) > 1 and cfg.channel.comms),
-    }
 
-
-def run_mission(cfg: Config, out: Path | None, *, progress: bool = False, history: bool = False) -> dict[str, Any]:
-    """Run every vehicle to the end of its survey; write results to ``out`` (if given) and return them.
-
-    With ``history``, each vehicle's entry also has ``history`` (:meth:`VehicleRun.history_dict`) and, in a
-    team, ``packets_used_at_s`` (times of the teammates' packets it used).
-    """
+def run_fleet(cfg: Config, *, progress: bool = False) -> FleetRun:
+    """Run every vehicle of ``cfg`` to the end of its survey (with a progress bar on request)."""
     fleet = FleetRun(cfg)
-    runs = fleet.runs
     bar = None
     if progress:
         from tqdm import tqdm
@@ -312,25 +301,18 @@ def run_mission(cfg: Config, out: Path | None, *, progress: bool = False, histor
         t = fleet.t_s
         if bar is not None and int(t) // 30 != shown_t:
             shown_t = int(t) // 30
-            frac = min(r.estimator.coverage.metrics().fraction_covered for r in runs)
+            frac = min(r.estimator.coverage.metrics().fraction_covered for r in fleet.runs)
             bar.n = min(100, int(100 * frac / cfg.coverage.p1))
             bar.set_postfix_str(f"sim {t:,.0f} s, covered {frac:.3f}")
     if bar is not None:
         bar.close()
-    result: dict[str, Any] = {**result_header(cfg), "vehicles": {r.name: r.summary() for r in runs}}
-    if history:
-        for r in runs:
-            v = result["vehicles"][r.name]
-            v["history"] = r.history_dict()
-            v["gps_fix_times_s"] = [f for f in r.fix_times]
-            if r.core.coop is not None:
-                v["packets_used_at_s"] = list(r.core.coop.used_at)
-    traffic = fleet.traffic()
-    if traffic is not None:
-        result["traffic"] = traffic
-    if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "result.json").write_text(json.dumps(result, indent=2) + "\n")
-        for r in runs:
-            _write_pictures(r, out)
-    return result
+    return fleet
+
+
+def run_mission(cfg: Config, *, progress: bool = False, history: bool = False) -> dict[str, Any]:
+    """Run the mission and return its results as ``result.json`` holds them (a plain dict, for experiments).
+
+    With ``history``, each vehicle's entry also has ``history`` (:meth:`VehicleRun.history_dict`), its GPS
+    fix times and, in a team, ``packets_used_at_s`` (times of the teammates' packets it used).
+    """
+    return run_fleet(cfg, progress=progress).result(history=history).as_dict()

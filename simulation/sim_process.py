@@ -1,7 +1,7 @@
 """``fleet sim``: the simulated vehicles of a distributed fleet, stepped in mission time over Zenoh.
 
 One :class:`~simulation.vehicle.VehicleSimulator` per vehicle with ``driver = "sim"``, seeded exactly as the
-in-process runner seeds them (``SeedSequence(mission.seed).spawn(len(vehicles))``, one child per vehicle in
+in-process runner seeds them (:func:`fleet.seeds.vehicle_rngs`, one stream per vehicle in
 config order). Every keyframe interval, on the shared mission clock, each vehicle is stepped under the
 newest :class:`~fleet.wire.messages.Setpoint` its agent sent (the last setpoint is held, as an autopilot
 holds it; before the first one the vehicle waits at the surface), then its
@@ -56,6 +56,7 @@ from fleet.clock import Clock
 from fleet.config import Config
 from fleet.keys import FleetKeys
 from fleet.rejections import RejectionCounter
+from fleet.seeds import vehicle_rngs
 from fleet.transport.port import Handle, Transport, TransportError
 from fleet.wire.codec import MessageDecoder, encode
 from fleet.wire.messages import FrameBatch, Setpoint, SimFrame, Truth
@@ -110,13 +111,13 @@ class FleetSimulator:
         self._clock = clock
         self._dt_s = cfg.estimator.keyframe_s
         curve = SensorCurve.from_config(cfg)
-        children = np.random.SeedSequence(cfg.mission.seed).spawn(len(cfg.vehicles))
+        rngs = vehicle_rngs(cfg)
         max_frames = math.ceil(cfg.mission.max_duration_s / self._dt_s) + 16
         self.vehicles: dict[str, _Vehicle] = {}
-        for (name, v), child in zip(cfg.vehicles.items(), children, strict=True):
+        for name, v in cfg.vehicles.items():
             if v.driver != "sim":
                 continue
-            sim = VehicleSimulator.from_config(cfg, v, np.random.default_rng(child))  # as the in-process runner
+            sim = VehicleSimulator.from_config(cfg, v, rngs[name])  # as the in-process runner
             ws = Workspace.from_polygon(v.polygon, cfg.coverage.cell_m)
             t = sim.truth
             self.vehicles[name] = _Vehicle(

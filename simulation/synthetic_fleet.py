@@ -19,6 +19,7 @@ transmissions' send times are those of the clock (the emulator stamps them).
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import queue
@@ -27,14 +28,13 @@ import threading
 import time
 from typing import Any
 
-import numpy as np
-
-from channel_emulator.channel_model import ChannelModel, ChannelParams
-from channel_emulator.loss_models import loss_from
+from channel_emulator.channel_model import ChannelModel
+from channel_emulator.params import channel_params
 from channel_emulator.runtime.router import ChannelRouter
 from fleet.clock import ScaledClock
 from fleet.config import Config
 from fleet.keys import FleetKeys
+from fleet.seeds import channel_rng, vehicle_rngs
 from fleet.transport.port import LatestState
 from fleet.transport.zenoh_transport import ZenohTransport
 from fleet.wire.codec import MessageDecoder, encode
@@ -82,24 +82,15 @@ class SyntheticFleet:
         self.vehicles = tuple(cfg.vehicles)
         self.serve_state = serve_state
         model = SingleReadingModel.from_config(cfg)
-        ss = np.random.SeedSequence(seed)
-        children = ss.spawn(len(self.vehicles) + 1)
-        self.runs = [
-            VehicleRun(name, cfg, v, model, np.random.default_rng(child))
-            for (name, v), child in zip(cfg.vehicles.items(), children[:-1], strict=True)
-        ]
-        ch = cfg.channel
-        self.params = ChannelParams(
-            sound_speed_mps=ch.sound_speed_mps, range_sigma_m=ch.range_sigma_m, default_rate=ch.rate,
-            overhead_s=ch.overhead_s, tdma_slot_s=ch.tdma_slot_s, tdma_order=self.vehicles, guard_s=ch.guard_s,
-            max_range_m=ch.max_range_m,
-            loss=loss_from(ch.loss_model, ch.loss_probability, burst_packets=ch.burst_packets),
-        )
-        self._channel_rng = np.random.default_rng(children[-1])
+        seeded = dataclasses.replace(cfg, mission=dataclasses.replace(cfg.mission, seed=seed))
+        rngs = vehicle_rngs(seeded)
+        self.runs = [VehicleRun(name, cfg, v, model, rngs[name]) for name, v in cfg.vehicles.items()]
+        self.params = channel_params(cfg)
+        self._channel_rng = channel_rng(seeded)
         self.by_name = {r.name: r for r in self.runs}
         # A packet names its slot, so the emulator must keep its declared send time (the slot's start):
         # it does for transmissions at most this late, mission s; later ones are not sent (a missed slot).
-        self._max_send_lag_s = 4.0 * ch.tdma_slot_s
+        self._max_send_lag_s = 4.0 * cfg.channel.tdma_slot_s
         self.missed_slots = 0
         self._arrivals: queue.Queue[bytes] = queue.Queue(maxsize=4096)
         self._decoder = MessageDecoder("synthetic fleet", strict=False)

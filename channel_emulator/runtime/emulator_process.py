@@ -25,8 +25,6 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from channel_emulator.channel_model import ChannelModel
 from channel_emulator.params import channel_params
 from channel_emulator.runtime.router import ChannelRouter
@@ -34,6 +32,7 @@ from fleet import process_kit
 from fleet.clock import ScaledClock
 from fleet.config import Config
 from fleet.keys import FleetKeys
+from fleet.seeds import channel_rng
 from fleet.transport.port import LatestState
 from fleet.wire.codec import MessageDecoder, encode
 from fleet.wire.messages import MissionClock, Status
@@ -46,9 +45,7 @@ def make_router(
     cfg: Config, clock: ScaledClock, *, listen: str, summary_path: Path | None, strict: bool | None = None
 ) -> ChannelRouter:
     """The channel router of this fleet, listening on ``listen`` (not started)."""
-    # The channel's random stream is the one after the vehicles' (as the in-process runner seeds it).
-    rng = np.random.default_rng(np.random.SeedSequence(cfg.mission.seed).spawn(len(cfg.vehicles) + 1)[-1])
-    model = ChannelModel(channel_params(cfg), rng)
+    model = ChannelModel(channel_params(cfg), channel_rng(cfg))  # the in-process runner's stream
     return ChannelRouter(
         model=model,
         vehicles=tuple(cfg.vehicles),

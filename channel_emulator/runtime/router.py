@@ -423,8 +423,6 @@ class ChannelRouter:
             return
         loss: LossModel | None = None
         if cmd.loss_model is not None:
-            if cmd.loss_model != "none" and cmd.loss_probability is None:
-                raise ConfigError(f"faults.loss_probability is required with loss model {cmd.loss_model!r}")
             p = 0.0 if cmd.loss_probability is None else cmd.loss_probability
             burst = 4.0 if cmd.burst_packets is None else cmd.burst_packets
             loss = loss_from(cmd.loss_model, p, burst_packets=burst)

@@ -26,12 +26,15 @@ Arrays decode as read-only views of the received bytes.
 from __future__ import annotations
 
 import dataclasses
+import math
 import typing
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Final, Literal, TypeAlias
 
 import numpy as np
 import numpy.typing as npt
+
+from fleet.modem import MODEM_RATES
 
 __all__ = [
     "MESSAGE_TYPES",
@@ -230,6 +233,31 @@ class FaultCommand:
     rate: int | None = None
     blackout: bool | None = None
     range_limit_m: float | None = None
+
+    def __post_init__(self) -> None:
+        """A command that exists is one the emulator can apply (the one place its values are checked).
+
+        Raises:
+            ValueError: Naming the field and the value: a probability outside [0, 1], a loss model without
+                its probability, a burst shorter than a packet, an unknown modem rate, a range limit that is
+                not positive, or a link that is not two different names.
+        """
+        if not self.request_id:
+            raise ValueError("request_id must not be empty")
+        if self.link is not None and (len(self.link) != 2 or not all(self.link) or self.link[0] == self.link[1]):
+            raise ValueError(f"link must be two different vehicles, got {self.link!r}")
+        p = self.loss_probability
+        if p is not None and not (math.isfinite(p) and 0.0 <= p <= 1.0):
+            raise ValueError(f"loss_probability must be a probability in [0, 1], got {p!r}")
+        if self.loss_model not in (None, "none") and p is None:
+            raise ValueError(f"loss_probability is required with loss model {self.loss_model!r}")
+        if self.burst_packets is not None and not (math.isfinite(self.burst_packets) and self.burst_packets >= 1.0):
+            raise ValueError(f"burst_packets must be >= 1 packet, got {self.burst_packets!r}")
+        if self.rate is not None and not 0 <= self.rate < len(MODEM_RATES):
+            raise ValueError(f"rate must be a modem rate in [0, {len(MODEM_RATES) - 1}], got {self.rate!r}")
+        r = self.range_limit_m
+        if r is not None and not (math.isfinite(r) and r > 0.0):
+            raise ValueError(f"range_limit_m must be a range > 0 m, got {r!r}")
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)

@@ -16,7 +16,7 @@ CONFIGS = sorted((REPO / "configs").glob("*.toml"))
 @pytest.mark.parametrize("path", CONFIGS, ids=[p.stem for p in CONFIGS])
 def test_config_runs_shortened(path: Path) -> None:
     cfg = load_config(path, ["mission.max_duration_s=400"])
-    res = run_mission(cfg, None)
+    res = run_mission(cfg)
     for v in res["vehicles"].values():
         assert v["duration_s"] >= 399
         assert v["path_length_m"] > 200

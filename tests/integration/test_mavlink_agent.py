@@ -46,7 +46,7 @@ def sim_runner(overrides: list[str]) -> list[dict[str, float]]:
     out = []
     for seed in SEEDS:
         _, _, cfg = survey_config([*overrides, f"mission.seed={seed}"])
-        res = run_mission(cfg, None)["vehicles"]["auv1"]
+        res = run_mission(cfg)["vehicles"]["auv1"]
         assert res["complete"]
         out.append({**res["truth"], "path_length_m": res["path_length_m"]})
     return out

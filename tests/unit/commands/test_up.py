@@ -34,10 +34,10 @@ def test_a_local_endpoint_can_be_simulated(endpoint: str) -> None:
 
 
 def test_a_remote_endpoint_is_a_one_line_error_naming_the_key() -> None:
-    cfg = config('vehicles.auv2.mavlink.endpoint="tcp:192.0.2.7:5760"')
-    with pytest.raises(ConfigError, match=r"vehicles\.auv2\.mavlink\.endpoint 'tcp:192\.0\.2\.7:5760' is not on this"):
+    cfg = config('vehicles.auv2.mavlink.endpoint="tcp:auv2-computer:5760"')
+    with pytest.raises(ConfigError, match=r"vehicles\.auv2\.mavlink\.endpoint 'tcp:auv2-computer:5760' is not on this"):
         mavsim_vehicles(cfg, all_mavlink=False)
-    assert mavsim_vehicles(config('vehicles.auv2.mavlink.endpoint="tcp:192.0.2.7:5760"',
+    assert mavsim_vehicles(config('vehicles.auv2.mavlink.endpoint="tcp:auv2-computer:5760"',
                                   "vehicles.auv2.mavlink.mavsim=false"), all_mavlink=False) == ["auv1"]
 
 

@@ -128,7 +128,7 @@ def test_state_round_trip_resumes_the_vehicle_and_its_mission(tmp_path: Path) ->
 
 
 @pytest.mark.parametrize(("args", "message"), [
-    (["--listen", "udpout:1.2.3.4:5"], "--listen must be"),
+    (["--listen", "udpout:127.0.0.5:5"], "--listen must be"),
     (["--listen", "tcp:127.0.0.1:notaport"], "port must be an integer"),
     (["--origin", "north"], "--origin must be LAT,LON"),
     (["--vehicle", "nope"], "vehicle 'nope' is not in the config"),
@@ -143,8 +143,8 @@ def test_command_line_errors_are_one_line(args: list[str], message: str, capsys:
 
 
 def test_endpoints_parse_and_bad_ones_name_the_key() -> None:
-    ep = parse_endpoint("tcp:192.168.2.2:5760")
-    assert (ep.kind, ep.host, ep.port, str(ep)) == ("tcp", "192.168.2.2", 5760, "tcp:192.168.2.2:5760")
+    ep = parse_endpoint("tcp:127.0.0.2:5760")
+    assert (ep.kind, ep.host, ep.port, str(ep)) == ("tcp", "127.0.0.2", 5760, "tcp:127.0.0.2:5760")
     for bad in ("serial:/dev/ttyACM0:115200", "udpin:0.0.0.0", "tcp:host:0", "udpout::14550"):
         with pytest.raises(ConfigError, match=r"mavlink\.endpoint"):
             parse_endpoint(bad, key="mavlink.endpoint")

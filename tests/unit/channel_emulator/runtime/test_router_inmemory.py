@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import msgpack
 import numpy as np
 import pytest
 
@@ -22,7 +23,7 @@ from fleet.errors import ConfigError
 from fleet.keys import FleetKeys
 from fleet.modem import airtime_s
 from fleet.transport.memory import InMemoryBus, InMemoryTransport
-from fleet.wire.codec import MessageDecodeError, decode, encode
+from fleet.wire.codec import CODEC_VERSION, MessageDecodeError, decode, encode
 from fleet.wire.messages import (
     AcousticRx,
     AcousticTx,
@@ -347,25 +348,41 @@ def test_link_faults_blackout_range_limit_and_rate(make: Any) -> None:
     assert rig.rec.applied[-1].request_id == "5" and rig.rec.applied[-1].ok
 
 
+def test_a_fault_command_naming_an_unknown_vehicle_is_refused_and_answered(make: Any) -> None:
+    rig = make()
+    rig.fault(request_id="bad", link=("a", "zz"), blackout=True)
+    rig.at(1.0)
+    (ans,) = rig.rec.applied
+    assert not ans.ok and ans.request_id == "bad" and ans.error is not None and "not a vehicle" in ans.error
+    assert ans.active == ()
+
+
 @pytest.mark.parametrize(
     ("command", "needle"),
     [
-        ({"link": ("a", "zz"), "blackout": True}, "not a vehicle"),
         ({"loss_model": "gilbert"}, "loss_probability is required"),
-        ({"loss_model": "bernoulli", "loss_probability": 1.5}, "loss probability"),
+        ({"loss_model": "bernoulli", "loss_probability": 1.5}, "loss_probability must be a probability"),
+        ({"loss_probability": float("nan")}, "loss_probability must be a probability"),
         ({"range_limit_m": -1.0}, "range_limit_m"),
-        ({"rate": 7}, "rate"),
+        ({"rate": 7}, "rate must be a modem rate"),
+        ({"burst_packets": 0.5}, "burst_packets"),
+        ({"link": ("a", "a")}, "two different vehicles"),
     ],
 )
-def test_invalid_fault_commands_are_refused_and_answered(
+def test_an_invalid_fault_command_cannot_be_built_and_one_forged_on_the_wire_is_counted_not_applied(
     make: Any, command: dict[str, Any], needle: str
 ) -> None:
-    rig = make()
-    rig.fault(request_id="bad", **command)
+    with pytest.raises(ValueError, match=needle):
+        FaultCommand(request_id="bad", **command)
+    # The same values packed by hand (as a foreign sender could) decode to nothing: counted, never applied.
+    body = {"request_id": "bad", **{k: list(v) if isinstance(v, tuple) else v for k, v in command.items()}}
+    forged = msgpack.packb({"v": CODEC_VERSION, "t": "FaultCommand", "d": body}, use_bin_type=True)
+    rig = make(strict=False)
+    rig.agents["a"].publish(KEYS.faults_set, forged, reliable=True)
     rig.at(1.0)
-    (ans,) = rig.rec.applied
-    assert not ans.ok and ans.request_id == "bad" and ans.error is not None and needle in ans.error
-    assert ans.active == ()
+    (ans,) = rig.rec.applied  # refused, and nothing is in force
+    assert not ans.ok and ans.error == "undecodable fault command" and ans.active == ()
+    assert list(rig.router.rejections.as_dict().values()) == [1]  # "type" (the value), or "non_finite" (NaN)
 
 
 def test_counters_balance_over_a_random_mission(make: Any, tmp_path: Path) -> None:

@@ -271,7 +271,7 @@ def test_every_zenoh_setting_is_accepted_by_zenoh() -> None:
 
 
 def test_agent_topology_settings() -> None:
-    s = zenoh_config.agent_settings(vehicle="auv1", router="tcp/10.0.0.1:7447", shared_memory=False)
+    s = zenoh_config.agent_settings(vehicle="auv1", router="tcp/127.0.0.9:7447", shared_memory=False)
     assert s["mode"] == "peer"
     assert s["region_name"] == "vehicle-auv1"
     assert s["listen/endpoints"] == []
