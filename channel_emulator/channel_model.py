@@ -41,6 +41,7 @@ reproducible. Not thread-safe: owned by one thread.
 
 from __future__ import annotations
 
+import dataclasses
 import heapq
 import math
 from collections import Counter
@@ -61,7 +62,7 @@ from channel_emulator.loss_models import (
     draw_loss,
 )
 from fleet.errors import ConfigError
-from fleet.modem import MODEM_RATES, airtime_s, distance_3d_m, modem_rate, owtt_range_m
+from fleet.modem import MODEM_RATES, ModemRate, airtime_s, distance_3d_m, modem_rate, owtt_range_m
 
 __all__ = [
     "DROP_REASONS",
@@ -664,49 +665,15 @@ class ChannelModel:
         self._next_packet_id += 1
         override = self._rate_override(sender)
         eff_rate = override if override is not None else (self._params.default_rate if rate is None else rate)
-        n_bytes = len(payload)
-
-        def refused(reason: RefuseReason, n_frames: int = 0, air_s: float = 0.0) -> TxEvent:
-            return self._refuse(
-                TxEvent(
-                    packet_id=pid,
-                    sender=sender,
-                    send_time_s=t_s,
-                    accepted=False,
-                    reason=reason,
-                    rate=eff_rate,
-                    n_bytes=n_bytes,
-                    n_frames=n_frames,
-                    airtime_s=air_s,
-                )
-            )
-
-        if sender not in positions:
-            return refused("unknown_sender")
-        for pos in positions.values():
-            if len(pos) != 3 or not all(math.isfinite(v) for v in pos):
-                return refused("bad_position")
-        try:
-            mr = modem_rate(eff_rate)
-        except ValueError:
-            return refused("bad_rate")
-        n_frames = max(1, -(-n_bytes // mr.frame_bytes))
-        air = self.airtime_s(eff_rate, n_bytes)
-        if n_bytes > mr.max_bytes:
-            return refused("too_large", n_frames, air)
-        prev = self._tx_interval.get(sender)
-        if prev is not None and prev[1] > t_s:
-            return refused("busy", n_frames, air)
-        p = self._params
-        if p.tdma_order:
-            if p.slot_owner(t_s) != sender:
-                return refused("outside_slot", n_frames, air)
-            k = math.floor((t_s - p.tdma_epoch_s) / p.tdma_slot_s + _EPS_S)
-            slot_end_s = p.tdma_epoch_s + (k + 1) * p.tdma_slot_s
-            if t_s + air > slot_end_s - p.guard_s + _EPS_S:
-                return refused("slot_overrun", n_frames, air)
-
+        tx = TxEvent(packet_id=pid, sender=sender, send_time_s=t_s, accepted=False, reason=None, rate=eff_rate,
+                     n_bytes=len(payload), n_frames=0, airtime_s=0.0)
+        checked = self._check(tx, positions)
+        if isinstance(checked, TxEvent):
+            return self._refuse(checked)
+        mr = checked
+        air = self.airtime_s(eff_rate, len(payload))
         fb = mr.frame_bytes
+        n_frames = max(1, -(-len(payload) // fb))
         frames = tuple(payload[i * fb : (i + 1) * fb] for i in range(n_frames))
         end_tx_s = t_s + air
         self._tx_interval[sender] = (t_s, end_tx_s)
@@ -714,63 +681,86 @@ class ChannelModel:
         for a in self._prune(sender, t_s):
             if a.start_s < end_tx_s and t_s < a.end_s:
                 a.half_duplex = True
-
         receivers = tuple(sorted(n for n in positions if n != sender))
-        tx = TxEvent(
-            packet_id=pid,
-            sender=sender,
-            send_time_s=t_s,
-            accepted=True,
-            reason=None,
-            rate=eff_rate,
-            n_bytes=n_bytes,
-            n_frames=n_frames,
-            airtime_s=air,
-            receivers=receivers,
-        )
+        tx = dataclasses.replace(tx, accepted=True, n_frames=n_frames, airtime_s=air, receivers=receivers)
         self._transmitted_by[sender] += 1
-        rng = self._rng
-        jitter = rng.normal(0.0, self._sigma_t_s, len(receivers)) if self._sigma_t_s > 0 else None
-        spos = positions[sender]
+        jitter = self._rng.normal(0.0, self._sigma_t_s, len(receivers)) if self._sigma_t_s > 0 else None
         for i, r in enumerate(receivers):
-            dist = distance_3d_m(spos, positions[r])
-            a = _Arrival()
-            a.tx = tx
-            a.frames = frames
-            a.receiver = r
-            a.dist_m = dist
-            a.start_s = t_s + dist / self._c
-            a.end_s = a.start_s + air
-            a.jitter_s = 0.0 if jitter is None else float(jitter[i])
-            a.mask = None
-            cfg = self._link_config(sender, r)
-            if dist > cfg.range_limit_m:
-                a.absent, a.outcome = "out_of_range", "ok"
-            elif cfg.blackout:
-                a.absent, a.outcome = "blackout", "ok"
-            else:
-                a.absent = None
-                state = self._loss_state.get((sender, r))
-                if state is None:
-                    state = self._loss_state[(sender, r)] = LinkLossState(cfg.loss)
-                state.use(cfg.loss)
-                a.outcome, a.mask = draw_loss(state, range_m=dist, n_frames=n_frames, rng=rng)
-                own = self._tx_interval.get(r)
-                if own is not None and own[0] < a.end_s and a.start_s < own[1]:
-                    a.half_duplex = True
-                for b in self._prune(r, t_s):
-                    if b.absent is None and b.start_s < a.end_s and a.start_s < b.end_s:
-                        b.collided = a.collided = True
-                self._listening[r].append(a)
-            count = self._links.get((sender, r))
-            if count is None:
-                count = self._links[(sender, r)] = _LinkCount()
-            count.sent += 1
-            count.pending += 1
-            a.count = count
-            heapq.heappush(self._heap, (a.end_s, self._next_seq, a))
-            self._next_seq += 1
+            self._schedule_copy(tx, frames, r, positions, 0.0 if jitter is None else float(jitter[i]))
         return tx
+
+    def _check(self, tx: TxEvent, positions: Mapping[str, Position]) -> ModemRate | TxEvent:
+        """The modem rate of an acceptable transmission, or ``tx`` refused with its reason."""
+        sender, t_s, n_bytes = tx.sender, tx.send_time_s, tx.n_bytes
+        if sender not in positions:
+            return dataclasses.replace(tx, reason="unknown_sender")
+        for pos in positions.values():
+            if len(pos) != 3 or not all(math.isfinite(v) for v in pos):
+                return dataclasses.replace(tx, reason="bad_position")
+        try:
+            mr = modem_rate(tx.rate)
+        except ValueError:
+            return dataclasses.replace(tx, reason="bad_rate")
+        n_frames = max(1, -(-n_bytes // mr.frame_bytes))
+        air = self.airtime_s(tx.rate, n_bytes)
+        sized = dataclasses.replace(tx, n_frames=n_frames, airtime_s=air)
+        if n_bytes > mr.max_bytes:
+            return dataclasses.replace(sized, reason="too_large")
+        prev = self._tx_interval.get(sender)
+        if prev is not None and prev[1] > t_s:
+            return dataclasses.replace(sized, reason="busy")
+        p = self._params
+        if p.tdma_order:
+            if p.slot_owner(t_s) != sender:
+                return dataclasses.replace(sized, reason="outside_slot")
+            k = math.floor((t_s - p.tdma_epoch_s) / p.tdma_slot_s + _EPS_S)
+            slot_end_s = p.tdma_epoch_s + (k + 1) * p.tdma_slot_s
+            if t_s + air > slot_end_s - p.guard_s + _EPS_S:
+                return dataclasses.replace(sized, reason="slot_overrun")
+        return mr
+
+    def _schedule_copy(
+        self, tx: TxEvent, frames: tuple[bytes, ...], r: str, positions: Mapping[str, Position], jitter_s: float
+    ) -> None:
+        """One receiver's copy of an accepted transmission: its fate drawn, its arrival on the heap."""
+        sender, t_s = tx.sender, tx.send_time_s
+        dist = distance_3d_m(positions[sender], positions[r])
+        a = _Arrival()
+        a.tx = tx
+        a.frames = frames
+        a.receiver = r
+        a.dist_m = dist
+        a.start_s = t_s + dist / self._c
+        a.end_s = a.start_s + tx.airtime_s
+        a.jitter_s = jitter_s
+        a.mask = None
+        cfg = self._link_config(sender, r)
+        if dist > cfg.range_limit_m:
+            a.absent, a.outcome = "out_of_range", "ok"
+        elif cfg.blackout:
+            a.absent, a.outcome = "blackout", "ok"
+        else:
+            a.absent = None
+            state = self._loss_state.get((sender, r))
+            if state is None:
+                state = self._loss_state[(sender, r)] = LinkLossState(cfg.loss)
+            state.use(cfg.loss)
+            a.outcome, a.mask = draw_loss(state, range_m=dist, n_frames=len(frames), rng=self._rng)
+            own = self._tx_interval.get(r)
+            if own is not None and own[0] < a.end_s and a.start_s < own[1]:
+                a.half_duplex = True
+            for b in self._prune(r, t_s):
+                if b.absent is None and b.start_s < a.end_s and a.start_s < b.end_s:
+                    b.collided = a.collided = True
+            self._listening[r].append(a)
+        count = self._links.get((sender, r))
+        if count is None:
+            count = self._links[(sender, r)] = _LinkCount()
+        count.sent += 1
+        count.pending += 1
+        a.count = count
+        heapq.heappush(self._heap, (a.end_s, self._next_seq, a))
+        self._next_seq += 1
 
     def _prune(self, receiver: str, t_s: float) -> list[_Arrival]:
         """The receiver's copies whose reception has not ended by ``t_s`` (the rest can overlap nothing)."""

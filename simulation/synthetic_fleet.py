@@ -30,7 +30,7 @@ from typing import Any
 
 from channel_emulator.channel_model import ChannelModel
 from channel_emulator.params import channel_params
-from channel_emulator.runtime.router import ChannelRouter
+from channel_emulator.runtime.router import ChannelRouter, RouterSettings
 from fleet.clock import ScaledClock
 from fleet.config import Config
 from fleet.keys import FleetKeys
@@ -118,9 +118,12 @@ class SyntheticFleet:
             self.clock = ScaledClock(self.time_scale)
             self.router = ChannelRouter(
                 model=ChannelModel(self.params, self._channel_rng), vehicles=self.vehicles, clock=self.clock,
-                keys=self.keys, listen=self.endpoint, shared_memory=False,
-                initial_positions={r.name: (r.vehicle.start_east_m, r.vehicle.start_north_m, r.vehicle.depth_m) for r in self.runs},
-                strict=False, max_send_lag_s=self._max_send_lag_s,
+                keys=self.keys, listen=self.endpoint,
+                settings=RouterSettings(
+                    shared_memory=False, strict=False, max_send_lag_s=self._max_send_lag_s,
+                    initial_positions={r.name: (r.vehicle.start_east_m, r.vehicle.start_north_m, r.vehicle.depth_m)
+                                       for r in self.runs},
+                ),
             ).start()
             for name in self.vehicles:
                 t = ZenohTransport(agent_config(vehicle=name, router=self.endpoint, shared_memory=False), name=name).start()

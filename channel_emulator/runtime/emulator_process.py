@@ -27,7 +27,7 @@ from typing import Any
 
 from channel_emulator.channel_model import ChannelModel
 from channel_emulator.params import channel_params
-from channel_emulator.runtime.router import ChannelRouter
+from channel_emulator.runtime.router import ChannelRouter, RouterSettings
 from fleet import process_kit
 from fleet.clock import ScaledClock
 from fleet.config import Config
@@ -52,13 +52,15 @@ def make_router(
         clock=clock,
         keys=FleetKeys(cfg.runtime.fleet_id),
         listen=listen,
-        shared_memory=cfg.runtime.shared_memory,
-        initial_positions={n: (v.start_east_m, v.start_north_m, 0.0) for n, v in cfg.vehicles.items()},
-        summary_path=summary_path,
-        # A declared send time (the slot start) is trusted for the whole slot: an agent busy with a global
-        # update publishes its packet late, but the range must come from the slot start.
-        max_send_lag_s=cfg.channel.tdma_slot_s,
-        strict=strict,
+        settings=RouterSettings(
+            shared_memory=cfg.runtime.shared_memory,
+            initial_positions={n: (v.start_east_m, v.start_north_m, 0.0) for n, v in cfg.vehicles.items()},
+            summary_path=summary_path,
+            # A declared send time (the slot start) is trusted for the whole slot: an agent busy with a
+            # global update publishes its packet late, but the range must come from the slot start.
+            max_send_lag_s=cfg.channel.tdma_slot_s,
+            strict=strict,
+        ),
     )
 
 

@@ -44,6 +44,7 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import Any, Self
@@ -75,7 +76,12 @@ from fleet.wire.messages import (
     TxReport,
 )
 
-__all__ = ["ChannelRouter", "RouterError", "arrival_message"]
+__all__ = [
+    "ChannelRouter",
+    "RouterError",
+    "RouterSettings",
+    "arrival_message",
+]
 
 _log = logging.getLogger(__name__)
 
@@ -126,6 +132,35 @@ def arrival_message(ev: RxEvent) -> AcousticRx:
     )
 
 
+@dataclass(frozen=True, kw_only=True, slots=True)
+class RouterSettings:
+    """How a :class:`ChannelRouter` runs (everything but what it routes and where).
+
+    Attributes:
+        shared_memory: Zenoh shared memory of the router session (with ``listen``).
+        initial_positions: ``(east_m, north_m, depth_m)`` per vehicle until its first truth message.
+        summary_path: Where :meth:`ChannelRouter.close` writes the traffic summary (JSON); None: nowhere.
+        queue_size: Capacity of each inbound queue.
+        threaded: Run the owner thread (else call :meth:`ChannelRouter.poll` yourself).
+        max_send_lag_s: Oldest declared send time accepted, mission s before processing.
+        idle_wait_s: Longest wait of the owner thread, wall s.
+        poll_s: Poll period with pending arrivals when the clock has no ``wall_time_of``, wall s.
+        strict: Rejections raise (None: from ``FLEET_STRICT``).
+        name: Liveliness name (``alive/emulator/<name>``).
+    """
+
+    shared_memory: bool = True
+    initial_positions: Mapping[str, Sequence[float]] | None = None
+    summary_path: str | Path | None = None
+    queue_size: int = 4096
+    threaded: bool = True
+    max_send_lag_s: float = 5.0
+    idle_wait_s: float = 0.05
+    poll_s: float = 0.002
+    strict: bool | None = None
+    name: str = "emulator"
+
+
 class ChannelRouter:
     """The channel emulator: Zenoh router session + acoustic channel model; a context manager.
 
@@ -137,16 +172,7 @@ class ChannelRouter:
         transport: A transport to use (not closed by the router); exclusive with ``listen``.
         listen: Open a Zenoh router session listening there (for example ``tcp/0.0.0.0:7447``),
             configured by :func:`fleet.transport.zenoh_config.router_settings`; closed by :meth:`close`.
-        shared_memory: Zenoh shared memory of the router session (with ``listen``).
-        initial_positions: ``(east_m, north_m, depth_m)`` per vehicle until its first truth message.
-        summary_path: Where :meth:`close` writes the traffic summary (JSON); None: nowhere.
-        queue_size: Capacity of each inbound queue.
-        threaded: Run the owner thread (else call :meth:`poll` yourself).
-        max_send_lag_s: Oldest declared send time accepted, mission s before processing.
-        idle_wait_s: Longest wait of the owner thread, wall s.
-        poll_s: Poll period with pending arrivals when the clock has no ``wall_time_of``, wall s.
-        strict: Rejections raise (None: from ``FLEET_STRICT``).
-        name: Liveliness name (``alive/emulator/<name>``).
+        settings: How it runs (:class:`RouterSettings`).
     """
 
     def __init__(
@@ -158,17 +184,10 @@ class ChannelRouter:
         keys: FleetKeys,
         transport: Transport | None = None,
         listen: str | Sequence[str] | None = None,
-        shared_memory: bool = True,
-        initial_positions: Mapping[str, Sequence[float]] | None = None,
-        summary_path: str | Path | None = None,
-        queue_size: int = 4096,
-        threaded: bool = True,
-        max_send_lag_s: float = 5.0,
-        idle_wait_s: float = 0.05,
-        poll_s: float = 0.002,
-        strict: bool | None = None,
-        name: str = "emulator",
+        settings: RouterSettings | None = None,
     ) -> None:
+        s = settings or RouterSettings()
+        queue_size, strict, initial_positions = s.queue_size, s.strict, s.initial_positions
         if (transport is None) == (listen is None):
             raise ConfigError("the channel router needs exactly one of transport= or listen=")
         if not vehicles:
@@ -181,14 +200,14 @@ class ChannelRouter:
         self._keys = keys
         self._transport = transport
         self._listen = listen
-        self._shared_memory = shared_memory
+        self._shared_memory = s.shared_memory
         self._owns_transport = transport is None
-        self._summary_path = None if summary_path is None else Path(summary_path)
-        self._threaded = threaded
-        self._max_send_lag_s = max_send_lag_s
-        self._idle_wait_s = idle_wait_s
-        self._poll_s = poll_s
-        self._name = validate_name(name, "emulator name")
+        self._summary_path = None if s.summary_path is None else Path(s.summary_path)
+        self._threaded = s.threaded
+        self._max_send_lag_s = s.max_send_lag_s
+        self._idle_wait_s = s.idle_wait_s
+        self._poll_s = s.poll_s
+        self._name = validate_name(s.name, "emulator name")
         self._tx_keys = {keys.acoustic_tx(v): v for v in self._vehicles}
         self._truth_keys = {keys.truth(v): v for v in self._vehicles}
 

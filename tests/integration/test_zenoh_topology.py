@@ -19,7 +19,7 @@ import pytest
 
 from channel_emulator.channel_model import ChannelModel, ChannelParams
 from channel_emulator.loss_models import NO_LOSS
-from channel_emulator.runtime.router import ChannelRouter
+from channel_emulator.runtime.router import ChannelRouter, RouterSettings
 from fleet.clock import ScaledClock
 from fleet.keys import FleetKeys
 from fleet.transport import zenoh_config
@@ -224,9 +224,8 @@ def test_the_emulator_delivers_over_zenoh(stack: contextlib.ExitStack, tmp_path:
         clock=ScaledClock(scale=20.0),
         keys=KEYS,
         listen=ep,
-        shared_memory=False,
-        initial_positions={"a": (0.0, 0.0, 5.0), "b": (1500.0, 0.0, 5.0)},
-        summary_path=tmp_path / "traffic.json",
+        settings=RouterSettings(shared_memory=False, initial_positions={"a": (0.0, 0.0, 5.0), "b": (1500.0, 0.0, 5.0)},
+                                summary_path=tmp_path / "traffic.json"),
     )
     stack.callback(router.close)
     router.start()
@@ -277,7 +276,7 @@ def test_a_tool_sets_faults_and_reads_them_back(stack: contextlib.ExitStack) -> 
         clock=ScaledClock(scale=10.0),
         keys=KEYS,
         listen=ep,
-        shared_memory=False,
+        settings=RouterSettings(shared_memory=False),
     )
     stack.callback(router.close)
     router.start()

@@ -17,7 +17,7 @@ import pytest
 
 from channel_emulator.channel_model import ChannelModel, ChannelParams
 from channel_emulator.loss_models import NO_LOSS, BernoulliLoss, FieldLoss
-from channel_emulator.runtime.router import ChannelRouter, RouterError
+from channel_emulator.runtime.router import ChannelRouter, RouterError, RouterSettings
 from fleet.clock import SimClock
 from fleet.errors import ConfigError
 from fleet.keys import FleetKeys
@@ -126,8 +126,7 @@ def make(tmp_path: Path) -> Iterator[Any]:
             clock=clock,
             keys=KEYS,
             transport=bus.transport("emulator"),
-            initial_positions=positions,
-            **kw,
+            settings=RouterSettings(initial_positions=positions, **kw),
         )
         router.start()
         routers.append(router)
