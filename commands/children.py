@@ -20,6 +20,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
 
+from fleet.process_kit import strip_time_prefix
+
 __all__ = ["Child", "report_exits", "start_child", "stop_all", "wait_for_line"]
 
 _PR_SET_PDEATHSIG = 1
@@ -45,6 +47,7 @@ class Child:
     proc: subprocess.Popen[bytes]
     log_path: Path
     log: IO[bytes]
+    read_offset: int = 0
 
     @property
     def label(self) -> str:
@@ -55,6 +58,18 @@ class Child:
             return self.log_path.read_text(errors="replace")
         except OSError:
             return ""
+
+    def new_lines(self) -> list[str]:
+        """The complete lines its log gained since the last call, without their time stamps."""
+        try:
+            with self.log_path.open("rb") as f:
+                f.seek(self.read_offset)
+                data = f.read()
+        except OSError:
+            return []
+        end = data.rfind(b"\n") + 1
+        self.read_offset += end
+        return [strip_time_prefix(x) for x in data[:end].decode(errors="replace").splitlines()]
 
     def last_line(self) -> str:
         return (self.log_text().strip().splitlines() or ["(no output)"])[-1]
@@ -110,9 +125,12 @@ def stop_all(children: Sequence[Child], *, grace_s: float = 10.0, term_s: float 
 
 
 def wait_for_line(child: Child, prefix: str, timeout_s: float) -> str | None:
+    """The rest of the first line of ``child``'s log that starts with ``prefix`` (after its time stamp), or
+    None when the child exits or ``timeout_s`` passes first."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        for line in child.log_text().splitlines():
+        for raw in child.log_text().splitlines():
+            line = strip_time_prefix(raw)
             if line.startswith(prefix):
                 return line[len(prefix) :].strip()
         if child.proc.poll() is not None:

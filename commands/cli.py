@@ -9,20 +9,25 @@
 
 Each subcommand after ``replay`` lives in its own module with its own ``main(argv)`` (:data:`_MODULES`).
 
-Entry points print; errors are one line a person can act on (exit status 2), never a traceback.
+Entry points print; errors are one line a person can act on, never a traceback: exit status 2 for a
+usage error (a bad option, config or input file), 1 for a failure at run time (no router answering, a
+mission that fails), 130 when interrupted. ``-v`` and ``--version`` may come before or after the
+subcommand.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import logging
+import re
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Final
 
+from fleet import process_kit
 from fleet.config import load_config, parse_polygon
-from fleet.errors import FleetError
+from fleet.errors import ConfigError, FleetError, InputError
 
 __all__ = ["main"]
 
@@ -59,9 +64,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
             f"(mean {v['truth']['mean_confidence']:.3f}); complete: {v['complete']}; GPS fixes {v['gps_fixes']}"
         )
     if "traffic" in result:
-        tr = result["traffic"]
-        print(f"traffic: {tr['sent']} copies sent, {tr['delivered']} delivered, {tr['range_only']} range only, "
-              f"dropped {tr['dropped']}")
+        from commands.up_results import traffic_line
+
+        print(traffic_line(result["traffic"]))
     print(f"results: {out / 'result.json'}")
     return 0
 
@@ -69,7 +74,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _pair(text: str, what: str) -> tuple[str, str]:
     parts = [p.strip() for p in text.split(",")]
     if len(parts) != 2 or not all(parts):
-        raise FleetError(f"{what} must be two comma-separated names, got {text!r}")
+        raise ConfigError(f"{what} must be two comma-separated names, got {text!r}")
     return parts[0], parts[1]
 
 
@@ -79,7 +84,11 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     from vehicle_agent.sensor_curve import SensorCurve
 
     if args.sigma is not None and args.sigma_alog is not None:
-        raise FleetError("give either --sigma or --sigma-alog, not both")
+        raise ConfigError("give either --sigma or --sigma-alog, not both")
+    for option in ("json", "png", "csv"):  # before the computation, not after it
+        target = getattr(args, option)
+        if target and not Path(target).resolve().parent.is_dir():
+            raise ConfigError(f"--{option} {target}: the folder {Path(target).parent} does not exist")
     curve = SensorCurve.from_csv(args.sensor_curve)
     res = replay_alog(
         args.alog,
@@ -116,7 +125,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fleet", description="Cooperative, uncertainty-aware seabed survey fleet.")
-    p.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
+    p.add_argument("-v", "--verbose", action="store_true", help="log at INFO level (before or after the subcommand)")
+    p.add_argument("--version", action="store_true", help="print the version and exit")
     sub = p.add_subparsers(dest="command", required=True)
 
     r = sub.add_parser("run", help="run a seeded in-process simulated survey")
@@ -149,32 +159,71 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if argv[:1] and argv[0] in _MODULES:  # its own argument parser
-        import importlib
+_GLOBAL_FLAGS: Final = frozenset({"-v", "--verbose"})
+_NEGATIVE: Final = re.compile(r"^-\d")
 
-        module = importlib.import_module(_MODULES[argv[0]][0])
-        try:
-            return int(module.main(argv[1:]))
-        except FleetError as exc:
-            print(f"error: {exc}", file=sys.stderr)
-            return 2
-        except KeyboardInterrupt:
-            print("interrupted", file=sys.stderr)
-            return 130
-    args = _parser().parse_args(argv)
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    if args.command == "replay" and args.sigma is None and args.sigma_alog is None:
-        args.sigma = 1.0
+
+def _split_globals(argv: Sequence[str]) -> tuple[bool, bool, list[str]]:
+    """(verbose, version, the rest): ``-v`` and ``--version`` count before or after the subcommand."""
+    verbose = any(a in _GLOBAL_FLAGS for a in argv)
+    version = "--version" in argv
+    rest = [a for a in argv if a not in _GLOBAL_FLAGS and a != "--version"]
+    return verbose, version, rest
+
+
+def _join_negative_values(argv: Sequence[str]) -> list[str]:
+    """``--opt -155,-110:...`` as ``--opt=-155,-110:...``: argparse would take a value that starts with a
+    minus sign for an option, and coordinates west or south of the origin are normal."""
+    out: list[str] = []
+    for a in argv:
+        if out and out[-1].startswith("--") and "=" not in out[-1] and _NEGATIVE.match(a):
+            out[-1] = f"{out[-1]}={a}"
+        else:
+            out.append(a)
+    return out
+
+
+def _exit_code(exc: FleetError) -> int:
+    """2 for a usage error (a bad option, config or input file), 1 for a failure at run time."""
+    return 2 if isinstance(exc, ConfigError | InputError) else 1
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    verbose, version, rest = _split_globals(list(sys.argv[1:] if argv is None else argv))
+    if version:
+        print(f"fleet {_version()}")
+        return 0
+    rest = _join_negative_values(rest)
+    process_kit.setup_logging(verbose)
     try:
+        if rest[:1] and rest[0] in _MODULES:  # its own argument parser, imported only now
+            import importlib
+
+            module = importlib.import_module(_MODULES[rest[0]][0])
+            return int(module.main(rest[1:] + (["-v"] if verbose and _takes_verbose(rest[0]) else [])))
+        args = _parser().parse_args(rest)
+        if args.command == "replay" and args.sigma is None and args.sigma_alog is None:
+            args.sigma = 1.0
         return int(args.func(args))
     except FleetError as exc:
         print(f"error: {exc}", file=sys.stderr)
-        return 2
+        return _exit_code(exc)
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+
+
+def _takes_verbose(command: str) -> bool:
+    return command != "mavsim"
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("seabed-fleet")
+    except PackageNotFoundError:  # run from a checkout that was never installed
+        return "unknown"
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import signal
 import socket
 import sys
@@ -38,6 +39,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Final
 
 from commands.children import Child, report_exits, start_child, stop_all, wait_for_line
 from commands.up_results import merge_results, print_summary
@@ -86,7 +88,7 @@ def mavsim_vehicles(cfg: Config, *, all_mavlink: bool) -> list[str]:
 def mavsim_args(cfg: Config, name: str) -> list[str]:
     """``fleet mavsim`` options (besides config, epoch and overrides) that serve vehicle ``name``'s endpoint:
     the agent's ``tcp:H:P`` is mavsim's ``--listen tcp:H:P``; the agent's ``udpin:H:P`` is mavsim's
-    ``--out udpout:H:P`` (H = 127.0.0.1 for any address); the agent's ``udpout:H:P`` is mavsim's
+    ``--send-to udpout:H:P`` (H = 127.0.0.1 for any address); the agent's ``udpout:H:P`` is mavsim's
     ``--listen udpin:H:P``."""
     m = cfg.vehicles[name].mavlink
     ep = parse_endpoint(m.endpoint)
@@ -94,7 +96,7 @@ def mavsim_args(cfg: Config, name: str) -> list[str]:
         link = ["--listen", f"tcp:{ep.host}:{ep.port}"]
     elif ep.kind == "udpin":
         host = "127.0.0.1" if ep.host in ("", "0.0.0.0", "::") else ep.host
-        link = ["--listen", "none", "--out", f"udpout:{host}:{ep.port}"]
+        link = ["--listen", "none", "--send-to", f"udpout:{host}:{ep.port}"]
     else:
         link = ["--listen", f"udpin:{ep.host}:{ep.port}"]
     return ["--vehicle", name, *link, "--time-scale", repr(cfg.runtime.time_scale), "--system-id", str(m.system_id),
@@ -218,12 +220,39 @@ def _start_pieces(launch: _Launch, pieces: _Pieces, simulated: Sequence[str], *,
             pieces.others.append(dash)
 
 
+class _Progress:
+    """The terminal's progress line: each agent's latest ``progress`` log line, every ``every_s`` wall s."""
+
+    _LINE: Final = re.compile(r"^progress (\S+): mission (\d+) s, covered ([0-9.]+)$")
+
+    def __init__(self, agents: Sequence[Child], every_s: float = 10.0) -> None:
+        self._agents = agents
+        self._every_s = every_s
+        self._next = time.monotonic() + every_s
+        self._latest: dict[str, tuple[int, float]] = {}
+
+    def poll(self) -> None:
+        for a in self._agents:
+            for line in a.new_lines():
+                m = self._LINE.match(line)
+                if m:
+                    self._latest[m.group(1)] = (int(m.group(2)), float(m.group(3)))
+        if time.monotonic() < self._next or not self._latest:
+            return
+        self._next = time.monotonic() + self._every_s
+        t = max(t for t, _ in self._latest.values())
+        parts = ", ".join(f"{n} {100 * f:.1f} %" for n, (_, f) in sorted(self._latest.items()))
+        print(f"mission {t} s: estimated coverage {parts}", flush=True)
+
+
 def _watch(pieces: _Pieces, stop: threading.Event, timeout_s: float | None) -> int:
     """Wait for the mission to end; 0 when every agent finished, 1 on a failure or the timeout, 130 on Ctrl-C."""
     emu, agents = pieces.emulator, pieces.agents
     deadline = None if timeout_s is None else time.monotonic() + timeout_s
     emu_ended: float | None = None  # when the emulator ended of itself (every agent reported done)
+    progress = _Progress(agents)
     while not stop.is_set():
+        progress.poll()
         if emu.proc.poll() is not None and any(a.proc.poll() is None for a in agents):
             # Ending of itself (0) it saw every survey finished: the agents are writing their results.
             emu_ended = emu_ended if emu_ended is not None else time.monotonic()

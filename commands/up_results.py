@@ -23,7 +23,7 @@ from commands.pictures import write_vehicle_pictures
 from fleet.config import Config
 from fleet.results import CoverageFigures, MissionResult, VehicleMaps, VehicleResult
 
-__all__ = ["merge_results", "print_summary"]
+__all__ = ["merge_results", "print_summary", "traffic_line"]
 
 _NO_TRACK = np.zeros((0, 2))
 
@@ -156,6 +156,19 @@ def merge_results(
     return result
 
 
+def _by_reason(counts: Mapping[str, int]) -> str:
+    return f"{sum(counts.values())} ({', '.join(f'{k} {n}' for k, n in counts.items()) or 'none'})"
+
+
+def traffic_line(tr: Mapping[str, Any]) -> str:
+    """The channel's traffic in one line: refusals always shown (a packet that never left counts too)."""
+    return (
+        f"traffic: {tr['transmitted']} transmissions, refused {_by_reason(tr.get('refused', {}))}; "
+        f"{tr['sent']} copies: delivered {tr['delivered']}, range only {tr['range_only']}, partial {tr['partial']}, "
+        f"dropped {_by_reason(tr['dropped'])}"
+    )
+
+
 def print_summary(result: MissionResult, out: Path) -> None:
     """One line per vehicle, the traffic, and where the results are."""
     for name, v in result.vehicles.items():
@@ -169,10 +182,5 @@ def print_summary(result: MissionResult, out: Path) -> None:
             f"{acomms.get('received', 0)}"
         )
     if result.traffic is not None:
-        tr = result.traffic
-        dropped = tr["dropped"]
-        print(
-            f"traffic: {tr['transmitted']} transmissions, {tr['sent']} copies, delivered {tr['delivered']}, "
-            f"dropped {sum(dropped.values())} ({', '.join(f'{k} {n}' for k, n in dropped.items()) or 'none'})"
-        )
+        print(traffic_line(result.traffic))
     print(f"results: {out / 'result.json'}")

@@ -413,6 +413,25 @@ class Config:
         ratio = self.channel.tdma_slot_s / self.estimator.keyframe_s
         if len(self.vehicles) > 1 and self.channel.comms and abs(ratio - round(ratio)) > 1e-9:
             yield "channel.tdma_slot_s", self.channel.tdma_slot_s, "a whole number of estimator.keyframe_s"
+        yield from self._packet_problems()
+
+    def _packet_problems(self) -> Iterator[tuple[str, Any, str]]:
+        """The team's largest acoustic packet must fit the configured modem rate's frames."""
+        from fleet.modem import MODEM_RATES
+        from fleet.wire.packet import MAX_VEHICLES, max_packet_bytes
+
+        n = len(self.vehicles)
+        if n < 2 or n > MAX_VEHICLES or not self.channel.comms or not 0 <= self.channel.rate < len(MODEM_RATES):
+            return
+        need = max_packet_bytes(n, with_fix=any(v.gps for v in self.vehicles.values()))
+        rate = MODEM_RATES[self.channel.rate]
+        if need > rate.max_bytes:
+            fits = [r.rate for r in MODEM_RATES if r.max_bytes >= need]
+            yield (
+                "channel.rate", self.channel.rate,
+                f"a modem rate whose {rate.frames} x {rate.frame_bytes} B frames hold the largest packet of {n} "
+                f"vehicles ({need} B): rate {fits[0]} or higher" if fits else f"fewer vehicles ({need} B fit no rate)",
+            )
 
     def resolve(self, relative: str) -> Path:
         """A path from the config, relative to the config file's folder."""
@@ -543,4 +562,7 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
         keys, value = parse_override(item)
         _apply_override(data, keys, value)
     cfg: Config = _build(Config, data, "")
+    if path is not None and "vehicles" not in data:
+        raise ConfigError(f"config file {str(path)!r} has no [vehicles] table: name at least one vehicle, "
+                          "for example [vehicles.auv1] with its workspace")
     return dataclasses.replace(cfg, base_dir=str(base))

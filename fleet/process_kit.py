@@ -11,6 +11,9 @@
   on ``emulator/clock``, and the simulator asks it there.
 * **Stopping.** SIGINT and SIGTERM set a :class:`threading.Event` that the process's loop watches; the
   loop then closes everything and writes its results.
+* **Time stamps.** Every log record and every line a process prints with :func:`say` starts with the
+  wall time (UTC, ms) and the mission time (:data:`TIME_PREFIX`), so the logs of the fleet's processes line
+  up; :func:`strip_time_prefix` takes it off a line again.
 * **Timing.** :class:`Durations` collects how long a process's recurring work took (wall ms), for its
   results: how close to its deadlines the fleet runs.
 """
@@ -22,15 +25,16 @@ import collections
 import logging
 import math
 import os
+import re
 import signal
 import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from types import FrameType, TracebackType
-from typing import Self
+from typing import Final, Self
 
-from fleet.clock import ScaledClock
+from fleet.clock import Clock, ScaledClock
 from fleet.config import Config, load_config
 from fleet.errors import ConfigError, FleetError
 from fleet.keys import FleetKeys
@@ -39,6 +43,7 @@ from fleet.wire.codec import MessageDecoder
 from fleet.wire.messages import MissionClock
 
 __all__ = [
+    "TIME_PREFIX",
     "Durations",
     "StopOnSignal",
     "add_common_args",
@@ -48,7 +53,11 @@ __all__ = [
     "out_dir",
     "parse_epoch",
     "router_endpoint",
+    "say",
+    "set_log_clock",
     "setup_logging",
+    "strip_time_prefix",
+    "time_stamp",
     "wait_until",
 ]
 
@@ -75,10 +84,52 @@ def add_common_args(p: argparse.ArgumentParser, *, out_default: str | None = Non
     p.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
 
 
+TIME_PREFIX: Final = re.compile(r"^\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d\.\d{3}Z mission=\S+ ")
+"""What :func:`say` and the log records put in front of a line: ``2026-12-22T03:50:01.123Z mission=+12.3s``."""
+
+_log_clock: Clock | None = None  # set once by the process when it knows its mission clock
+
+
+def set_log_clock(clock: Clock | None) -> None:
+    """The mission clock to stamp log lines with (None: ``mission=-`` until the clock is known)."""
+    global _log_clock
+    _log_clock = clock
+
+
+def time_stamp() -> str:
+    """Wall time (UTC, ms) and mission time, as every line of a process's log starts."""
+    wall = time.time()
+    text = time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(wall)) + f".{int(wall * 1000) % 1000:03d}Z"
+    clock = _log_clock
+    mission = f"{clock.now_s():+.1f}s" if clock is not None else "-"
+    return f"{text} mission={mission}"
+
+
+def strip_time_prefix(line: str) -> str:
+    """``line`` without its :func:`time_stamp` (unchanged when it has none)."""
+    return TIME_PREFIX.sub("", line, count=1)
+
+
+def say(message: str) -> None:
+    """Print one line of a process's output, time-stamped like its log records."""
+    print(f"{time_stamp()} {message}", flush=True)
+
+
+class _Stamped(logging.Formatter):
+    def format(self, record: logging.LogRecord) -> str:
+        return f"{time_stamp()} {super().format(record)}"
+
+
 def setup_logging(verbose: bool) -> None:
-    logging.basicConfig(
-        level=logging.INFO if verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s"
-    )
+    """Log to stderr, time-stamped; at INFO when ``verbose`` (a later call may raise the level, never lower it)."""
+    root = logging.getLogger()
+    if not any(isinstance(h.formatter, _Stamped) for h in root.handlers):
+        handler = logging.StreamHandler()
+        handler.setFormatter(_Stamped("%(levelname)s %(name)s: %(message)s"))
+        root.addHandler(handler)
+        root.setLevel(logging.WARNING)
+    if verbose:
+        root.setLevel(logging.INFO)
 
 
 def config_from_args(args: argparse.Namespace) -> Config:
@@ -118,14 +169,17 @@ def parse_epoch(text: str | None) -> float | None:
 
 
 def clock_from_epoch(cfg: Config, epoch_wall_s: float | None) -> ScaledClock:
-    """The mission clock at the config's time scale; epoch now when None."""
-    return ScaledClock(cfg.runtime.time_scale, epoch_wall_s)
+    """The mission clock at the config's time scale; epoch now when None. It stamps the process's log."""
+    clock = ScaledClock(cfg.runtime.time_scale, epoch_wall_s)
+    set_log_clock(clock)
+    return clock
 
 
 def fetch_clock(
     transport: Transport, keys: FleetKeys, stop: threading.Event, *, retry_s: float = 0.5
 ) -> ScaledClock | None:
-    """Ask the emulator for the mission clock until it answers; None if ``stop`` is set first."""
+    """Ask the emulator for the mission clock until it answers (it then stamps the process's log); None if
+    ``stop`` is set first."""
     decoder = MessageDecoder("mission clock", strict=False)
     while not stop.is_set():
         try:
@@ -136,7 +190,9 @@ def fetch_clock(
         for _key, payload in replies:
             msg = decoder.decode(payload, MissionClock)
             if msg is not None and msg.time_scale > 0:
-                return ScaledClock(msg.time_scale, msg.epoch_wall_s)
+                clock = ScaledClock(msg.time_scale, msg.epoch_wall_s)
+                set_log_clock(clock)
+                return clock
         stop.wait(retry_s)
     return None
 

@@ -1,10 +1,10 @@
 """A MAVLink vehicle simulator: the project's :class:`~simulation.vehicle.VehicleSimulator` behind an
 ArduSub-like autopilot, for an agent or a ground station, as ArduPilot's SITL would be.
 
-``fleet mavsim --config X --vehicle NAME [--listen tcp:127.0.0.1:5760] [--out udpout:HOST:PORT]``
+``fleet mavsim --config X --vehicle NAME [--listen tcp:127.0.0.1:5760] [--send-to udpout:HOST:PORT]``
 
 * **Links.** Listens on TCP (``--listen tcp:HOST:PORT``, the default, accepts any number of clients;
-  ``--listen none`` for none) and/or sends to UDP endpoints (``--out udpout:HOST:PORT``, replies are read
+  ``--listen none`` for none) and/or sends to UDP endpoints (``--send-to udpout:HOST:PORT``, replies are read
   from the same socket). Every message goes to every link.
 * **Time.** The simulation advances in steps of ``step_s`` simulated seconds at ``time_scale`` times real
   time. The autopilot's boot clock (``time_boot_ms``, ``time_usec``) counts simulated seconds from the
@@ -332,7 +332,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--vehicle", help="vehicle name in the config (the first one by default)")
     p.add_argument("--listen", default="tcp:127.0.0.1:5760",
                    help="TCP endpoint to listen on, tcp:HOST:PORT (port 0: any free port), or 'none'")
-    p.add_argument("--out", action="append", default=[], help="udpout:HOST:PORT to send to (repeatable)")
+    p.add_argument("--send-to", action="append", default=[], metavar="udpout:HOST:PORT",
+                   help="a MAVLink UDP endpoint to send to (repeatable)")
     p.add_argument("--time-scale", type=float, default=1.0, help="simulated seconds per wall second")
     p.add_argument("--origin", help="geodetic origin LAT,LON of the local frame (deg)")
     p.add_argument("--system-id", type=int, default=1)
@@ -389,13 +390,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             autopilot.power_off_for(min(max(0.0, down_s), 3600.0))
         if args.listen and args.listen != "none":
             links.append(open_link(_listen_endpoint(args.listen), key="--listen"))
-        for out in args.out:
-            ep = parse_endpoint(out, key="--out")
+        for out in args.send_to:
+            ep = parse_endpoint(out, key="--send-to")
             if ep.kind != "udpout":
-                raise ConfigError(f"--out must be udpout:HOST:PORT, got {out!r}")
-            links.append(open_link(ep, key="--out"))
+                raise ConfigError(f"--send-to must be udpout:HOST:PORT, got {out!r}")
+            links.append(open_link(ep, key="--send-to"))
         if not links:
-            raise ConfigError("nothing to serve: give --listen tcp:HOST:PORT and/or --out udpout:HOST:PORT")
+            raise ConfigError("nothing to serve: give --listen tcp:HOST:PORT and/or --send-to udpout:HOST:PORT")
         publisher = TruthPublisher(args.router, cfg.runtime.fleet_id, name) if args.router else None
         truth_log = TruthLog(Path(args.truth_log)) if args.truth_log else None
     except (FleetError, OSError) as exc:
@@ -413,8 +414,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     server = MavsimServer(autopilot, links, time_scale=args.time_scale, state_file=state_file,
                           on_truth=on_truth if publisher or truth_log else None, epoch_wall_s=epoch)
     where = ", ".join(_describe(link) for link in links)
-    print(f"mavsim {name}: system {args.system_id}, {where}, time scale {args.time_scale:g}"
-          + (" (resumed)" if resumed else ""), flush=True)
+    process_kit.say(f"mavsim {name}: system {args.system_id}, {where}, time scale {args.time_scale:g}"
+          + (" (resumed)" if resumed else ""))
     signal.signal(signal.SIGTERM, lambda *_: server.stop())
     if publisher is not None:
         publisher.start()

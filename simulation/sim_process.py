@@ -371,25 +371,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     out = process_kit.out_dir(args.out)
     names = [n for n, v in cfg.vehicles.items() if v.driver == "sim"]
     if not names:
-        print("fleet sim: no vehicle of this config has driver = \"sim\"; nothing to simulate")
+        process_kit.say("fleet sim: no vehicle of this config has driver = \"sim\"; nothing to simulate")
         return 0
     with process_kit.StopOnSignal() as sig, ZenohTransport(
         shore_config(router=ep, name="sim", shared_memory=cfg.runtime.shared_memory), name="sim"
     ) as transport:
         if epoch is None:
-            print(f"sim: waiting for the mission clock from the emulator at {ep}", flush=True)
+            process_kit.say(f"sim: waiting for the mission clock from the emulator at {ep}")
             clock = process_kit.fetch_clock(transport, keys, sig.event)
             if clock is None:
                 return 130
         else:
             clock = process_kit.clock_from_epoch(cfg, epoch)
-        print(f"sim: {', '.join(names)} at {clock.scale:g}x real time, router {ep}", flush=True)
+        process_kit.say(f"sim: {', '.join(names)} at {clock.scale:g}x real time, router {ep}")
         sim = FleetSimulator(cfg, transport, keys, clock)
         with sim:
             sim.run(sig.event)
         summary = sim.write(out) if out is not None else sim.summary()
     for name, v in summary["vehicles"].items():
-        print(
+        process_kit.say(
             f"sim {name}: {v['frames']} keyframes, path {v['path_length_m']:.0f} m, truth covered "
             f"{v['truth']['fraction_covered']:.3f}, late guidance {v['stats'].get('late_guidance', 0)}"
         )

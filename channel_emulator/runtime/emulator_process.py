@@ -145,11 +145,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             served.update(keys.clock, encode(MissionClock(epoch_wall_s=clock.epoch_wall_s, time_scale=clock.scale)))
             status_sub = t.subscribe(keys.all_status, watch.on_status)
             alive_sub = t.liveliness_subscribe(keys.all_alive, watch.on_join, watch.on_leave)
-            print(
+            process_kit.say(
                 f"emulator: router on {listen}, {len(cfg.vehicles)} vehicles ({', '.join(cfg.vehicles)}), "
                 f"TDMA {cfg.channel.tdma_slot_s:g} s, loss {cfg.channel.loss_model} {cfg.channel.loss_probability:g}, "
-                f"{clock.scale:g}x real time",
-                flush=True,
+                f"{clock.scale:g}x real time"
             )
             all_done_at: float | None = None
             try:
@@ -159,7 +158,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     if not args.no_exit_when_done and watch.all_done:
                         if all_done_at is None:
                             all_done_at = time.monotonic()
-                            print("emulator: every agent finished its survey", flush=True)
+                            process_kit.say("emulator: every agent finished its survey")
                         if watch.all_left or time.monotonic() - all_done_at > _LEAVE_GRACE_S:
                             break
                     sig.event.wait(0.05 if all_done_at is not None else 0.2)
@@ -170,11 +169,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         summary = router.close()
     tr = summary["traffic"]
     dropped = ", ".join(f"{k} {v}" for k, v in tr["dropped"].items()) or "none"
-    print(
+    process_kit.say(
         f"emulator: {tr['transmitted']} transmissions, {tr['sent']} copies: delivered {tr['delivered']}, "
         f"partial {tr['partial']}, range only {tr['range_only']}, dropped {dropped}"
-        + (f"; summary {summary_path}" if summary_path is not None else ""),
-        flush=True,
+        + (f"; summary {summary_path}" if summary_path is not None else "")
     )
     if summary_path is None:
         print(json.dumps(summary["traffic"], sort_keys=True))

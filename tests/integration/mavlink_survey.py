@@ -36,7 +36,7 @@ SHORT = [
 def mavsim_args(cfg_path: Path, overrides: Sequence[str], *, port: int, scale: float, state: Path,
                 truth_log: Path, seed: int, extra: Sequence[str] = ()) -> list[str]:
     args = [sys.executable, "-m", "simulation.mavsim_process", "--config", str(cfg_path), "--vehicle", "auv1",
-            "--listen", "none", "--out", f"udpout:127.0.0.1:{port}", "--time-scale", str(scale),
+            "--listen", "none", "--send-to", f"udpout:127.0.0.1:{port}", "--time-scale", str(scale),
             "--state-file", str(state), "--truth-log", str(truth_log), "--seed", str(seed), *extra]
     for o in overrides:
         args += ["--set", o]

@@ -158,5 +158,5 @@ def test_faults_without_an_emulator_is_a_one_line_error(tmp_path: Path) -> None:
         fleet_argv("faults", "show", "--config", str(TWO), "--timeout", "1", *with_sets(sets)),
         capture_output=True, text=True, timeout=30, env=env(),
     )
-    assert proc.returncode == 2
+    assert proc.returncode == 1  # a failure at run time, not a usage error
     assert proc.stderr.count("\n") == 1 and proc.stderr.startswith("error: no router answered"), proc.stderr

@@ -165,7 +165,7 @@ def test_driver_and_mavsim_over_udp(tmp_path: Path) -> None:
     with MavlinkLink(cfg, clock=ScaledClock(SCALE), keyframe_s=1.0, gps_sigma_m=1.7) as drv:
         port = drv.local_port
         assert port
-        args = ("--listen", "none", "--out", f"udpout:127.0.0.1:{port}", "--state-file", str(state))
+        args = ("--listen", "none", "--send-to", f"udpout:127.0.0.1:{port}", "--state-file", str(state))
         with mavsim(*args) as (proc, line):
             assert f"sending to udpout:127.0.0.1:{port}" in line
             exercise_link(drv, log)

@@ -48,6 +48,17 @@ class VehicleDriver(Protocol):
     def start(self) -> None:
         """Open the link (non-blocking; a vehicle not yet there is ``link_up = False``)."""
 
+    def wait_ready(self, timeout_s: float) -> float:
+        """Wait (wall s) until the vehicle's first keyframe can be measured; its starting compass heading.
+
+        Returns:
+            The compass heading at the start of the first keyframe, rad clockwise from north (the core's
+            ``initial_heading_rad``).
+
+        Raises:
+            FleetError: Not ready within ``timeout_s`` (the caller waits again).
+        """
+
     def poll(self, timeout_s: float) -> DriverPoll:
         """Keyframes ready since the last call, waiting at most ``timeout_s`` (wall) for the first one."""
 

@@ -40,7 +40,7 @@ from fleet.rejections import RejectionCounter
 from fleet.transport.port import Handle, Transport, TransportError
 from fleet.wire.codec import MessageDecoder, encode
 from fleet.wire.messages import FrameBatch, GpsFix, Setpoint, SimFrame
-from vehicle_agent.beliefs import PositionFix, SensorFrame, heading_from_yaw, yaw_from_heading
+from vehicle_agent.beliefs import PositionFix, SensorFrame
 from vehicle_agent.drivers.port import DriverPoll
 from vehicle_agent.guidance import GuidanceOutput
 
@@ -135,16 +135,6 @@ class SimDriver:
         self._last_out: GuidanceOutput | None = None
         self._stats: Counter[str] = Counter()
         self._overflow = 0  # written by the callback thread; a plain int increment is atomic enough to count
-
-    @property
-    def initial_heading_rad(self) -> float:
-        """The configured start heading (clockwise from north), through the simulator's conversions.
-
-        Only a fallback: the simulator's compass at mission time 0 carries its error, so the agent asks
-        :meth:`wait_ready` for the reading itself.
-        """
-        v = self._cfg.vehicles[self.name]
-        return heading_from_yaw(yaw_from_heading(math.radians(v.start_heading_deg))) % (2.0 * math.pi)
 
     def wait_ready(self, timeout_s: float) -> float:
         """The simulated compass heading at mission time 0 (keyframe 0 of the simulator's history), rad.

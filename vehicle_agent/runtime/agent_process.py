@@ -59,7 +59,7 @@ import time
 from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, Final
 
 import numpy as np
 
@@ -71,14 +71,19 @@ from fleet.rejections import RejectionCounter
 from fleet.transport.port import Handle, LatestState, Transport, TransportError
 from fleet.wire.codec import MessageDecoder, MessageEncodeError, encode
 from fleet.wire.messages import AcousticRx, AcousticTx, MapImage, Plan, PoseGraph, Status, TxReport
-from vehicle_agent.agent_core import VehicleCore
 from vehicle_agent.drivers.port import VehicleDriver
 from vehicle_agent.guidance import GuidanceOutput
 from vehicle_agent.runtime import telemetry
 
+if TYPE_CHECKING:  # loaded when the agent runs, so that ``fleet agent --help`` needs no GTSAM
+    from vehicle_agent.agent_core import VehicleCore
+
 __all__ = ["VehicleAgent", "main", "make_driver"]
 
 _log = logging.getLogger(__name__)
+
+PROGRESS_EVERY_S: Final = 60.0
+"""Mission seconds between the agent's progress lines (``progress NAME: mission T s, covered F``)."""
 
 
 class VehicleAgent:
@@ -127,6 +132,7 @@ class VehicleAgent:
         self.counts: Counter[str] = Counter()
         self._tx_seq = 0
         self._last_pub: dict[str, float] = {}
+        self._next_progress_s = 0.0
         self._connected: bool | None = None
         self.done = False
         self._out: GuidanceOutput | None = None
@@ -151,21 +157,18 @@ class VehicleAgent:
 
         cfg = self.cfg
         heading: float | None = None
-        wait_ready = getattr(self.driver, "wait_ready", None)
-        if callable(wait_ready):
-            while heading is None:
-                if stop.is_set():
-                    return False
-                try:
-                    heading = float(wait_ready(1.0))
-                except FleetError as exc:  # not ready yet: keep waiting, say so once in a while
-                    self.counts["wait_ready_timeouts"] += 1
-                    if self.counts["wait_ready_timeouts"] % 30 == 1:
-                        print(f"agent {self.name}: waiting for the vehicle: {exc}", flush=True)
-        else:
-            h = getattr(self.driver, "initial_heading_rad", None)
-            heading = float(h) if h is not None else math.radians(cfg.vehicles[self.name].start_heading_deg)
+        while heading is None:
+            if stop.is_set():
+                return False
+            try:
+                heading = float(self.driver.wait_ready(1.0))
+            except FleetError as exc:  # not ready yet: keep waiting, say so once in a while
+                self.counts["wait_ready_timeouts"] += 1
+                if self.counts["wait_ready_timeouts"] % 30 == 1:
+                    process_kit.say(f"agent {self.name}: waiting for the vehicle: {exc}")
         model = SingleReadingModel.from_config(cfg)
+        from vehicle_agent.agent_core import VehicleCore
+
         self._core = VehicleCore(self.name, cfg, model, initial_heading_rad=heading)
         return True
 
@@ -246,6 +249,7 @@ class VehicleAgent:
                     break
             self._check_router()
             self._telemetry(final=False)
+            self._progress()
         self._drain_rx()
         if self.done:
             self.driver.finish()
@@ -289,7 +293,7 @@ class VehicleAgent:
             up = False
         if up != self._connected:
             if self._connected is not None or up:  # no message for "not connected" at the start
-                print(f"agent {self.name}: router {'connected' if up else 'lost'}", flush=True)
+                process_kit.say(f"agent {self.name}: router {'connected' if up else 'lost'}")
                 self.counts["router_connects" if up else "router_losses"] += 1
             self._connected = up
 
@@ -373,6 +377,15 @@ class VehicleAgent:
             t0 = time.perf_counter()
             self._publish(topic, make[topic](), reliable=final and topic == "status")
             self.timing.add(f"telemetry_{topic}", time.perf_counter() - t0)
+
+    def _progress(self) -> None:
+        """A progress line in the log every :data:`PROGRESS_EVERY_S` of mission time (``fleet up`` shows it)."""
+        t = self.core.t_s
+        if t < self._next_progress_s:
+            return
+        self._next_progress_s = t + PROGRESS_EVERY_S
+        m = self.core.estimator.coverage.metrics()
+        process_kit.say(f"progress {self.name}: mission {t:.0f} s, covered {m.fraction_covered:.4f}")
 
     def status_message(self) -> Status:
         return telemetry.status(
@@ -481,19 +494,18 @@ def main(argv: Sequence[str] | None = None) -> int:
             return process_kit.clock_from_epoch(cfg, None)  # a real vehicle on its own clock
 
         driver = make_driver(name, cfg, transport, keys, clock_factory)
-        print(f"agent {name}: driver {cfg.vehicles[name].driver}, router {ep}", flush=True)
+        process_kit.say(f"agent {name}: driver {cfg.vehicles[name].driver}, router {ep}")
         agent = VehicleAgent(name, cfg, transport, driver, keys, router_connected=transport.router_connected)
         with agent:
             finished = agent.run(sig.event)
             if not agent.has_core:
-                print(f"agent {name}: stopped before the vehicle was ready; no results", flush=True)
+                process_kit.say(f"agent {name}: stopped before the vehicle was ready; no results")
                 return 130
             res = agent.write(out) if out is not None else agent.result()
     s = res["summary"]
-    print(
+    process_kit.say(
         f"agent {name}: {'finished' if finished else 'stopped'} at {s['duration_s']:.0f} s, estimate covered "
         f"{s['estimate']['fraction_covered']:.3f}, complete: {s['complete']}, acomms sent {res['acomms']['sent']} "
-        f"received {res['acomms']['received']}",
-        flush=True,
+        f"received {res['acomms']['received']}"
     )
     return 0

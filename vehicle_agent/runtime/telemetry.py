@@ -9,13 +9,15 @@ documents.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 import numpy.typing as npt
 
 from fleet.wire.messages import MapImage, Plan, PoseGraph, Status
-from vehicle_agent.agent_core import VehicleCore
+
+if TYPE_CHECKING:  # the core (and GTSAM) is loaded by whoever built it
+    from vehicle_agent.agent_core import VehicleCore
 
 __all__ = ["map_image", "plan", "pose_graph", "range_fates", "status", "to_u8"]
 

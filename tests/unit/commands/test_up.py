@@ -43,7 +43,7 @@ def test_a_remote_endpoint_is_a_one_line_error_naming_the_key() -> None:
 
 @pytest.mark.parametrize(("endpoint", "link"), [
     ("tcp:127.0.0.1:5770", ["--listen", "tcp:127.0.0.1:5770"]),  # the agent connects: mavsim listens
-    ("udpin:0.0.0.0:14550", ["--listen", "none", "--out", "udpout:127.0.0.1:14550"]),  # the agent listens
+    ("udpin:0.0.0.0:14550", ["--listen", "none", "--send-to", "udpout:127.0.0.1:14550"]),  # the agent listens
     ("udpout:127.0.0.1:14551", ["--listen", "udpin:127.0.0.1:14551"]),  # the agent sends there
 ])
 def test_mavsim_serves_the_agents_endpoint_with_the_vehicles_ids_origin_and_time_scale(

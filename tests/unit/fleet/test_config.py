@@ -56,3 +56,20 @@ def test_overrides_apply_and_parse_as_toml() -> None:
 def test_non_convex_workspace_rejected() -> None:
     with pytest.raises(ConfigError, match="convex"):
         load_config(None, ['vehicles.auv1.workspace="0,0:10,0:5,2:10,10:0,10"'])
+
+
+def test_a_team_whose_largest_packet_cannot_fit_the_modem_rate_is_refused_at_load() -> None:
+    overrides = [f'vehicles.v{i}.workspace="{i * 300},0:{i * 300 + 200},0:{i * 300 + 200},250:{i * 300},250"'
+                 for i in range(18)]  # and auv1, auv2: 20 vehicles
+    with pytest.raises(ConfigError, match=r"channel\.rate must be a modem rate whose 3 x 64 B frames hold the largest "
+                                          r"packet of 20 vehicles \(\d+ B\): rate 5 or higher, got 1"):
+        load_config(REPO / "configs" / "two_vehicles.toml", [*overrides, "channel.rate=1"])
+    load_config(REPO / "configs" / "two_vehicles.toml", [*overrides, "channel.rate=5"])  # 8 x 256 B holds it
+    load_config(REPO / "configs" / "two_vehicles.toml", [*overrides, "channel.comms=false"])  # nothing is sent
+
+
+def test_a_config_without_vehicles_is_an_error_not_an_invented_vehicle(tmp_path: Path) -> None:
+    f = tmp_path / "empty.toml"
+    f.write_text('[mission]\nname = "x"\n')
+    with pytest.raises(ConfigError, match=r"has no \[vehicles\] table"):
+        load_config(f)

@@ -133,7 +133,7 @@ def test_state_round_trip_resumes_the_vehicle_and_its_mission(tmp_path: Path) ->
     (["--origin", "north"], "--origin must be LAT,LON"),
     (["--vehicle", "nope"], "vehicle 'nope' is not in the config"),
     (["--listen", "none"], "nothing to serve"),
-    (["--out", "tcp:127.0.0.1:5"], "--out must be udpout"),
+    (["--send-to", "tcp:127.0.0.1:5"], "--send-to must be udpout"),
     (["--time-scale", "0"], "--time-scale must be > 0"),
 ])
 def test_command_line_errors_are_one_line(args: list[str], message: str, capsys: pytest.CaptureFixture[str]) -> None:
