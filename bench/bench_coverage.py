@@ -26,11 +26,11 @@ from vehicle_agent.beliefs import Odometry, PoseBelief, PositionFix  # noqa: E40
 from vehicle_agent.coverage_estimator import CoverageEstimator  # noqa: E402
 from vehicle_agent.coverage_map import CoverageMap  # noqa: E402
 from vehicle_agent.reading_model import ConfidenceLevels, SingleReadingModel  # noqa: E402
-from vehicle_agent.sensor_curve import SensorCurve  # noqa: E402
+from vehicle_agent.sensor_curve import SensorCurve, find_curve  # noqa: E402
 from vehicle_agent.smoother import TrajectorySmoother  # noqa: E402
 from vehicle_agent.workspace import Workspace  # noqa: E402
 
-CURVE = SensorCurve.from_csv(REPO / "configs" / "curves" / "field_lateral_range.csv")
+CURVE = SensorCurve.from_csv(find_curve("field_lateral_range.csv"))
 
 
 def _model(levels: int) -> SingleReadingModel:

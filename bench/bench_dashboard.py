@@ -77,8 +77,7 @@ def _messages(frame: bytes) -> bytes:
 def fleet_config(n: int, tmp: Path) -> Path:
     """The two-vehicle mission widened to ``n`` vehicles side by side, each on its own 200 m x 250 m."""
     src = (_ROOT / "configs" / "two_vehicles.toml").read_text()
-    curve = (_ROOT / "configs" / "curves" / "field_lateral_range.csv").resolve()
-    text = src.replace('csv_path = "curves/field_lateral_range.csv"', f'csv_path = "{curve}"')
+    text = src  # the curve is built in: found from any folder
     for i in range(3, n + 1):
         e0 = 50 + 200 * (i - 1)
         text += (

@@ -51,6 +51,7 @@ if str(_ROOT) not in sys.path:
 from bench.bench_fleet import team_config  # noqa: E402
 from bench.common import machine_info  # noqa: E402
 from fleet.config import Config, load_config  # noqa: E402
+from vehicle_agent.sensor_curve import find_curve  # noqa: E402
 
 TEAMS = (2, 4)
 SCALES = (5.0, 10.0, 20.0, 40.0, 80.0)
@@ -114,7 +115,7 @@ def write_config(cfg: Config, path: Path, **runtime: Any) -> Path:
     data = dataclasses.asdict(cfg)
     data.pop("base_dir", None)
     if data["sensor"].get("csv_path"):
-        data["sensor"]["csv_path"] = str(cfg.resolve(data["sensor"]["csv_path"]))
+        data["sensor"]["csv_path"] = str(find_curve(data["sensor"]["csv_path"], Path(cfg.base_dir)).resolve())
     data["runtime"].update(runtime)
     path.write_text(_toml(data))
     load_config(path)  # the file must load as the same mission

@@ -81,7 +81,7 @@ def _pair(text: str, what: str) -> tuple[str, str]:
 def _cmd_replay(args: argparse.Namespace) -> int:
     from commands.pictures import save_map_png
     from commands.replay import replay_alog, write_authors_csv
-    from vehicle_agent.sensor_curve import SensorCurve
+    from vehicle_agent.sensor_curve import SensorCurve, find_curve
 
     if args.sigma is not None and args.sigma_alog is not None:
         raise ConfigError("give either --sigma or --sigma-alog, not both")
@@ -89,7 +89,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         target = getattr(args, option)
         if target and not Path(target).resolve().parent.is_dir():
             raise ConfigError(f"--{option} {target}: the folder {Path(target).parent} does not exist")
-    curve = SensorCurve.from_csv(args.sensor_curve)
+    curve = SensorCurve.from_csv(find_curve(args.sensor_curve))
     res = replay_alog(
         args.alog,
         xy_keys=_pair(args.xy, "--xy"),
@@ -146,7 +146,7 @@ def _parser() -> argparse.ArgumentParser:
     q.add_argument("--sigma-alog", help="alog with position variances")
     q.add_argument("--sigma-keys", default="SIGMA_XX,SIGMA_YY", help="variance variable names (m^2)")
     q.add_argument("--workspace", required=True, help="MOOS polygon, e.g. 50,-60:250,-60:250,-310:50,-310")
-    q.add_argument("--sensor-curve", required=True, help="CSV of y_m,confidence")
+    q.add_argument("--sensor-curve", required=True, help="CSV of y_m,confidence, or a built-in curve by name")
     q.add_argument("--pass-credit", choices=["per-pass", "per-sample"], default="per-pass")
     q.add_argument("--levels", type=int, default=64, help="confidence levels (default 64)")
     q.add_argument("--json", help="write the metrics as JSON")

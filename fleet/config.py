@@ -80,7 +80,7 @@ class SensorConfig:
     """The side-scan sonar's lateral range curve P(y): from a CSV, or parametric."""
 
     model: Literal["csv", "parametric"] = "csv"
-    csv_path: str = "curves/field_lateral_range.csv"
+    csv_path: str = "field_lateral_range.csv"  # a path from the config file, or a built-in curve
     nadir_confidence: float = 0.79
     plateau_confidence: float = 0.995
     plateau_start_m: float = 2.0

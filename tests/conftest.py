@@ -10,18 +10,15 @@ import pytest
 os.environ.setdefault("FLEET_STRICT", "1")
 
 REPO = Path(__file__).resolve().parent.parent
-FIELD_CURVE = REPO / "configs" / "curves" / "field_lateral_range.csv"
+FIELD_CURVE = REPO / "vehicle_agent" / "curves" / "field_lateral_range.csv"
 
 
-def shared_data_dir() -> Path:
-    """The field logs of the paper's trial: ``$FLEET_PAC_FIELD`` or ``../shared/data/pac_field``."""
-    env = os.environ.get("FLEET_PAC_FIELD")
-    return Path(env) if env else REPO.parent / "shared" / "data" / "pac_field"
+PAC_FIELD = REPO / "tests" / "data" / "pac_field"
+"""The field logs of the paper's trial that the tests replay, shipped with the tests (see its README)."""
 
 
 @pytest.fixture(scope="session")
 def pac_field() -> Path:
-    d = shared_data_dir()
-    if not (d / "adaptive_acomms_middle.csv").exists():
-        pytest.fail(f"field data not found at {d}; set FLEET_PAC_FIELD")
-    return d
+    if not (PAC_FIELD / "adaptive_acomms_middle.csv").exists():
+        pytest.fail(f"field data not found at {PAC_FIELD}: the checkout is incomplete")
+    return PAC_FIELD

@@ -400,89 +400,18 @@ class CooperativeEstimator:
         """Add the factors of teammate ``mate``'s packet ``p``, which arrived with slant range ``r3``."""
         t_s = self.schedule.time_of(p.slot)
         rep = next(r for r in p.teammates if r.vehicle == self.index)
-        if mate.node_times and t_s <= mate.node_times[-1] + _TIME_EPS_S:
-            self.stats["stale"] += 1
+        if not self._move_contact(mate, rep, t_s):
             return False
-        t_c = 0.0 if rep.contact_slot is None else self.schedule.time_of(rep.contact_slot)
-        if not mate.node_times and t_c == 0.0:
-            self._start_node(mate)
-        if t_c not in mate.node_keys:
-            self.stats["unknown_contact"] += 1
-            return False
-        # Forget j's poses before the contact point: no later packet starts there.
-        for t in [t for t in mate.node_times if t < t_c]:
-            mate.node_times.remove(t)
-            del mate.node_keys[t]
-        mate.segments = {ab: s for ab, s in mate.segments.items() if ab[0] >= t_c}
-        mate.contact_t_s = t_c
         t_e = mate.node_times[-1]
         chain = [mate.segments[(a, b)] for a, b in zip(mate.node_times[:-1], mate.node_times[1:], strict=True)]
         whole = (_pose(rep.since_contact), rep.since_contact.cov)
         tail = subtract_head(whole, compose_chain(chain)) if chain else whole
         tail = (tail[0], _floor_psd(tail[1], self._nominal(t_e, t_s))[0])
-
-        # The packet's other start poses: a range reception and a fix, each with its change to now.
         points: dict[float, PoseChange] = {}
-        attach_range: tuple[float, float, int] | None = None  # (j's time, range, my slot)
-        if rep.range is not None and rep.range.their_slot not in mate.used_ranges:
-            t_r = self.schedule.time_of(rep.range.their_slot)
-            mate.reported_slot = max(rep.range.their_slot, mate.reported_slot or -1)
-            if t_r > t_e + _TIME_EPS_S and t_r < t_s - _TIME_EPS_S:
-                points[t_r] = rep.range.since_rx
-                attach_range = (t_r, rep.range.range_m, rep.range.their_slot)
-            elif t_r in mate.node_keys or abs(t_r - t_s) < _TIME_EPS_S:
-                attach_range = (t_r, rep.range.range_m, rep.range.their_slot)
-            else:
-                self.stats["stale_range"] += 1
-        elif rep.range is not None:
-            mate.reported_slot = max(rep.range.their_slot, mate.reported_slot or -1)
-        attach_fix: tuple[float, FixReport] | None = None
-        if p.fix is not None and p.fix.fix_time_s not in mate.used_fixes:
-            t_f = p.fix.fix_time_s
-            if t_f > t_e + _TIME_EPS_S and t_f < t_s - _TIME_EPS_S:
-                points.setdefault(t_f, p.fix.since_fix)
-                attach_fix = (t_f, p.fix)
-            elif t_f in mate.node_keys or abs(t_f - t_s) < _TIME_EPS_S:
-                attach_fix = (t_f, p.fix)
-            else:
-                self.stats["stale_fix"] += 1
-
-        # Consecutive segments from j's newest known pose through the new points to the send pose.
-        segs: list[tuple[float, float, tuple[gtsam.Pose2, npt.NDArray[np.float64]]]] = []
-        a_t, a_whole = t_e, tail
-        for t_p in sorted(points):
-            pc = points[t_p]
-            b = (_pose(pc), pc.cov)
-            head = subtract_tail(a_whole, b)
-            head = (head[0], _floor_psd(head[1], self._nominal(a_t, t_p))[0])
-            segs.append((a_t, t_p, head))
-            a_t, a_whole = t_p, b
-        segs.append((a_t, t_s, a_whole))
-
-        pose = self.smoother.foreign_pose(mate.node_keys[t_e])
-        for t_a, t_b, (d, cov) in segs:
-            pose = pose.compose(d)
-            key_b = self._new_node(mate, t_b, pose)
-            noise = gtsam.noiseModel.Gaussian.Covariance(0.5 * (cov + cov.T))
-            self.smoother.add_factor(gtsam.BetweenFactorPose2(mate.node_keys[t_a], key_b, d, noise))
-            mate.segments[(t_a, t_b)] = (d, cov)
-
-        # Ranges: the one I measured from this arrival, and the one j measured from my transmission.
-        sigma_r = self.cfg.channel.range_sigma_m
-        k_rx = self._k_at(t_s)
-        if k_rx is not None and self.smoother.window_start <= k_rx < self.smoother.num_keyframes:
-            r2 = project_range_2d(r3, own_depth_m, p.depth_m)
-            self._add_range(mate, k_rx, mate.node_keys[t_s], r2, sigma_r, r3, t_s, t_s)
-        else:
-            self.stats["range_outside_window"] += 1
-        if attach_range is not None:
-            t_r, r2, my_slot = attach_range
-            k_r = self._k_at(self.schedule.time_of(my_slot))
-            if k_r is not None and self.smoother.window_start <= k_r < self.smoother.num_keyframes:
-                self._add_range(mate, k_r, mate.node_keys[t_r], r2, sigma_r, r2, self._times[k_r - self._odo_from_k], t_r)
-                mate.used_ranges.add(my_slot)
-            else:
-                self.stats["range_outside_window"] += 1
+        attach_range = self._range_point(mate, rep, t_e, t_s, points)
+        attach_fix = self._fix_point(mate, p, t_e, t_s, points)
+        self._add_segments(mate, t_e, tail, points, t_s)
+        self._add_ranges(mate, p, r3, own_depth_m, t_s, attach_range)
         if attach_fix is not None:
             t_f, f = attach_fix
             noise = gtsam.noiseModel.Isotropic.Sigma(2, f.sigma_m)
@@ -499,6 +428,109 @@ class CooperativeEstimator:
         self.stats["packets_used"] += 1
         self.used_at.append(t_s)
         return True
+
+    def _move_contact(self, mate: _Teammate, rep: TeammateReport, t_s: float) -> bool:
+        """Move j's incoming contact point to the one the packet starts from; False (counted) when the packet
+        is stale or starts from a pose this vehicle does not have."""
+        if mate.node_times and t_s <= mate.node_times[-1] + _TIME_EPS_S:
+            self.stats["stale"] += 1
+            return False
+        t_c = 0.0 if rep.contact_slot is None else self.schedule.time_of(rep.contact_slot)
+        if not mate.node_times and t_c == 0.0:
+            self._start_node(mate)
+        if t_c not in mate.node_keys:
+            self.stats["unknown_contact"] += 1
+            return False
+        # Forget j's poses before the contact point: no later packet starts there.
+        for t in [t for t in mate.node_times if t < t_c]:
+            mate.node_times.remove(t)
+            del mate.node_keys[t]
+        mate.segments = {ab: s for ab, s in mate.segments.items() if ab[0] >= t_c}
+        mate.contact_t_s = t_c
+        return True
+
+    def _range_point(
+        self, mate: _Teammate, rep: TeammateReport, t_e: float, t_s: float, points: dict[float, PoseChange]
+    ) -> tuple[float, float, int] | None:
+        """The range j measured from my transmission, as ``(j's time, range, my slot)`` to attach (its start
+        pose added to ``points`` when it is new), or None."""
+        if rep.range is None:
+            return None
+        mate.reported_slot = max(rep.range.their_slot, mate.reported_slot or -1)
+        if rep.range.their_slot in mate.used_ranges:
+            return None
+        t_r = self.schedule.time_of(rep.range.their_slot)
+        if t_r > t_e + _TIME_EPS_S and t_r < t_s - _TIME_EPS_S:
+            points[t_r] = rep.range.since_rx
+            return (t_r, rep.range.range_m, rep.range.their_slot)
+        if t_r in mate.node_keys or abs(t_r - t_s) < _TIME_EPS_S:
+            return (t_r, rep.range.range_m, rep.range.their_slot)
+        self.stats["stale_range"] += 1
+        return None
+
+    def _fix_point(
+        self, mate: _Teammate, p: CoopPacket, t_e: float, t_s: float, points: dict[float, PoseChange]
+    ) -> tuple[float, FixReport] | None:
+        """The packet's GPS fix to attach (its start pose added to ``points`` when it is new), or None."""
+        if p.fix is None or p.fix.fix_time_s in mate.used_fixes:
+            return None
+        t_f = p.fix.fix_time_s
+        if t_f > t_e + _TIME_EPS_S and t_f < t_s - _TIME_EPS_S:
+            points.setdefault(t_f, p.fix.since_fix)
+            return (t_f, p.fix)
+        if t_f in mate.node_keys or abs(t_f - t_s) < _TIME_EPS_S:
+            return (t_f, p.fix)
+        self.stats["stale_fix"] += 1
+        return None
+
+    def _add_segments(
+        self,
+        mate: _Teammate,
+        t_e: float,
+        tail: tuple[gtsam.Pose2, npt.NDArray[np.float64]],
+        points: dict[float, PoseChange],
+        t_s: float,
+    ) -> None:
+        """Consecutive change-in-pose factors from j's newest known pose through the new points to the send pose."""
+        segs: list[tuple[float, float, tuple[gtsam.Pose2, npt.NDArray[np.float64]]]] = []
+        a_t, a_whole = t_e, tail
+        for t_p in sorted(points):
+            pc = points[t_p]
+            b = (_pose(pc), pc.cov)
+            head = subtract_tail(a_whole, b)
+            head = (head[0], _floor_psd(head[1], self._nominal(a_t, t_p))[0])
+            segs.append((a_t, t_p, head))
+            a_t, a_whole = t_p, b
+        segs.append((a_t, t_s, a_whole))
+        pose = self.smoother.foreign_pose(mate.node_keys[t_e])
+        for t_a, t_b, (d, cov) in segs:
+            pose = pose.compose(d)
+            key_b = self._new_node(mate, t_b, pose)
+            noise = gtsam.noiseModel.Gaussian.Covariance(0.5 * (cov + cov.T))
+            self.smoother.add_factor(gtsam.BetweenFactorPose2(mate.node_keys[t_a], key_b, d, noise))
+            mate.segments[(t_a, t_b)] = (d, cov)
+
+    def _add_ranges(
+        self, mate: _Teammate, p: CoopPacket, r3: float, own_depth_m: float, t_s: float,
+        attach_range: tuple[float, float, int] | None,
+    ) -> None:
+        """Ranges: the one I measured from this arrival, and the one j measured from my transmission."""
+        sigma_r = self.cfg.channel.range_sigma_m
+        k_rx = self._k_at(t_s)
+        if k_rx is not None and self.smoother.window_start <= k_rx < self.smoother.num_keyframes:
+            r2 = project_range_2d(r3, own_depth_m, p.depth_m)
+            self._add_range(mate, k_rx, mate.node_keys[t_s], r2, sigma_r, r3, t_s, t_s)
+        else:
+            self.stats["range_outside_window"] += 1
+        if attach_range is None:
+            return
+        t_r, r2, my_slot = attach_range
+        k_r = self._k_at(self.schedule.time_of(my_slot))
+        if k_r is not None and self.smoother.window_start <= k_r < self.smoother.num_keyframes:
+            self._add_range(mate, k_r, mate.node_keys[t_r], r2, sigma_r, r2, self._times[k_r - self._odo_from_k], t_r)
+            mate.used_ranges.add(my_slot)
+        else:
+            self.stats["range_outside_window"] += 1
 
     def _add_range(
         self, mate: _Teammate, k_own: int, key_j: int, r2: float, sigma_r: float, r3: float, t_own: float, t_j: float

@@ -13,6 +13,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Final
 
 import numpy as np
 import numpy.typing as npt
@@ -174,10 +175,10 @@ class SensorCurve:
 
     @classmethod
     def from_config(cls, cfg: Config) -> SensorCurve:
-        """The mission's curve: ``[sensor]`` as a CSV file (relative to the config file) or parametric."""
+        """The mission's curve: ``[sensor]`` as a CSV file (:func:`find_curve`) or parametric."""
         s = cfg.sensor
         if s.model == "csv":
-            return cls.from_csv(cfg.resolve(s.csv_path))
+            return cls.from_csv(find_curve(s.csv_path, Path(cfg.base_dir)))
         return cls.parametric(
             nadir_confidence=s.nadir_confidence,
             plateau_confidence=s.plateau_confidence,
@@ -188,3 +189,25 @@ class SensorCurve:
 
     def knots(self) -> Sequence[tuple[float, float]]:
         return list(zip(self.y_m.tolist(), self.confidence.tolist(), strict=True))
+
+
+BUILTIN_CURVES: Final = Path(__file__).with_name("curves")
+"""Lateral range curves shipped with the package (``field_lateral_range.csv``: the paper's trial)."""
+
+
+def find_curve(name: str | Path, base_dir: Path = Path(".")) -> Path:
+    """The CSV file of a curve: ``name`` as a path (relative to ``base_dir``, the config file's folder), else
+    a curve of :data:`BUILTIN_CURVES` by that file name (so an installed ``fleet`` finds the trial's curve).
+
+    Raises:
+        InputError: Neither exists.
+    """
+    p = Path(name)
+    here = p if p.is_absolute() else base_dir / p
+    if here.exists():
+        return here
+    builtin = BUILTIN_CURVES / p.name
+    if builtin.exists():
+        return builtin
+    known = ", ".join(sorted(f.name for f in BUILTIN_CURVES.glob("*.csv")))
+    raise InputError(f"sensor curve {str(name)!r} not found at {here} nor among the built-in curves ({known})")

@@ -11,6 +11,7 @@ from commands.alog import read_alog_series
 from commands.cli import main
 from commands.replay import read_authors_csv, replay_alog
 from fleet.config import parse_polygon
+from tests.conftest import FIELD_CURVE
 from vehicle_agent.sensor_curve import SensorCurve
 
 WORKSPACE = "50,-60:250,-60:250,-310:50,-310"
@@ -21,7 +22,7 @@ def test_rtk_replay_matches_authors_map(pac_field: Path, tmp_path: Path) -> None
     csv = tmp_path / "rtk.csv"
     rc = main([
         "replay", "--alog", str(pac_field / "best_adaptive_acomms_middle_rtk.alog"), "--xy", "RTK_X,RTK_Y",
-        "--sigma", "1.0", "--workspace", WORKSPACE, "--sensor-curve", str(pac_field / "lateral_range_curve.csv"),
+        "--sigma", "1.0", "--workspace", WORKSPACE, "--sensor-curve", str(FIELD_CURVE),
         "--pass-credit", "per-sample", "--json", str(out), "--csv", str(csv), "--png", str(tmp_path / "rtk.png"),
     ])
     assert rc == 0
@@ -41,7 +42,7 @@ def test_rtk_replay_matches_authors_map(pac_field: Path, tmp_path: Path) -> None
 
 
 def test_nav_sigma_replay_gives_estimated_map(pac_field: Path) -> None:
-    curve = SensorCurve.from_csv(pac_field / "lateral_range_curve.csv")
+    curve = SensorCurve.from_csv(FIELD_CURVE)
     poly = parse_polygon(WORKSPACE)
     nav = pac_field / "best_adaptive_acomms_middle_nav.alog"
     est = replay_alog(
