@@ -26,6 +26,7 @@ __all__ = [
     "ChannelConfig",
     "Config",
     "CoverageConfig",
+    "CriterionKind",
     "CurrentConfig",
     "EstimatorConfig",
     "MissionConfig",
@@ -41,6 +42,7 @@ __all__ = [
 
 PlannerKind = Literal["adaptive", "zero-error", "worst-case"]
 PassCredit = Literal["per-pass", "per-sample"]
+CriterionKind = Literal["strict", "paper"]
 LossModelKind = Literal["none", "bernoulli", "gilbert", "field"]
 DriverKind = Literal["sim", "mavlink"]
 
@@ -98,7 +100,18 @@ class SensorConfig:
 
 @dataclass(frozen=True, kw_only=True)
 class CoverageConfig:
-    """The probabilistic coverage map and its completion criterion."""
+    """The probabilistic coverage map and its completion criterion.
+
+    ``criterion`` picks the guarantee and, with it, the planners' spacing rule:
+
+    * ``strict`` (the default): a cell is covered when P(W >= w_th) >= P2, the survey is complete when more
+      than a fraction P1 of the cells are; the planners space their tracks with the Theorem 1 credit and
+      leave every nadir for a neighbouring pass (:mod:`vehicle_agent.spacing`).
+    * ``paper``: what the field trial's code did: the survey is complete when the grid mean of each cell's
+      mean confidence reaches ``completion_value``; the planners place each track at the effective sensor
+      range (``effective_range_threshold``) beyond the edge of the cells whose mean confidence reaches
+      ``completion_value`` (:mod:`vehicle_agent.effective_range`). The nadir is not part of that range.
+    """
 
     cell_m: float = 1.0
     levels: int = 64
@@ -108,6 +121,15 @@ class CoverageConfig:
     pass_credit: PassCredit = "per-pass"
     sample_step_m: float = 0.5
     tile_cells: int = 32
+    criterion: CriterionKind = "strict"
+    completion_value: float = 0.99  # paper: the grid mean of mean confidence that completes the survey
+    effective_range_threshold: float = 0.95  # paper: the expected confidence an offset must exceed
+
+    def is_complete(self, fraction_covered: float, mean_confidence: float) -> bool:
+        """The survey's completion test under ``criterion`` (see the class docstring)."""
+        if self.criterion == "paper":
+            return mean_confidence >= self.completion_value
+        return fraction_covered > self.p1
 
     def problems(self) -> Iterator[tuple[str, Any, str]]:
         if not self.cell_m > 0:
@@ -124,6 +146,10 @@ class CoverageConfig:
             yield "sample_step_m", self.sample_step_m, "a step > 0"
         if not 4 <= self.tile_cells <= 512:
             yield "tile_cells", self.tile_cells, "an integer in [4, 512]"
+        for name in ("completion_value", "effective_range_threshold"):
+            v = getattr(self, name)
+            if not 0.5 < v < 1.0:
+                yield name, v, "a confidence in (0.5, 1)"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -191,7 +217,10 @@ class PlannerConfig:
     surface_every_tracks: int = 1
     surface_duration_s: float = 20.0
     gps_fix_interval_s: float = 5.0
-    worst_case_sigma_m: float = 5.0
+    # worst-case lawnmower only: its planning sigma (m). Unset (the default): derived from the mission, the
+    # largest cross-track sigma a vehicle can have under its rules (vehicle_agent.sigma_bound); set: an
+    # override for experiments
+    worst_case_sigma_m: float | None = None
     lookahead_m: float = 8.0
     max_completion_legs: int = 20  # adaptive only: completion legs after the boustrophedon (0 = none)
     # adaptive only: the P2 a leg is planned for at cells only it will cover (no flown leg reaches them on
@@ -200,6 +229,11 @@ class PlannerConfig:
     # adaptive only: surface for GPS fixes before a leg whose predicted cross-track sigma would exceed this
     # (m) without them; 0 = never on demand (surface_every_tracks still applies)
     surface_above_sigma_m: float = 0.0
+    # adaptive only: credit every flown leg on both sides of its nadir (not only behind it), and keep a leg
+    # where the previous leg's far side covers its nadir when that costs at most two nadir gaps of offset
+    credit_ahead: bool = False
+    # adaptive only: when one leg can cover what is left (both sides credited), fly it as the last one
+    finishing_leg: bool = False
 
     def problems(self) -> Iterator[tuple[str, Any, str]]:
         if not self.surface_above_sigma_m >= 0.0:
@@ -218,7 +252,7 @@ class PlannerConfig:
             yield "gps_fix_interval_s", self.gps_fix_interval_s, "an interval > 0"
         if self.surface_duration_s < 0:
             yield "surface_duration_s", self.surface_duration_s, "a duration >= 0"
-        if self.worst_case_sigma_m < 0:
+        if self.worst_case_sigma_m is not None and self.worst_case_sigma_m < 0:
             yield "worst_case_sigma_m", self.worst_case_sigma_m, "a standard deviation >= 0"
         if not self.lookahead_m > 0:
             yield "lookahead_m", self.lookahead_m, "a distance > 0"
@@ -457,6 +491,8 @@ def _describe(tp: Any) -> str:
         return "true or false"
     if tp is str:
         return "a string"
+    if tp is type(None):
+        return "unset"
     return getattr(tp, "__name__", str(tp))
 
 

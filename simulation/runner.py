@@ -30,8 +30,9 @@ from fleet.results import CoverageFigures, MissionResult, VehicleMaps, VehicleRe
 from fleet.seeds import channel_rng, vehicle_rngs
 from simulation.vehicle import HelmCommand, VehicleSimulator
 from vehicle_agent.agent_core import VehicleCore
-from vehicle_agent.beliefs import Odometry, PositionFix
+from vehicle_agent.beliefs import Odometry, PoseBelief, PositionFix
 from vehicle_agent.coverage_estimator import CoverageEstimator
+from vehicle_agent.coverage_map import CoverageMap
 from vehicle_agent.reading_model import SingleReadingModel
 from vehicle_agent.truth_coverage import TruthCoverage
 from vehicle_agent.workspace import Workspace
@@ -39,6 +40,9 @@ from vehicle_agent.workspace import Workspace
 __all__ = ["FleetRun", "VehicleRun", "run_fleet", "run_mission"]
 
 _log = logging.getLogger(__name__)
+
+_TRIAL_TRUTH_SIGMA_M = 1.0  # the trial's ground-truth maps: the RTK track with this sigma per axis
+_TRIAL_TRUTH_COV = np.eye(2) * _TRIAL_TRUTH_SIGMA_M**2
 
 
 @dataclass
@@ -71,6 +75,12 @@ class VehicleRun:
         )
         self.truth = TruthCoverage(self.model.curve, self.core.workspace, cfg.coverage.w_th)
         self._prev_truth = self.sim.truth
+        # Paper mode: also the ground truth as the trial computed it (its playback maps): the true track
+        # through the coverage map with a position sigma of 1 m per axis, stepping every 0.5 m.
+        self.truth_trial: CoverageMap | None = None
+        if cfg.coverage.criterion == "paper":
+            trial_cfg = dataclasses.replace(cfg.coverage, pass_credit="per-sample")
+            self.truth_trial = CoverageMap(self.model, self.core.workspace, trial_cfg)
 
     # The core's state, under the names the experiments and tests use.
     @property
@@ -122,6 +132,13 @@ class VehicleRun:
         if out.recording:
             p = self._prev_truth
             self.truth.record_segment(p.east_m, p.north_m, p.yaw_rad, truth.east_m, truth.north_m, truth.yaw_rad)
+            if self.truth_trial is not None:
+                self.truth_trial.record_segment(
+                    PoseBelief(p.t_s, p.east_m, p.north_m, p.yaw_rad, _TRIAL_TRUTH_COV),
+                    PoseBelief(truth.t_s, truth.east_m, truth.north_m, truth.yaw_rad, _TRIAL_TRUTH_COV),
+                )
+        elif out.pass_ended and self.truth_trial is not None:
+            self.truth_trial.end_pass()
         self._prev_truth = truth
         self._record_history()
         if self.record_events and self.core.last_odometry is not None:
@@ -182,6 +199,13 @@ class VehicleRun:
                 "inside_95": float(((h[:, 1] >= 0.0506) & (h[:, 1] <= 7.378)).mean()) if h.size else float("nan"),
             }
         }
+        if self.truth_trial is not None:
+            m = self.truth_trial.metrics()
+            extra["truth_trial"] = {
+                "fraction_covered": m.fraction_covered,
+                "mean_confidence": m.mean_confidence,
+                "sigma_m": _TRIAL_TRUTH_SIGMA_M,
+            }
         if len(self.cfg.vehicles) > 1:
             extra["acomms"] = self.core.acomms_summary()
         return VehicleResult.from_core(

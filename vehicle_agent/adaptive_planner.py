@@ -103,7 +103,8 @@ from fleet.config import (
     VehicleConfig,
 )
 from vehicle_agent.beliefs import PoseBelief
-from vehicle_agent.completion import completion_leg
+from vehicle_agent.completion import CompletionPlan, completion_leg
+from vehicle_agent.effective_range import EffectiveRange, EffectiveRangeRule
 from vehicle_agent.planner import FEEDBACK_RATE_M_PER_M, CoverageView, surfaces_before_leg
 from vehicle_agent.reading_model import SingleReadingModel
 from vehicle_agent.spacing import (
@@ -116,8 +117,8 @@ from vehicle_agent.spacing import (
 from vehicle_agent.track_frame import Leg, TrackFrame
 from vehicle_agent.uncertainty import (
     cross_track_profile,
-    propagate_pose_cov,
     smoothed_cross_track_sigma,
+    turn_pose_cov,
     world_pose_cov,
 )
 from vehicle_agent.workspace import Workspace
@@ -252,7 +253,18 @@ class AdaptivePlanner:
             vehicle_cfg.start_east_m,
             vehicle_cfg.start_north_m,
         )
-        self.rule = SpacingRule(model, p2=coverage_cfg.p2, cell_m=coverage_cfg.cell_m, credit=credit)
+        self.rule = SpacingRule(
+            model,
+            p2=coverage_cfg.p2,
+            cell_m=coverage_cfg.cell_m,
+            credit=credit,
+            objective="frontier" if planner_cfg.credit_ahead else "farthest",
+        )
+        # Paper mode: the trial's spacing rule (r_eff beyond the covered edge) instead of the Theorem 1 rule.
+        self._paper: EffectiveRangeRule | None = None
+        if coverage_cfg.criterion == "paper":
+            reff = EffectiveRange(model.curve, coverage_cfg.effective_range_threshold, self.rule.step_m)
+            self._paper = EffectiveRangeRule(reff, coverage_cfg.completion_value)
         self._pc = planner_cfg
         self._vc = vehicle_cfg
         self._cc = coverage_cfg
@@ -272,6 +284,7 @@ class AdaptivePlanner:
         self._knots_u = np.zeros(0)  # the current leg's vertices (u ascending, v)
         self._knots_v = np.zeros(0)
         self._started = False  # the feedback has run on the current leg: the last flown leg is frozen
+        self._fixed = False  # the current leg is a finishing leg (no feedback)
         # The current leg's plan: start covariance (east, north, yaw), yaw, u at the start, direction, length.
         self._cur_start: tuple[FloatArray, float, float, int, float] = (np.eye(3), 0.0, 0.0, 1, 0.0)
         self._last: _Booked | None = None
@@ -308,6 +321,10 @@ class AdaptivePlanner:
         return self._done
 
     @property
+    def planning_sigma(self) -> None:
+        return None  # the sigma is predicted per row and leg, not fixed
+
+    @property
     def spacing_m(self) -> float:
         """Offset of the last boustrophedon leg from the one before it; completion legs do not count."""
         legs = self._legs if self._first_completion is None else self._legs[: self._first_completion]
@@ -326,6 +343,12 @@ class AdaptivePlanner:
             return None
         index = len(self._legs)
         direction = self._frame.first_direction if index == 0 else -self._legs[-1].direction
+        if self._fixed and self._cur is not None:
+            # The finishing leg was the boustrophedon's last: what its map still shows is for completion legs.
+            self._book(self._cur)
+            self._fixed = False
+            self._completing = True
+            self._first_completion = index
         if self._completing:
             self._completion_started = False
             if self._needs_fixes(belief, pose_cov, index, direction):
@@ -384,6 +407,8 @@ class AdaptivePlanner:
             self._completion_started = True
             return leg
         self._started = True
+        if self._fixed:
+            return leg  # a finishing leg is centred on what it must cover: it does not track a frontier
         f, rows, rate = self._frame, self._rows, FEEDBACK_RATE_M_PER_M
         u0, u1 = f.leg_u(leg)
         u_now, _ = f.to_uv(belief.east_m, belief.north_m)
@@ -397,9 +422,15 @@ class AdaptivePlanner:
         if ds <= 0.0 or not np.any(ahead):
             return leg
         cov = world_pose_cov(belief, pose_cov, math.radians(self._est.prior_sigma_deg))
-        sig_rows = self._sigma_rows(cov, leg.yaw_rad, u0, leg.direction, length, max(s_now, 0.0))
-        p, unc, tgt = self._planning_state(coverage_map, leg.index)
-        vstar = self.rule.offsets(rows.v_m, p, unc, rows.start, sig_rows, row_mask=ahead, target=tgt)
+        if self._paper is not None:
+            sig_rows = self._sigma_now(belief, pose_cov, leg.yaw_rad)
+        else:
+            sig_rows = self._sigma_rows(cov, leg.yaw_rad, u0, leg.direction, length, max(s_now, 0.0))
+        if self._paper is not None:
+            vstar = self._paper_offsets(coverage_map, sig_rows, ahead)
+        else:
+            p, unc, tgt = self._planning_state(coverage_map, leg.index)
+            vstar = self.rule.offsets(rows.v_m, p, unc, rows.start, sig_rows, row_mask=ahead, target=tgt)
         target = np.where(np.isfinite(vstar), vstar - self._pc.eta_m, np.inf)[ahead]
         if not np.any(np.isfinite(target)):
             return leg
@@ -474,23 +505,37 @@ class AdaptivePlanner:
             v_guess = f.v_min + 0.5 * self.rule.reach_m
         cov0 = self._leg_start_cov(belief, pose_cov, index, f.to_en(u_start, v_guess), fixes_ahead)
         yaw = math.atan2(direction * f.along[1], direction * f.along[0])
-        sig_rows = self._sigma_rows(cov0, yaw, u_start, direction, abs(u_end - u_start), 0.0)
+        if self._paper is not None:
+            sig_rows = self._sigma_now(belief, pose_cov, yaw)
+        else:
+            sig_rows = self._sigma_rows(cov0, yaw, u_start, direction, abs(u_end - u_start), 0.0)
         # Before the leg, a surfacing's fixes are in the map once the guidance asks for a revision.
         smoothed = not fixes_ahead and self.surfaces_before(index)
-        p, unc, tgt = self._planning_state(coverage_map, index, smoothed=smoothed)
-        vstar = self.rule.offsets(rows.v_m, p, unc, rows.start, sig_rows, target=tgt)
+        if self._paper is not None:
+            vstar = self._paper_offsets(coverage_map, sig_rows, None)
+            p, unc = np.zeros(0), np.zeros(0, dtype=bool)
+        else:
+            p, unc, tgt = self._planning_state(coverage_map, index, smoothed=smoothed)
+            vstar = self.rule.offsets(rows.v_m, p, unc, rows.start, sig_rows, target=tgt)
         if not np.any(np.isfinite(vstar)):
             if index < len(self._legs):
                 del self._legs[index:]  # a revision found nothing left: the leg is not flown
             return self._plan_completion(belief, coverage_map, pose_cov, index, direction, fixes_ahead=fixes_ahead)
-        target = np.where(np.isfinite(vstar), vstar - self._pc.eta_m, np.inf)
-        lower = self._lower_rows()
-        prof = np.maximum(lipschitz_envelope(rows.u_m, target, FEEDBACK_RATE_M_PER_M), lower)
-        prev_lo = float(np.nanmin(self._last.v_plan_m)) if self._last is not None else f.v_min
-        u_lo, u_hi = f.u_extent(prev_lo, float(prof.max()))
-        self._knots_u, self._knots_v = _profile_knots(rows.u_m, prof, lower, u_lo - margin, u_hi + margin)
-        inside = (rows.u_m >= u_lo - margin) & (rows.u_m <= u_hi + margin)
-        self._cur_v = np.where(inside, np.interp(rows.u_m, self._knots_u, self._knots_v), np.nan)
+        finish = self._finishing_plan(p, unc, sig_rows) if self._pc.finishing_leg and self._paper is None else None
+        self._fixed = finish is not None
+        if finish is not None:
+            self._knots_u = np.concatenate(([min(u_start, u_end)], finish.knots_u_m, [max(u_start, u_end)]))
+            self._knots_v = np.concatenate(([finish.knots_v_m[0]], finish.knots_v_m, [finish.knots_v_m[-1]]))
+            self._cur_v = np.interp(rows.u_m, self._knots_u, self._knots_v)
+        else:
+            target = np.where(np.isfinite(vstar), vstar - self._pc.eta_m, np.inf)
+            lower = self._lower_rows()
+            prof = np.maximum(lipschitz_envelope(rows.u_m, target, FEEDBACK_RATE_M_PER_M), lower)
+            prev_lo = float(np.nanmin(self._last.v_plan_m)) if self._last is not None else f.v_min
+            u_lo, u_hi = f.u_extent(prev_lo, float(prof.max()))
+            self._knots_u, self._knots_v = _profile_knots(rows.u_m, prof, lower, u_lo - margin, u_hi + margin)
+            inside = (rows.u_m >= u_lo - margin) & (rows.u_m <= u_hi + margin)
+            self._cur_v = np.where(inside, np.interp(rows.u_m, self._knots_u, self._knots_v), np.nan)
         self._cur_hi = np.maximum(self._cur_v, f.v_max)
         self._cur_sigma = sig_rows.copy()
         self._cur_start = (cov0, yaw, u_start, direction, abs(u_end - u_start))
@@ -504,6 +549,55 @@ class AdaptivePlanner:
             self._legs.append(leg)
         self._cur = leg
         return leg
+
+    def _paper_offsets(
+        self, coverage_map: CoverageView, sig_rows: FloatArray, row_mask: BoolArray | None
+    ) -> FloatArray:
+        """Paper mode's v*(row): r_eff beyond the covered edge; all NaN when the survey is over.
+
+        Over when the map meets the criterion (the grid mean of mean confidence reaches the completion
+        value), or, as the trial's planner stopped, when the next track would lie beyond the far edge in
+        every row.
+        """
+        assert self._paper is not None
+        grid = np.asarray(coverage_map.mean_confidence_grid)
+        if grid.shape != self._ws.shape:
+            raise ValueError(f"coverage grid has shape {grid.shape}, the workspace {self._ws.shape}")
+        rows = self._rows
+        mean = grid.ravel()[rows.flat].astype(np.float64)
+        nan = np.full(rows.n_rows, np.nan)
+        if float(np.mean(mean)) >= self._paper.completion_value:
+            return nan
+        vstar = self._paper.offsets(rows.v_m, mean, rows.start, rows.u_m, sig_rows, self._frame.v_min, row_mask)
+        if row_mask is None and not np.any(vstar[np.isfinite(vstar)] <= self._frame.v_max + 1e-9):
+            return nan
+        return vstar
+
+    def _finishing_plan(self, p: FloatArray, unc: BoolArray, sig_rows: FloatArray) -> CompletionPlan | None:
+        """One leg that covers every cell the planning state still has uncovered (both sides credited), or
+        None when no single leg can."""
+        n_unc = int(np.count_nonzero(unc))
+        rows = self._rows
+        if n_unc == 0 or float(np.ptp(rows.v_m[unc])) > 2.0 * self.rule.reach_m:
+            return None  # nothing left, or more than one leg's two sides can reach
+        plan = completion_leg(
+            self.rule,
+            rows.v_m,
+            p,
+            unc,
+            rows.row,
+            rows.u_m,
+            sig_rows,
+            eta_m=self._pc.eta_m,
+            rate=FEEDBACK_RATE_M_PER_M,
+            knot_m=_KNOT_SPACING_M,
+        )
+        # It may leave a tenth of what the criterion allows uncovered; the rest is kept for what smoothing
+        # may still move.
+        allowed = 0.1 * (1.0 - self._cc.p1) * rows.v_m.size
+        if plan is None or n_unc - plan.n_covered > allowed:
+            return None
+        return plan
 
     def _plan_completion(
         self,
@@ -524,6 +618,9 @@ class AdaptivePlanner:
         """
         if index < len(self._legs):
             del self._legs[index:]
+        if self._paper is not None:  # the trial's planner flew no completion legs
+            self._finish()
+            return None
         self._completing = True
         grid = np.asarray(coverage_map.prob_covered_grid)
         if grid.shape != self._ws.shape:
@@ -595,13 +692,9 @@ class AdaptivePlanner:
     ) -> FloatArray:
         """Predicted (east, north, yaw) covariance at the leg's start (with the surfacing's fixes if ahead)."""
         cov = world_pose_cov(belief, pose_cov, math.radians(self._est.prior_sigma_deg))
-        d_e, d_n = start_en[0] - belief.east_m, start_en[1] - belief.north_m
-        chord = math.hypot(d_e, d_n)
-        # The turn is roughly a half circle over the chord: pi/2 times as long, the same net displacement.
-        t_turn = 0.5 * math.pi * chord / self._vc.speed_mps
-        k = max(1, math.ceil(t_turn / self._est.keyframe_s))
-        for _ in range(k):
-            cov = propagate_pose_cov(cov, d_e / k, d_n / k, t_turn / k, self._noise, self._est.keyframe_s)
+        cov = turn_pose_cov(
+            cov, (belief.east_m, belief.north_m), start_en, self._vc.speed_mps, self._noise, self._est.keyframe_s
+        )
         if fixes_ahead and self.surfaces_before(index):
             n_fixes = max(1.0, math.floor(self._pc.surface_duration_s / self._pc.gps_fix_interval_s))
             var = self._noise.gps_sigma_m**2 / n_fixes
@@ -610,6 +703,14 @@ class AdaptivePlanner:
             out[2, 2] = cov[2, 2]
             return out
         return cov
+
+    def _sigma_now(self, belief: PoseBelief, pose_cov: FloatArray | None, yaw_rad: float) -> FloatArray:
+        """Paper mode: every row gets the current cross-track sigma, as the trial's planner used it (its
+        effective range came from the current pose's covariance, not from a prediction along the leg)."""
+        cov = world_pose_cov(belief, pose_cov, math.radians(self._est.prior_sigma_deg))
+        n_vec = np.array([-math.sin(yaw_rad), math.cos(yaw_rad)])
+        sigma = math.sqrt(max(float(n_vec @ cov[:2, :2] @ n_vec), 0.0))
+        return np.full(self._rows.n_rows, sigma)
 
     def _sigma_rows(
         self, cov0: FloatArray, yaw_rad: float, u_start: float, direction: int, length_m: float, s0_m: float
@@ -713,7 +814,10 @@ class AdaptivePlanner:
         p = grid.ravel()[rows.flat].astype(np.float64)
         if self._last is not None and not self._started:
             self._read_last(p, smoothed=smoothed)
-        flown = 1.0 - (1.0 - self._base) * (1.0 - self._last_credit)
+        if self._pc.credit_ahead:
+            flown = 1.0 - (1.0 - self._base_full) * (1.0 - self._last_full)
+        else:
+            flown = 1.0 - (1.0 - self._base) * (1.0 - self._last_credit)
         t = self._base_touched | self._last_touched
         p[t] = np.minimum(p[t], flown[t])
         unc = p < self.rule.p2 - COVERED_TOL

@@ -250,6 +250,7 @@ class VehicleCore:
         m = est.coverage.metrics()
         b = est.belief()
         windows = [u.keyframes for u in est.updates]
+        sigma = self.planner.planning_sigma
         return {
             "duration_s": self.t_s,
             "complete": m.complete,
@@ -259,6 +260,9 @@ class VehicleCore:
             "final_cov_trace_m2": float(np.trace(b.cov_en_m2)),
             "tracks": sum(1 for leg in self.planner.planned_tracks() if not leg.projected),
             "last_spacing_m": self.planner.spacing_m,
+            # A lawnmower's one planning sigma and where it comes from (derived, or an override); None: adaptive.
+            "planner_sigma_m": sigma.sigma_m if sigma is not None else None,
+            "planner_sigma_source": sigma.source if sigma is not None else None,
             "global_updates": len(est.updates),
             "max_window_keyframes": max(windows) if windows else est.smoother.window_size,
             "rejected": self.rejections.as_dict(),

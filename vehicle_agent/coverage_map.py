@@ -43,7 +43,8 @@ class CoverageMetrics:
         fraction_covered: fraction of cells with P(W >= w_th) >= P2.
         mean_confidence: grid mean of each cell's mean confidence (the paper's Table 1 figure).
         cells: number of cells in the workspace.
-        complete: fraction_covered > P1.
+        complete: the config's completion test (``CoverageConfig.is_complete``: fraction_covered > P1 by
+            default; mean_confidence >= completion_value in paper mode).
     """
 
     fraction_covered: float
@@ -254,7 +255,7 @@ class CoverageMap:
         n = int(mask.sum())
         frac = float(self.covered_grid()[mask].mean()) if n else 0.0
         mean = float(self._mean[mask].astype(np.float64).mean()) if n else 0.5
-        return CoverageMetrics(frac, mean, n, frac > self.cfg.p1)
+        return CoverageMetrics(frac, mean, n, self.cfg.is_complete(frac, mean))
 
     @property
     def tile_count(self) -> int:

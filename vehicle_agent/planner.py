@@ -27,6 +27,7 @@ from fleet.config import (
 )
 from vehicle_agent.beliefs import PoseBelief
 from vehicle_agent.reading_model import SingleReadingModel
+from vehicle_agent.sigma_bound import SigmaBound
 from vehicle_agent.spacing import CreditKind
 from vehicle_agent.track_frame import Leg, TrackFrame
 from vehicle_agent.workspace import Workspace
@@ -57,6 +58,11 @@ class CoverageView(Protocol):
         """(nx, ny) P(W >= w_th) over the workspace's cell box."""
         ...
 
+    @property
+    def mean_confidence_grid(self) -> npt.NDArray[np.float32]:
+        """(nx, ny) each cell's mean confidence over the workspace's cell box (read in paper mode)."""
+        ...
+
 
 class SurveyPlanner(Protocol):
     """The interface every planner offers to the guidance and the mission runner."""
@@ -74,6 +80,11 @@ class SurveyPlanner(Protocol):
 
     @property
     def done(self) -> bool: ...
+
+    @property
+    def planning_sigma(self) -> SigmaBound | None:
+        """A fixed plan's one planning sigma and where it comes from; None for a planner that adapts."""
+        ...
 
     def current_leg(self) -> Leg | None: ...
 
@@ -145,6 +156,8 @@ def make_planner(
             planner_cfg=planner_cfg,
             vehicle_cfg=vehicle_cfg,
             coverage_cfg=coverage_cfg,
+            noise_cfg=noise_cfg,
+            estimator_cfg=estimator_cfg,
             credit=credit,
         )
     raise ValueError(f"unknown planner kind {kind!r}")

@@ -41,6 +41,7 @@ __all__ = [
     "COVERED_TOL",
     "MAX_LEGS",
     "CreditKind",
+    "SpacingObjective",
     "SpacingRule",
     "lipschitz_envelope",
     "nominal_track_offsets",
@@ -49,6 +50,7 @@ __all__ = [
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 CreditKind = Literal["theorem1", "lemma1"]
+SpacingObjective = Literal["farthest", "frontier"]
 
 COVERED_TOL: Final = 1e-5  # the map stores P as uint16; CoverageMap.covered_grid allows half a step
 MAX_LEGS: Final = 10000
@@ -63,16 +65,28 @@ class SpacingRule:
         p2: the per-cell coverage probability P2.
         cell_m: cell size; the offset search grid is cell_m / 4.
         credit: ``"theorem1"`` (default, the robust Theorem 1 bound) or ``"lemma1"`` (Lemma 1 itself).
+        objective: which feasible offset v*(row) is: ``"farthest"`` (default), the largest; ``"frontier"``,
+            the largest, or, if one within two nadir gaps below it has no uncovered cell in its own nadir
+            band, the largest such one. With flown passes credited on both sides, a pass whose nadir a
+            previous pass's far side covers leaves nothing behind, and the frontier moves past its own far
+            side instead of stopping at its nadir (theorem1 credit only; lemma1 keeps the farthest).
     """
 
     def __init__(
-        self, model: SingleReadingModel, *, p2: float, cell_m: float, credit: CreditKind = "theorem1"
+        self,
+        model: SingleReadingModel,
+        *,
+        p2: float,
+        cell_m: float,
+        credit: CreditKind = "theorem1",
+        objective: SpacingObjective = "farthest",
     ) -> None:
         self.model = model
         self.p2 = p2
         self.cell_m = cell_m
         self.step_m = cell_m / 4.0
         self.credit_kind: CreditKind = credit
+        self.objective: SpacingObjective = objective
         w_th = float(model.levels.w[model.levels.th_index])
         self.intervals: list[tuple[float, float]] = model.curve.symmetric_intervals(w_th)
         ends = [b for _, b in self.intervals if math.isfinite(b)]
@@ -340,9 +354,52 @@ class SpacingRule:
             reach |= (delta >= a + t[:, None, :] - 1e-9) & (delta <= b - t[:, None, :] + 1e-9)
         feasible = ~np.any(required & ~reach, axis=2)  # (r, k)
         any_ok = feasible.any(axis=1)
-        last = n_cand - np.argmax(feasible[:, ::-1], axis=1)
-        out: FloatArray = np.where(any_ok, cand[np.arange(rows.size), last], f)
+        if self.objective == "frontier":
+            pick = self._frontier_pick(v_m, uncovered, ends, i0, np.asarray(cand, dtype=np.float64), gap, feasible)
+        else:
+            pick = n_cand - np.argmax(feasible[:, ::-1], axis=1)
+        out: FloatArray = np.where(any_ok, cand[np.arange(rows.size), pick], f)
         return out
+
+    def _frontier_pick(
+        self,
+        v_m: FloatArray,
+        uncovered: npt.NDArray[np.bool_],
+        ends: IntArray,
+        i0: IntArray,
+        cand: FloatArray,
+        gap: FloatArray,
+        feasible: npt.NDArray[np.bool_],
+    ) -> IntArray:
+        """Per row, the index of the candidate picked by ``objective="frontier"``: the farthest feasible one,
+        or, within two nadir gaps below it, the farthest feasible one whose own nadir band holds no
+        uncovered cell (a flown pass's far side covers it).
+
+        Args:
+            v_m, uncovered: (n,) per cell, rows order.
+            ends: (r,) one past each row's last cell; i0: (r,) each row's frontier cell.
+            cand: (r, k) candidate offsets; gap: (r,) the pass's nadir gap per row.
+            feasible: (r, k) candidates that close the frontier.
+        """
+        n_cand = cand.shape[1]
+        far = n_cand - 1 - np.argmax(feasible[:, ::-1], axis=1)  # (r,) the farthest feasible
+        v_hi = cand[:, -1] + gap
+        i2 = np.array(
+            [np.searchsorted(v_m[a:b], t, side="right") + a for a, b, t in zip(i0, ends, v_hi, strict=True)]
+        )
+        width = int(max(int((i2 - i0).max()), 1))
+        idx = i0[:, None] + np.arange(width)[None, :]
+        valid = idx < i2[:, None]
+        idx = np.minimum(idx, v_m.size - 1)
+        still = valid & uncovered[idx]  # (r, m)
+        delta = np.abs(cand[:, :, None] - v_m[idx][:, None, :])  # (r, k, m)
+        nadir_open = np.any(still[:, None, :] & (delta < gap[:, None, None] - 1e-9), axis=2)  # (r, k)
+        v_far = cand[np.arange(cand.shape[0]), far]
+        near = cand >= (v_far - 2.0 * gap)[:, None] - 1e-9
+        ok = feasible & ~nadir_open & near
+        closed = n_cand - 1 - np.argmax(ok[:, ::-1], axis=1)
+        pick: IntArray = np.where(ok.any(axis=1), closed, far).astype(np.int64)
+        return pick
 
 
 def lipschitz_envelope(u_m: FloatArray, upper_m: FloatArray, rate: float) -> FloatArray:

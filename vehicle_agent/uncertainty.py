@@ -19,7 +19,14 @@ from fleet.config import (
 )
 from vehicle_agent.beliefs import PoseBelief
 
-__all__ = ["cross_track_profile", "propagate_pose_cov", "smoothed_cross_track_sigma", "world_pose_cov"]
+__all__ = [
+    "cross_track_profile",
+    "leg_sigma_max",
+    "propagate_pose_cov",
+    "smoothed_cross_track_sigma",
+    "turn_pose_cov",
+    "world_pose_cov",
+]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -75,6 +82,41 @@ def propagate_pose_cov(
     out[1, 1] += q_pos
     out[2, 2] += q_yaw
     return out
+
+
+def turn_pose_cov(
+    cov_w: FloatArray,
+    from_en: tuple[float, float],
+    to_en: tuple[float, float],
+    speed_mps: float,
+    noise: NoiseConfig,
+    keyframe_s: float,
+) -> FloatArray:
+    """The (east, north, yaw) covariance after a turn from ``from_en`` to ``to_en``.
+
+    The turn is taken as roughly a half circle over the chord: pi/2 times as long, the same net
+    displacement, propagated one keyframe at a time.
+    """
+    d_e, d_n = to_en[0] - from_en[0], to_en[1] - from_en[1]
+    t_turn = 0.5 * math.pi * math.hypot(d_e, d_n) / speed_mps
+    k = max(1, math.ceil(t_turn / keyframe_s))
+    cov = cov_w
+    for _ in range(k):
+        cov = propagate_pose_cov(cov, d_e / k, d_n / k, t_turn / k, noise, keyframe_s)
+    return cov
+
+
+def leg_sigma_max(
+    cov_w: FloatArray,
+    yaw_rad: float,
+    length_m: float,
+    speed_mps: float,
+    noise: NoiseConfig,
+    keyframe_s: float,
+) -> float:
+    """The largest cross-track sigma predicted along a straight leg flown from covariance ``cov_w`` (m)."""
+    _, sig = cross_track_profile(cov_w, yaw_rad, length_m, speed_mps, noise, keyframe_s)
+    return float(np.max(sig))
 
 
 def cross_track_profile(

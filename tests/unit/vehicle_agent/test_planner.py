@@ -235,7 +235,7 @@ def test_zero_error_spacing_on_the_field_curve() -> None:
 
 def test_worst_case_spacing_is_smaller() -> None:
     zero = np.diff(lawnmower("zero-error").track_offsets_m)
-    worst = lawnmower("worst-case").track_offsets_m
+    worst = lawnmower("worst-case", worst_case_sigma_m=5.0).track_offsets_m
     spacing = np.diff(worst)
     assert spacing.max() < zero.min()
     assert 15.0 < spacing.min()
