@@ -1,16 +1,21 @@
 """The fleet experiments of docs/results.md (cooperative coverage, two vehicles, in process, seeded).
 
-(a) The paper's Table 1 in simulation: adaptive + cooperative, adaptive without communication, zero-error
-    and worst-case lawnmowers, each vehicle its own 200 m x 250 m workspace, no scheduled surfacing (the
-    adaptive planner surfaces for GPS only when its predicted cross-track sigma would exceed 10 m); and the
-    estimator's consistency (NEES) over every seed at 0 % and 50 % loss.
-(b) The paper's Fig. 23: position covariance trace against time at 0, 20, 50, 80 and 100 % packet loss,
+(a) The strict criterion (configs/two_vehicles.toml, seeds 1 to ``--seeds``): adaptive + cooperative,
+    adaptive without communication, the zero-error lawnmower, the worst-case lawnmower at the sigma the
+    mission's rules allow (derived, not chosen), and the tuned lawnmower: an oracle, the smallest constant
+    sigma whose lawnmower completes in truth on every seed, found by bisection over those seeds. Paths by
+    seed as a picture.
+(b) Paper mode against the paper's Table 1 (configs/paper_table1.toml, seeds 1 to ``--paper-seeds``): the
+    four cases with the trial's own criterion and conditions, and the same four with the strict criterion.
+(c) The estimator's consistency (NEES) over every seed at 0 % and 50 % loss.
+(d) The paper's Fig. 23: position covariance trace against time at 0, 20, 50, 80 and 100 % packet loss,
     filtered and smoothed, on the same lawnmower path so that only the estimator differs.
-(c) The paper's Fig. 24: one vehicle gets GPS fixes when it surfaces, the other never does; the other's
+(e) The paper's Fig. 24: one vehicle gets GPS fixes when it surfaces, the other never does; the other's
     uncertainty drops after its next successful reception.
 
-``python scripts/fleet_results.py [--seeds N] [--out docs]`` writes ``fleet_results.md`` (a section that
-``scripts/make_results.py`` includes) and PNGs under ``OUT/results/``; JSON of every run under bench/out.
+``python scripts/fleet_results.py [--seeds N] [--paper-seeds M] [--out docs]`` writes ``fleet_results.md``
+(a section that ``scripts/make_results.py`` includes) and PNGs under ``OUT/results/``; JSON of every run
+under bench/out.
 """
 
 from __future__ import annotations
@@ -27,15 +32,47 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from simulation.experiments import run_cases, summarize_by_label  # noqa: E402
+from simulation.experiments import complete_in_truth, run_cases, summarize_by_label, tune_lawnmower  # noqa: E402
 
 CONFIG = str(REPO / "configs" / "two_vehicles.toml")
-TABLE1 = (
-    ("adaptive + cooperative", ('mission.planner="adaptive"', "channel.comms=true")),
-    ("adaptive, no communication", ('mission.planner="adaptive"', "channel.comms=false")),
-    ("zero-error lawnmower", ('mission.planner="zero-error"', "channel.comms=false")),
-    ("worst-case lawnmower", ('mission.planner="worst-case"', "channel.comms=false")),
+PAPER_CONFIG = str(REPO / "configs" / "paper_table1.toml")
+COOP = "adaptive + cooperative"
+ALONE = "adaptive, no communication"
+ZERO = "zero-error lawnmower"
+WORST = "worst-case lawnmower"
+TUNED = "tuned lawnmower (oracle)"
+# The lawnmowers fly with the team's cooperative estimator, as the adaptive + cooperative case does: only the
+# plan differs. Each case's overrides:
+STRICT = (
+    (COOP, ('mission.planner="adaptive"', "channel.comms=true")),
+    (ALONE, ('mission.planner="adaptive"', "channel.comms=false")),
+    (ZERO, ('mission.planner="zero-error"', "channel.comms=true")),
+    (WORST, ('mission.planner="worst-case"', "channel.comms=true")),
 )
+PAPER = (
+    (COOP, ('mission.planner="adaptive"', "channel.comms=true")),
+    (ALONE, ('mission.planner="adaptive"', "channel.comms=false")),
+    (ZERO, ('mission.planner="zero-error"', "channel.comms=false")),
+    (WORST, ('mission.planner="worst-case"', "channel.comms=true")),
+)
+# The same workspaces and vehicles under the strict criterion: per-pass credit, the tracking bound, completion
+# legs, and, since no plan can bound a dead-reckoned sigma without fixes, GPS on demand at 10 m.
+PAPER_STRICT = (
+    'coverage.criterion="strict"',
+    'coverage.pass_credit="per-pass"',
+    "planner.eta_m=1.0",
+    "planner.max_completion_legs=20",
+    "planner.surface_above_sigma_m=10.0",
+    "vehicles.auv1.gps=true",
+    "vehicles.auv2.gps=true",
+)
+# The paper's Table 1 (field trial, one run each): path (m) and coverage (%) of vehicle 1 and vehicle 2.
+TABLE1 = {
+    COOP: ((1920, 99.2), (1958, 99.0)),
+    ALONE: ((2279, 99.2), (2278, 99.2)),
+    ZERO: ((1363, 93.9), (1387, 93.2)),
+    WORST: ((2565, 99.7), (2563, 99.8)),
+}
 LOSSES = (0.0, 0.2, 0.5, 0.8, 1.0)
 EXTRA: list[str] = []  # overrides for every mission
 
@@ -46,33 +83,137 @@ def _nees_inside(vs: list[dict[str, Any]]) -> float:
     return sum(v["nees"]["inside_95"] * v["nees"]["keyframes"] for v in vs) / total if total else float("nan")
 
 
-def table1(seeds: list[int]) -> tuple[str, list[dict[str, Any]]]:
-    cases = [(label, CONFIG, s, (*ov, *EXTRA)) for label, ov in TABLE1 for s in seeds]
-    results = run_cases(cases)
-    summ = summarize_by_label(results)
+def _vehicles(results: list[dict[str, Any]], label: str) -> list[dict[str, Any]]:
+    return [v for r in results if r["label"] == label for v in r["vehicles"].values()]
+
+
+def _strict_row(label: str, results: list[dict[str, Any]], paper: str) -> str:
+    rs = [r for r in results if r["label"] == label]
+    vs = _vehicles(results, label)
+    d = summarize_by_label(rs)[label]
+    p1 = rs[0]["criterion"]["p1"]
+    done = sum(v["truth"]["fraction_covered"] > p1 for v in vs)
+    own = sum(bool(v["complete"]) for v in vs)
+    sig = sorted({v.get("planner_sigma_m") for v in vs if v.get("planner_sigma_m") is not None})
+    sigma = "per leg" if not sig else ", ".join(f"{x:.2f}" for x in sig)
+    return (
+        f"| {label} | {sigma} | {d['path_length_m'][0]:.0f} ± {d['path_length_m'][1]:.0f} "
+        f"| {100 * d['truth_fraction_covered'][0]:.2f} % (min {100 * min(v['truth']['fraction_covered'] for v in vs):.2f} %) "
+        f"| {done}/{len(vs)} | {own}/{len(vs)} | {d['gps_fixes'][0]:.1f} | {100 * _nees_inside(vs):.1f} % | {paper} |"
+    )
+
+
+def strict_table(seeds: list[int], out: Path) -> tuple[str, list[dict[str, Any]], float]:
+    """Table (a) and the picture of paths by seed; returns the text, every run and the oracle search's wall time."""
+    cases = [(label, CONFIG, s, (*ov, *EXTRA)) for label, ov in STRICT for s in seeds]
+    results = run_cases(cases, workers=2)
+    derived = max(v["planner_sigma_m"] for v in _vehicles(results, WORST))
+    t0 = time.time()
+    tuned = tune_lawnmower(CONFIG, seeds, hi_m=derived, overrides=("channel.comms=true", *EXTRA), tol_m=0.5, label=TUNED)
+    tune_s = time.time() - t0
+    results += tuned.runs
+    paper_cells = {COOP: "1920 / 1958", ALONE: "2279 / 2278", ZERO: "1363 / 1387", WORST: "2565 / 2563", TUNED: "–"}
     lines = [
-        "| planner | path per vehicle (m) | truth covered | truth mean confidence | complete in truth "
-        "| complete by own estimate | GPS fixes per vehicle | NEES inside 95 % band |",
-        "|---|---|---|---|---|---|---|---|",
+        "| planner | planning sigma (m) | path per vehicle (m) | truth covered (mean, min) | complete in truth "
+        "| complete by own estimate | GPS fixes per vehicle | NEES inside 95 % band | paper, Table 1 (m) |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
-    runs_per_label = {label: [r for r in results if r["label"] == label] for label, _ in TABLE1}
-    for label, _ in TABLE1:
-        d = summ[label]
-        vs = [v for r in runs_per_label[label] for v in r["vehicles"].values()]
-        n_veh = len(vs)
-        done = round(d["truth_complete"][0] * n_veh)
-        own = round(d["estimate_complete"][0] * n_veh)
+    for label in (COOP, ALONE, ZERO, WORST, TUNED):
+        lines.append(_strict_row(label, results, paper_cells[label]))
+    path = {label: float(np.mean([v["path_length_m"] for v in _vehicles(results, label)])) for label in (COOP, ALONE, WORST, TUNED)}
+    tried = "; ".join(f"{s:.2f} m {'passes' if ok else 'fails'} ({len(run)} seeds run)" for s, ok, run in tuned.evaluations)
+    lines += [
+        "",
+        f"Adaptive + cooperative against the worst-case lawnmower: {path[COOP] / path[WORST]:.2f} of its path; against the "
+        f"tuned lawnmower: {path[COOP] / path[TUNED]:.2f}. Cooperation against no communication: "
+        f"{100 * (path[COOP] - path[ALONE]) / path[ALONE]:+.1f} % of the path (the paper's trial: −16 %).",
+        "",
+        f"The worst-case lawnmower's sigma is derived from the mission ({derived:.1f} m: the surfacing bound, "
+        "`planner.surface_above_sigma_m`; the lawnmower surfaces on demand like the adaptive planner, so no leg "
+        "is flown with more). The tuned lawnmower is an oracle: the smallest constant sigma whose lawnmower "
+        f"completes in truth on every one of these {len(seeds)} seeds, found with the truth of every seed "
+        f"(bisection to 0.5 m; tried: {tried}; {tune_s / 60:.0f} min). It is the best this fixed plan can do with "
+        "hindsight, which no vehicle has.",
+        "",
+        "![path per vehicle against seed, each planner](results/fleet_path_by_seed.png)",
+    ]
+    _path_plot(results, seeds, out)
+    return "\n".join(lines), results, tune_s
+
+
+def _path_plot(results: list[dict[str, Any]], seeds: list[int], out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(10, 4.5))
+    for label, marker in ((COOP, "o"), (ALONE, "s"), (ZERO, "v"), (WORST, "^"), (TUNED, "D")):
+        rs = sorted((r for r in results if r["label"] == label), key=lambda r: int(r["seed"]))
+        x = [int(r["seed"]) for r in rs]
+        y = [float(np.mean([v["path_length_m"] for v in r["vehicles"].values()])) for r in rs]
+        line = ax.plot(x, y, marker=marker, label=label)[0]
+        miss = [(xi, yi) for xi, yi, r in zip(x, y, rs, strict=True) if not complete_in_truth(r)]
+        if miss:
+            ax.plot(*zip(*miss, strict=True), "x", color=line.get_color(), ms=10, mew=2)
+    ax.set_xlabel("seed")
+    ax.set_ylabel("path per vehicle, mean of the two (m)")
+    ax.set_xticks(seeds)
+    ax.set_title("Strict criterion, two vehicles: path by seed (x: a vehicle below the criterion in truth)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    (out / "results").mkdir(parents=True, exist_ok=True)
+    fig.savefig(out / "results" / "fleet_path_by_seed.png", dpi=110)
+    plt.close(fig)
+
+
+def _per_vehicle(results: list[dict[str, Any]], label: str, name: str, key: str) -> tuple[float, float]:
+    xs = []
+    for r in results:
+        if r["label"] != label:
+            continue
+        v = r["vehicles"][name]
+        xs.append(v["path_length_m"] if key == "path" else 100.0 * v["truth_trial" if key == "trial" else "truth"]["mean_confidence"])
+    return float(np.mean(xs)), float(np.std(xs, ddof=1)) if len(xs) > 1 else 0.0
+
+
+def paper_table(seeds: list[int]) -> tuple[str, list[dict[str, Any]]]:
+    """Table (b): paper mode against Table 1, and the strict criterion in the same workspaces."""
+    cases = [(label, PAPER_CONFIG, s, (*ov, *EXTRA)) for label, ov in PAPER for s in seeds]
+    cases += [(f"strict: {label}", PAPER_CONFIG, s, (*ov, *PAPER_STRICT, *EXTRA)) for label, ov in PAPER for s in seeds]
+    results = run_cases(cases, workers=2)
+    lines = [
+        "| case | V1 path (m) | V2 path (m) | Table 1 path V1 / V2 (m) | V1 mean confidence (%) | V2 mean confidence (%) "
+        "| Table 1 coverage V1 / V2 (%) | strict criterion: V1 / V2 path (m) | strict: complete in truth |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    order = []
+    for label, _ in PAPER:
+        (p1, c1), (p2, c2) = TABLE1[label]
+        a = [_per_vehicle(results, label, n, "path") for n in ("auv1", "auv2")]
+        c = [_per_vehicle(results, label, n, "trial") for n in ("auv1", "auv2")]
+        sl = f"strict: {label}"
+        sa = [_per_vehicle(results, sl, n, "path") for n in ("auv1", "auv2")]
+        svs = _vehicles(results, sl)
+        done = sum(v["truth"]["fraction_covered"] > 0.99 for v in svs)
+        order.append((0.5 * (a[0][0] + a[1][0]), label))
         lines.append(
-            f"| {label} | {d['path_length_m'][0]:.0f} ± {d['path_length_m'][1]:.0f} "
-            f"| {100 * d['truth_fraction_covered'][0]:.2f} ± {100 * d['truth_fraction_covered'][1]:.2f} % "
-            f"(min {100 * min(v['truth']['fraction_covered'] for v in vs):.2f} %) "
-            f"| {d['truth_mean_confidence'][0]:.4f} | {done}/{n_veh} | {own}/{n_veh} "
-            f"| {d['gps_fixes'][0]:.1f} | {100 * _nees_inside(vs):.1f} % |"
+            f"| {label} | {a[0][0]:.0f} ± {a[0][1]:.0f} | {a[1][0]:.0f} ± {a[1][1]:.0f} | {p1} / {p2} "
+            f"| {c[0][0]:.2f} ± {c[0][1]:.2f} | {c[1][0]:.2f} ± {c[1][1]:.2f} | {c1} / {c2} "
+            f"| {sa[0][0]:.0f} / {sa[1][0]:.0f} | {done}/{len(svs)} |"
         )
-    coop = summ["adaptive + cooperative"]["path_length_m"][0]
-    alone = summ["adaptive, no communication"]["path_length_m"][0]
-    lines.append("")
-    lines.append(f"Cooperation changes the mean path by {100 * (coop - alone) / alone:+.1f} % (the paper's field trial: −16 %).")
+    ranked = " < ".join(label for _, label in sorted(order))
+    coop = np.mean([v["path_length_m"] for v in _vehicles(results, COOP)])
+    alone = np.mean([v["path_length_m"] for v in _vehicles(results, ALONE)])
+    s_all = np.mean([v["path_length_m"] for label, _ in PAPER for v in _vehicles(results, f"strict: {label}")])
+    p_all = np.mean([v["path_length_m"] for label, _ in PAPER for v in _vehicles(results, label)])
+    lines += [
+        "",
+        f"By path: {ranked} (Table 1: zero-error < adaptive + cooperative < adaptive, no communication < worst-case). "
+        f"Cooperation: {100 * (coop - alone) / alone:+.1f} % of the path (Table 1: −16 %). Over the four cases the strict "
+        f"criterion costs {100 * (s_all - p_all) / p_all:+.0f} % of path.",
+    ]
     return "\n".join(lines), results
 
 
@@ -211,31 +352,69 @@ def _fix_bursts(times: list[float], gap_s: float = 60.0) -> list[float]:
     return out
 
 
-def fleet_section(seeds: int, out: Path) -> str:
+CRITERIA = """What each criterion guarantees. **Strict** (the default, `coverage.criterion = "strict"`): every cell
+the survey counts as covered has probability at least P2 = 0.5 that the sonar saw it with confidence w_th = 0.95
+or more, given the estimated pose and its covariance, and more than P1 = 99 % of the cells are such cells; the
+planners credit a pass only with the Theorem 1 lower bound of that probability and never credit a pass's own
+nadir, so the guarantee holds in the planning model, and it holds in truth as long as the covariance is honest.
+**Paper** (`coverage.criterion = "paper"`, the trial's code): the grid mean of each cell's mean confidence
+reaches the completion value 0.99; tracks are placed at the effective range, which ignores the nadir, and a
+survey may stop with a strip at the far edge short of its range. It guarantees an average: many cells, the
+nadirs among them, may stay below w_th in truth (the "truth covered" figures of the paper-mode runs are far
+below 99 %) while the mean still reads 99 %."""
+
+
+def fleet_section(seeds: int, paper_seeds: int, out: Path) -> str:
     t0 = time.time()
     s = list(range(1, seeds + 1))
-    a, ra = table1(s)
-    n, rn = consistency(s)
-    b, rb = loss_sweep(s[: max(2, min(3, seeds))], out)
+    a, ra, tune_s = strict_table(s, out)
+    t_a = time.time() - t0
+    t1 = time.time()
+    p, rp = paper_table(list(range(1, paper_seeds + 1)))
+    t_p = time.time() - t1
+    s10 = s[: min(10, seeds)]
+    n, rn = consistency(s10)
+    b, rb = loss_sweep(s10[: max(2, min(3, len(s10)))], out)
     c, rc = one_gps(1, out)
     took = time.time() - t0
     bench = REPO / "bench" / "out"
     bench.mkdir(parents=True, exist_ok=True)
-    strip = [{k: v for k, v in r.items()} for r in ra + rn + rb + rc]
+    strip = [{k: v for k, v in r.items()} for r in ra + rp + rn + rb + rc]
     (bench / "fleet_results.json").write_text(json.dumps(strip, indent=1) + "\n")
     return "\n".join([
         "## Two vehicles: cooperative coverage (the paper's Table 1, Figs. 23 and 24)",
         "",
-        f"`python scripts/fleet_results.py --seeds {seeds}` (in-process runner, `configs/two_vehicles.toml`: two AUVs side by side,"
-        " no scheduled surfacing (GPS only when the predicted cross-track sigma would exceed 10 m), 10 s TDMA slots,"
-        " the field trial's loss model at 20 % unless stated; seeds 1 to "
-        f"{seeds}; {len(ra) + len(rn) + len(rb) + len(rc)} missions in {took / 60:.0f} min on 2 worker processes).",
+        f"`python scripts/fleet_results.py --seeds {seeds} --paper-seeds {paper_seeds}` (in-process runner; "
+        f"{len(ra) + len(rp) + len(rn) + len(rb) + len(rc)} missions in {took / 60:.0f} min on 2 worker processes).",
         "",
-        "### Path length and ground-truth coverage (mean ± std over vehicles and seeds)",
+        f"### Strict criterion: path length and ground-truth coverage (mean ± std over vehicles and seeds 1 to {seeds})",
+        "",
+        "`configs/two_vehicles.toml`: two AUVs side by side, each its own 200 m × 250 m, no scheduled surfacing (GPS "
+        "only when the predicted cross-track sigma of the next leg would exceed 10 m), 10 s TDMA slots, the field "
+        "trial's loss model at 20 %. Truth is the true track through the sensor curve; a vehicle completes in truth when "
+        f"more than 99 % of its cells reach w_th = 0.95. The lawnmowers fly with the team's cooperative estimator. "
+        f"{len(ra)} missions in {t_a / 60:.0f} min, of which the oracle search {tune_s / 60:.0f} min.",
         "",
         a,
         "",
-        f"### Consistency of the cooperative estimate (zero-error lawnmower path, seeds 1 to {seeds})",
+        f"### Paper mode against the paper's Table 1 (seeds 1 to {paper_seeds})",
+        "",
+        "`configs/paper_table1.toml`: the trial's two workspaces side by side (V1 the left, V2 the middle one), its "
+        "sonar curve, 1 m/s, 10 s TDMA with 20 % loss, and no GPS during the mission: the vehicles dead-reckon "
+        "(0.047 m²/s of position variance per axis, as in the trial's logs) and use acoustic ranges only. Paper mode "
+        "(`coverage.criterion = \"paper\"`): tracks at the effective range (expected confidence above 0.95, as the "
+        "trial's code computed it) beyond the edge of the cells whose mean confidence reaches 0.99; the lawnmowers are "
+        "the same rule at a fixed sigma (0, and the dead-reckoned sigma of their own survey); the zero-error lawnmower "
+        "dead-reckons alone. Mean confidence is the trial's own ground truth: the true track through the coverage "
+        "map with a sigma of 1 m, stepping every 0.5 m, as its playback maps were made. The strict columns fly the "
+        "same vehicles with the strict criterion, which needs fixes: GPS on demand at 10 m. "
+        f"{len(rp)} missions in {t_p / 60:.0f} min.",
+        "",
+        p,
+        "",
+        CRITERIA,
+        "",
+        f"### Consistency of the cooperative estimate (zero-error lawnmower path, seeds 1 to {len(s10)})",
         "",
         n,
         "",
@@ -252,14 +431,15 @@ def fleet_section(seeds: int, out: Path) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--seeds", type=int, default=20, help="seeds of the strict table (1 to N)")
+    ap.add_argument("--paper-seeds", type=int, default=10, help="seeds of the paper-mode table (1 to N)")
     ap.add_argument("--out", default=str(REPO / "docs"))
     ap.add_argument("--max-duration", type=float, help="cut every mission short (s), for a quick check")
     args = ap.parse_args()
     if args.max_duration is not None:
         EXTRA.append(f"mission.max_duration_s={args.max_duration}")
     out = Path(args.out)
-    text = fleet_section(args.seeds, out)
+    text = fleet_section(args.seeds, args.paper_seeds, out)
     (out / "fleet_results.md").write_text(text)
     print(text)
 

@@ -1,15 +1,18 @@
 """Generate docs/results.md: the planners compared by ground truth on the same seeds, one vehicle and two.
 
-Run: ``python scripts/make_results.py [--seeds 10] [--first-seed 1] [--docs DIR] [--no-fleet]`` (from the
-repository root, or ``make results``). ``--first-seed 11 --docs OUT`` writes the same report for seeds 11-20
-to OUT instead. The two-vehicle section comes from ``scripts/fleet_results.py`` (seeds 1 to ``--seeds``);
-``--no-fleet`` keeps the section already in ``DOCS/fleet_results.md``.
+Run: ``python scripts/make_results.py [--seeds 10] [--fleet-seeds 20] [--paper-seeds 10] [--first-seed 1]
+[--docs DIR] [--no-fleet]`` (from the repository root, or ``make results``). ``--first-seed 11 --docs OUT``
+writes the single-vehicle report for seeds 11-20 to OUT instead. The two-vehicle sections come from
+``scripts/fleet_results.py`` (the strict table on seeds 1 to ``--fleet-seeds``, paper mode on seeds 1 to
+``--paper-seeds``); ``--no-fleet`` keeps the section already in ``DOCS/fleet_results.md``. The wall time of the
+whole run is written at the top of the report.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 import time
@@ -25,13 +28,16 @@ from simulation.experiments import PLANNERS, compare_planners, summarize  # noqa
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--seeds", type=int, default=10, help="single-vehicle seeds")
+    ap.add_argument("--fleet-seeds", type=int, default=20, help="seeds of the two-vehicle strict table")
+    ap.add_argument("--paper-seeds", type=int, default=10, help="seeds of the paper-mode table")
     ap.add_argument("--first-seed", type=int, default=1)
     ap.add_argument("--docs", default=str(REPO / "docs"), help="where results.md and results/ are written")
     ap.add_argument("--config", default=str(REPO / "configs" / "single_auv.toml"))
     ap.add_argument("--no-fleet", action="store_true", help="reuse DOCS/fleet_results.md instead of re-running it")
     args = ap.parse_args()
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
+    t_all = time.perf_counter()
     t = time.perf_counter()
     res = compare_planners(args.config, seeds)
     wall = time.perf_counter() - t
@@ -116,9 +122,17 @@ def main() -> None:
     if not args.no_fleet:
         from scripts.fleet_results import fleet_section
 
-        fleet_md.write_text(fleet_section(args.seeds, docs))
+        fleet_md.write_text(fleet_section(args.fleet_seeds, args.paper_seeds, docs))
     if fleet_md.exists():
         lines += [fleet_md.read_text()]
+    total = time.perf_counter() - t_all
+    machine = next(i for i, line in enumerate(lines) if line.startswith("Machine: "))
+    lines[machine] = (
+        f"Machine: {platform.platform()}, Python {platform.python_version()}, {os.cpu_count()} cores, shared with other "
+        f"work; the whole run (`make results`) took {total / 60:.0f} min wall time on 2 worker processes, the "
+        f"single-vehicle section {len(res)} missions in {wall:.0f} s"
+        + (" (the two-vehicle section was kept from an earlier run)." if args.no_fleet else ".")
+    )
     (docs / "results.md").write_text("\n".join(lines))
     print("\n".join(lines[:20 + len(PLANNERS)]))
 

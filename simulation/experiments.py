@@ -6,13 +6,22 @@ import math
 import os
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from fleet.config import load_config
 from simulation.runner import run_mission
 
-__all__ = ["compare_planners", "run_cases", "summarize", "summarize_by_label"]
+__all__ = [
+    "TunedLawnmower",
+    "compare_planners",
+    "complete_in_truth",
+    "run_cases",
+    "summarize",
+    "summarize_by_label",
+    "tune_lawnmower",
+]
 
 PLANNERS: tuple[str, ...] = ("adaptive", "zero-error", "worst-case")
 
@@ -91,3 +100,89 @@ def summarize_by_label(results: list[dict[str, Any]]) -> dict[str, dict[str, tup
     """Like :func:`summarize`, keyed by each result's ``label``."""
     relabelled = [{**r, "planner": r["label"]} for r in results]
     return summarize(relabelled)
+
+
+def complete_in_truth(result: dict[str, Any]) -> bool:
+    """Every vehicle of a mission completes the strict criterion in truth (more than P1 of cells covered)."""
+    p1 = result["criterion"]["p1"]
+    return all(v["truth"]["fraction_covered"] > p1 for v in result["vehicles"].values())
+
+
+@dataclass(frozen=True)
+class TunedLawnmower:
+    """The oracle lawnmower of :func:`tune_lawnmower`.
+
+    Attributes:
+        sigma_m: the smallest planning sigma (to ``tol_m``) whose lawnmower completed in truth on every seed.
+        runs: the missions at that sigma, one per seed (labelled ``label``).
+        evaluations: every sigma tried, with whether it passed and the seeds run for it (in order).
+    """
+
+    sigma_m: float
+    runs: list[dict[str, Any]]
+    evaluations: list[tuple[float, bool, list[int]]]
+
+
+def tune_lawnmower(
+    config: str | Path,
+    seeds: Sequence[int],
+    *,
+    hi_m: float,
+    overrides: Sequence[str] = (),
+    tol_m: float = 0.25,
+    label: str = "tuned lawnmower",
+    workers: int = 2,
+) -> TunedLawnmower:
+    """The smallest constant sigma whose worst-case lawnmower completes in truth on every seed, by bisection.
+
+    An oracle for results only: it needs the truth of every seed, which no vehicle has. It is the best a
+    fixed plan of this family can do with hindsight. Bisection assumes that a lawnmower planned for more
+    sigma (closer tracks) completes wherever one planned for less does; ``hi_m`` must pass (it is checked).
+    A sigma fails as soon as one seed fails; seeds that failed before are run first, ``workers`` at a time.
+
+    Args:
+        config: the mission config.
+        seeds: the experiment's seeds.
+        hi_m: a sigma known (or expected) to pass, such as the derived worst case.
+        overrides: extra ``--set`` overrides for every mission (the planner and sigma are set here).
+        tol_m: bisection stops when the bracket is narrower than this.
+        label: the label of the returned runs.
+        workers: worker processes.
+    """
+    fails: dict[int, int] = {}
+    evaluations: list[tuple[float, bool, list[int]]] = []
+
+    def trial(sigma: float) -> tuple[bool, list[dict[str, Any]]]:
+        ov = (*overrides, 'mission.planner="worst-case"', f"planner.worst_case_sigma_m={sigma}")
+        order = sorted(seeds, key=lambda s: -fails.get(s, 0))
+        done: list[dict[str, Any]] = []
+        for i in range(0, len(order), workers):
+            batch = order[i : i + workers]
+            rs = run_cases([(label, str(config), s, ov) for s in batch], workers=min(workers, len(batch)))
+            done += rs
+            bad = [r["seed"] for r in rs if not complete_in_truth(r)]
+            for s in bad:
+                fails[s] = fails.get(s, 0) + 1
+            if bad:
+                evaluations.append((sigma, False, [r["seed"] for r in done]))
+                return False, done
+        evaluations.append((sigma, True, [r["seed"] for r in done]))
+        return True, sorted(done, key=lambda r: int(r["seed"]))
+
+    ok, best = trial(hi_m)
+    if not ok:
+        raise RuntimeError(f"the lawnmower at sigma {hi_m} m does not complete in truth on every seed")
+    lo, hi = 0.0, float(hi_m)
+    ok0, runs0 = trial(lo)
+    if ok0:
+        return TunedLawnmower(lo, runs0, evaluations)
+    while hi - lo > tol_m:
+        mid = round(0.5 * (lo + hi) / tol_m) * tol_m
+        if mid <= lo or mid >= hi:
+            break
+        ok, runs = trial(mid)
+        if ok:
+            hi, best = mid, runs
+        else:
+            lo = mid
+    return TunedLawnmower(hi, best, evaluations)

@@ -814,10 +814,14 @@ class AdaptivePlanner:
         p = grid.ravel()[rows.flat].astype(np.float64)
         if self._last is not None and not self._started:
             self._read_last(p, smoothed=smoothed)
+        flown = 1.0 - (1.0 - self._base) * (1.0 - self._last_credit)
         if self._pc.credit_ahead:
-            flown = 1.0 - (1.0 - self._base_full) * (1.0 - self._last_full)
-        else:
-            flown = 1.0 - (1.0 - self._base) * (1.0 - self._last_credit)
+            # Both sides, except within one swath of the far edge: cells there that only a pass's far side
+            # reaches would have that one pass alone, at the end of the survey, when sigma is largest; they
+            # are planned from behind, as the lawnmowers cover them (the last pass at or beyond the edge).
+            both = 1.0 - (1.0 - self._base_full) * (1.0 - self._last_full)
+            inner = rows.v_m < self._frame.v_max - self.rule.reach_m
+            flown = np.where(inner, both, flown)
         t = self._base_touched | self._last_touched
         p[t] = np.minimum(p[t], flown[t])
         unc = p < self.rule.p2 - COVERED_TOL

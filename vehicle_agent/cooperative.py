@@ -34,8 +34,11 @@ the own transmissions after the last one each teammate reported a range from, ba
 ``estimator.max_contact_age_s``. Marginalising older states eliminates own and teammate poses together and
 leaves one joint prior over the window start and the teammates' live poses (the contact points and later).
 
-Ranges between two teammates (N > 2) are not used by a third vehicle: each vehicle uses the ranges it took
-part in, and every teammate's odometry and fixes.
+Ranges between two teammates (N > 2): a packet of j carries, per teammate k, the range j measured from k's
+latest transmission it heard; a third vehicle i attaches it between j's pose at that time (a new point of
+j's chain, from the change in pose j sent with it) and k's pose at that transmission, when that is a node of
+its graph (i decoded the same packet of k's). Each is used once per receiver, keyed by (j, k's slot); it is
+a raw measurement of j's, so it is in i's graph once, and in j's and k's own graphs independently.
 
 Not thread-safe: owned by the vehicle's owner thread, with its smoother.
 """
@@ -234,6 +237,7 @@ class CooperativeEstimator:
         self.sent_bytes: list[int] = []
         self.received = 0
         self.used_at: list[float] = []  # send times of the teammates' packets used
+        self._third_used: set[tuple[str, int]] = set()  # (j, k's slot): ranges j took from k, used here
 
     # ------------------------------------------------------------------------------------ own data
 
@@ -410,8 +414,10 @@ class CooperativeEstimator:
         points: dict[float, PoseChange] = {}
         attach_range = self._range_point(mate, rep, t_e, t_s, points)
         attach_fix = self._fix_point(mate, p, t_e, t_s, points)
+        third = self._third_range_points(mate, p, t_e, t_s, points)
         self._add_segments(mate, t_e, tail, points, t_s)
         self._add_ranges(mate, p, r3, own_depth_m, t_s, attach_range)
+        self._add_third_ranges(mate, third)
         if attach_fix is not None:
             t_f, f = attach_fix
             noise = gtsam.noiseModel.Isotropic.Sigma(2, f.sigma_m)
@@ -482,6 +488,56 @@ class CooperativeEstimator:
             return (t_f, p.fix)
         self.stats["stale_fix"] += 1
         return None
+
+    def _third_range_points(
+        self, mate: _Teammate, p: CoopPacket, t_e: float, t_s: float, points: dict[float, PoseChange]
+    ) -> list[tuple[float, float, str, int]]:
+        """The ranges j measured from a third vehicle k's transmissions (N > 2) that this vehicle can attach:
+        ``(time, 2-D range, k, k's slot)``; j's pose at each is added to ``points`` when it is new.
+
+        Attachable when k's pose at that transmission is a node of this graph (this vehicle decoded that
+        packet of k's and has not dropped the pose) and j's pose there is new or already a node. Each range is
+        used once, keyed by (j, k's slot): j repeats it until it hears k again.
+        """
+        out: list[tuple[float, float, str, int]] = []
+        for rep in p.teammates:
+            if rep.vehicle == self.index or rep.range is None or not 0 <= rep.vehicle < len(self.team):
+                continue
+            k = self.mates.get(self.team[rep.vehicle])
+            slot = rep.range.their_slot
+            if k is None or k is mate or (mate.name, slot) in self._third_used:
+                continue
+            t_r = self.schedule.time_of(slot)
+            if t_r not in k.node_keys:
+                self.stats["third_range_no_node"] += 1
+                continue
+            if t_e + _TIME_EPS_S < t_r < t_s - _TIME_EPS_S:
+                points.setdefault(t_r, rep.range.since_rx)
+            elif not (t_r in mate.node_keys or abs(t_r - t_s) < _TIME_EPS_S):
+                self.stats["stale_third_range"] += 1
+                continue
+            out.append((t_r, rep.range.range_m, k.name, slot))
+        return out
+
+    def _add_third_ranges(self, mate: _Teammate, ranges: list[tuple[float, float, str, int]]) -> None:
+        """Range factors between teammate j (``mate``) and third vehicles, from :meth:`_third_range_points`."""
+        for t_r, r2, name, slot in ranges:
+            k = self.mates[name]
+            key_j = mate.node_keys.get(t_r)
+            key_k = k.node_keys.get(t_r)
+            if key_j is None or key_k is None:  # pragma: no cover - both checked when the points were taken
+                self.stats["third_range_no_node"] += 1
+                continue
+            self._add_third_range(mate, key_j, k, key_k, r2, t_r)
+            self._third_used.add((mate.name, slot))
+
+    def _add_third_range(self, mate: _Teammate, key_j: int, third: _Teammate, key_k: int, r2: float, t_s: float) -> None:
+        """One range between two teammates' poses (j received k's transmission sent at ``t_s``)."""
+        tof_m = _TOF_SPEED_MPS * r2 / self.cfg.channel.sound_speed_mps
+        noise = gtsam.noiseModel.Isotropic.Sigma(1, math.hypot(self.cfg.channel.range_sigma_m, tof_m))
+        self.smoother.add_factor(gtsam.RangeFactorPose2(key_j, key_k, float(r2), noise))
+        self.stats["third_ranges"] += 1
+        del t_s
 
     def _add_segments(
         self,

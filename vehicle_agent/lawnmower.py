@@ -89,9 +89,12 @@ class LawnmowerPlanner:
             def offsets_for(sigma_m: float) -> list[float]:
                 return nominal_track_offsets(self.rule, v_cells, sigma_m, planner_cfg.eta_m)[0]
 
+        # The paper rule saturates instead of closing (the trial's code kept its last range).
+        limit = math.inf if coverage_cfg.criterion == "paper" else self.rule.single_pass_sigma_limit_m
         self.sigma: SigmaBound = lawnmower_sigma(
             kind,
             offsets_for=offsets_for,
+            sigma_limit_m=limit,
             frame=self._frame,
             planner_cfg=planner_cfg,
             vehicle_cfg=vehicle_cfg,

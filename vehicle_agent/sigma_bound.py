@@ -75,6 +75,7 @@ def lawnmower_sigma(
     kind: Literal["zero-error", "worst-case"],
     *,
     offsets_for: Callable[[float], list[float]],
+    sigma_limit_m: float,
     frame: TrackFrame,
     planner_cfg: PlannerConfig,
     vehicle_cfg: VehicleConfig,
@@ -86,6 +87,9 @@ def lawnmower_sigma(
     Args:
         kind: which lawnmower.
         offsets_for: the lawnmower's track offsets for a planning sigma (the mode's spacing rule).
+        sigma_limit_m: the largest sigma the rule can plan with soundly (strict mode: the sigma at which one
+            pass no longer brings any cell to P2, so that only many weak passes combined could; their errors
+            are correlated along a dead-reckoned survey, which that combination does not know).
         frame, planner_cfg, vehicle_cfg, noise_cfg, estimator_cfg: the mission.
     """
     if kind == "zero-error":
@@ -105,14 +109,15 @@ def lawnmower_sigma(
             noise_cfg=noise_cfg,
             estimator_cfg=estimator_cfg,
         )
+        if reached > min(sigma_limit_m, _SIGMA_LIMIT_M) or not math.isfinite(reached):
+            sigma = reached
+            break
         if reached <= sigma + _TOL_M:
             return SigmaBound(sigma, "dead reckoning")
-        if reached > _SIGMA_LIMIT_M or not math.isfinite(reached):
-            break
         sigma = reached
     raise ConfigError(
         "planner.worst_case_sigma_m cannot be derived: without fixes the dead-reckoned cross-track sigma "
-        f"of {vehicle_cfg.workspace!r} outgrows every lawnmower spacing (it passes {min(sigma, _SIGMA_LIMIT_M):.0f} m); "
+        f"of {vehicle_cfg.workspace!r} outgrows every lawnmower spacing (it passes {sigma:.0f} m); "
         "set planner.surface_above_sigma_m (surfacing on demand) or planner.surface_every_tracks, "
         "or give planner.worst_case_sigma_m explicitly"
     )

@@ -94,6 +94,17 @@ class SpacingRule:
         self.alpha = float(ndtri(0.5 * (1.0 + p2)))  # Theorem 1: Φ_N(α) = P2 in one dimension
         self._gap_cache: dict[tuple[float, float], float] = {}
 
+    @property
+    def single_pass_sigma_limit_m(self) -> float:
+        """The sigma beyond which no single pass brings any cell to P2 (the Theorem 1 band closes; m).
+
+        For ``lemma1`` credit there is none (inf): Lemma 1's swath edge is a median and hardly moves.
+        """
+        if self.credit_kind != "theorem1":
+            return math.inf
+        widest = max(b - max(a, 0.0) for a, b in self.intervals)
+        return widest / (2.0 * self.alpha)
+
     # -------------------------------------------------------------------------------- one pass
 
     def credit(self, delta_m: npt.ArrayLike, sigma_m: float) -> FloatArray:

@@ -1,11 +1,12 @@
 """The decentralised cooperative estimate against one centralised batch over the whole team.
 
-Two vehicles of configs/two_vehicles.toml on their zero-error lawnmower paths, no packet loss. Every
-vehicle's own graph holds its own poses, its teammate's poses only at communication times (joined by
-composed odometry factors), the ranges both ways and, after marginalisation, one joint prior. A centralised
-batch over both vehicles' every keyframe, both start priors and every range either vehicle used is the
-reference: with nothing lost, each vehicle's estimate must carry the same information (the same marginal
-covariance and mean), neither less (a dropped factor) nor more (a measurement counted twice).
+The vehicles of configs/two_vehicles.toml (and, for N = 3, a third beside them) on their zero-error
+lawnmower paths, no packet loss. Every vehicle's own graph holds its own poses, its teammates' poses only at
+communication times (joined by composed odometry factors), the ranges it took part in both ways, for N = 3
+the ranges between the two others that their packets report, and, after marginalisation, one joint prior. A
+centralised batch over every vehicle's every keyframe, every start prior and every range the vehicle's graph
+holds is the reference: with nothing lost, each vehicle's estimate must carry the same information (the same
+marginal covariance and mean), neither less (a dropped factor) nor more (a measurement counted twice).
 """
 
 from __future__ import annotations
@@ -27,11 +28,21 @@ T_S = 1500.0  # the time both estimates are compared at
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
 
 
-@pytest.fixture(scope="module")
-def estimates(monkeypatch_module: pytest.MonkeyPatch) -> dict[str, Any]:
+THIRD = [  # N = 3: a third vehicle east of the other two
+    'vehicles.auv3.workspace="450,-60:650,-60:650,-310:450,-310"',
+    "vehicles.auv3.start_east_m=470.0",
+    "vehicles.auv3.start_north_m=-30.0",
+    "vehicles.auv3.start_heading_deg=180.0",
+]
+
+
+@pytest.fixture(scope="module", params=[2, 3], ids=["N=2", "N=3"])
+def estimates(request: pytest.FixtureRequest) -> dict[str, Any]:
     # Per vehicle, every range its own graph holds, once (keyed by the two poses it joins).
     ranges: dict[str, dict[frozenset[tuple[str, float]], tuple[tuple[str, float], tuple[str, float], float, float]]] = {}
+    third: dict[str, int] = {}
     add_range = coop.CooperativeEstimator._add_range
+    add_third = coop.CooperativeEstimator._add_third_range
 
     def logged(self: Any, mate: Any, k_own: int, key_j: int, r2: float, sigma_r: float, r3: float, t_own: float, t_j: float) -> None:
         tof_m = coop._TOF_SPEED_MPS * r3 / self.cfg.channel.sound_speed_mps
@@ -40,10 +51,24 @@ def estimates(monkeypatch_module: pytest.MonkeyPatch) -> dict[str, Any]:
             ranges.setdefault(self.name, {})[key] = ((self.name, t_own), (mate.name, t_j), float(r2), math.hypot(sigma_r, tof_m))
         add_range(self, mate, k_own, key_j, r2, sigma_r, r3, t_own, t_j)
 
-    monkeypatch_module.setattr(coop.CooperativeEstimator, "_add_range", logged)
+    def logged_third(self: Any, mate: Any, key_j: int, other: Any, key_k: int, r2: float, t_s: float) -> None:
+        tof_m = coop._TOF_SPEED_MPS * r2 / self.cfg.channel.sound_speed_mps
+        if self.smoother.num_keyframes - 1 <= round(T_S):
+            key = frozenset({(mate.name, round(t_s, 3)), (other.name, round(t_s, 3))})
+            sigma = math.hypot(self.cfg.channel.range_sigma_m, tof_m)
+            ranges.setdefault(self.name, {})[key] = ((mate.name, t_s), (other.name, t_s), float(r2), sigma)
+            third[self.name] = third.get(self.name, 0) + 1
+        add_third(self, mate, key_j, other, key_k, r2, t_s)
+
+    mp = pytest.MonkeyPatch()
+    request.addfinalizer(mp.undo)
+    mp.setattr(coop.CooperativeEstimator, "_add_range", logged)
+    mp.setattr(coop.CooperativeEstimator, "_add_third_range", logged_third)
+    n_vehicles = int(request.param)
     cfg = load_config(
         REPO / "configs" / "two_vehicles.toml",
-        ['mission.planner="zero-error"', "channel.loss_probability=0.0", f"mission.max_duration_s={T_S + 1}", "mission.seed=3"],
+        ['mission.planner="zero-error"', "channel.loss_probability=0.0", f"mission.max_duration_s={T_S + 1}", "mission.seed=3"]
+        + (THIRD if n_vehicles == 3 else []),
     )
     fleet = FleetRun(cfg)
     priors = {}
@@ -62,7 +87,7 @@ def estimates(monkeypatch_module: pytest.MonkeyPatch) -> dict[str, Any]:
             # Own pose now and the teammate's at its latest transmission this vehicle used (the own pose
             # at that time may already be marginalised).
             assert r.core.coop is not None
-            (mate,) = r.core.coop.mates.values()
+            mate = r.core.coop.mates[next(m for m in fleet.by_name if m != r.name)]
             t_j = max(mate.node_times)
             sm = r.core.estimator.smoother
             k_own = sm.num_keyframes - 1
@@ -73,7 +98,7 @@ def estimates(monkeypatch_module: pytest.MonkeyPatch) -> dict[str, Any]:
     # One centralised batch per vehicle, over what that vehicle knows: both vehicles' every keyframe (a
     # teammate's poses after its latest packet carry no range and change nothing), both start priors, and
     # every range the vehicle's graph holds.
-    letter = {"auv1": "a", "auv2": "b"}
+    letter = {"auv1": "a", "auv2": "b", "auv3": "c"}
     k_at: dict[str, dict[float, int]] = {}
     base, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
     for r in fleet.runs:
@@ -115,6 +140,8 @@ def estimates(monkeypatch_module: pytest.MonkeyPatch) -> dict[str, Any]:
         "relative": relative,
         "central_relative": central_rel,
         "ranges": {name: len(r) for name, r in ranges.items()},
+        "third": third,
+        "n": n_vehicles,
     }
 
 
@@ -125,15 +152,10 @@ def _difference_cov(joint: np.ndarray) -> np.ndarray:
     return out
 
 
-@pytest.fixture(scope="module")
-def monkeypatch_module() -> Any:
-    mp = pytest.MonkeyPatch()
-    yield mp
-    mp.undo()
-
-
 def test_each_vehicle_holds_what_a_centralised_batch_over_the_team_knows(estimates: dict[str, Any]) -> None:
     assert all(n > 100 for n in estimates["ranges"].values())  # a range per 10 s slot, measured either way
+    if estimates["n"] == 3:  # every vehicle also uses ranges between the two others
+        assert set(estimates["third"]) == {"auv1", "auv2", "auv3"} and min(estimates["third"].values()) > 50, estimates["third"]
     for name, b in estimates["decentral"].items():
         p, cov = estimates["central"][name]
         sig_d = np.sqrt(np.diag(b.cov_en_m2))
