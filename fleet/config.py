@@ -231,7 +231,7 @@ class PlannerConfig:
     surface_above_sigma_m: float = 0.0
     # adaptive only: credit every flown leg on both sides of its nadir (not only behind it), and keep a leg
     # where the previous leg's far side covers its nadir when that costs at most two nadir gaps of offset
-    credit_ahead: bool = False
+    credit_ahead: bool = True
     # adaptive only: when one leg can cover what is left (both sides credited), fly it as the last one
     finishing_leg: bool = False
 

@@ -75,6 +75,11 @@ TABLE1 = {
 }
 LOSSES = (0.0, 0.2, 0.5, 0.8, 1.0)
 EXTRA: list[str] = []  # overrides for every mission
+CACHE: list[Path] = []  # --resume: where finished missions are kept (see simulation.experiments.run_cases)
+
+
+def _cache() -> Path | None:
+    return CACHE[0] if CACHE else None
 
 
 def _nees_inside(vs: list[dict[str, Any]]) -> float:
@@ -94,7 +99,7 @@ def _strict_row(label: str, results: list[dict[str, Any]], paper: str) -> str:
     p1 = rs[0]["criterion"]["p1"]
     done = sum(v["truth"]["fraction_covered"] > p1 for v in vs)
     own = sum(bool(v["complete"]) for v in vs)
-    sig = sorted({v.get("planner_sigma_m") for v in vs if v.get("planner_sigma_m") is not None})
+    sig = sorted({float(v["planner_sigma_m"]) for v in vs if v.get("planner_sigma_m") is not None})
     sigma = "per leg" if not sig else ", ".join(f"{x:.2f}" for x in sig)
     return (
         f"| {label} | {sigma} | {d['path_length_m'][0]:.0f} ± {d['path_length_m'][1]:.0f} "
@@ -106,10 +111,12 @@ def _strict_row(label: str, results: list[dict[str, Any]], paper: str) -> str:
 def strict_table(seeds: list[int], out: Path) -> tuple[str, list[dict[str, Any]], float]:
     """Table (a) and the picture of paths by seed; returns the text, every run and the oracle search's wall time."""
     cases = [(label, CONFIG, s, (*ov, *EXTRA)) for label, ov in STRICT for s in seeds]
-    results = run_cases(cases, workers=2)
+    results = run_cases(cases, workers=2, cache_dir=_cache())
     derived = max(v["planner_sigma_m"] for v in _vehicles(results, WORST))
     t0 = time.time()
-    tuned = tune_lawnmower(CONFIG, seeds, hi_m=derived, overrides=("channel.comms=true", *EXTRA), tol_m=0.5, label=TUNED)
+    tuned = tune_lawnmower(
+        CONFIG, seeds, hi_m=derived, overrides=("channel.comms=true", *EXTRA), tol_m=0.5, label=TUNED, cache_dir=_cache()
+    )
     tune_s = time.time() - t0
     results += tuned.runs
     paper_cells = {COOP: "1920 / 1958", ALONE: "2279 / 2278", ZERO: "1363 / 1387", WORST: "2565 / 2563", TUNED: "–"}
@@ -122,6 +129,8 @@ def strict_table(seeds: list[int], out: Path) -> tuple[str, list[dict[str, Any]]
         lines.append(_strict_row(label, results, paper_cells[label]))
     path = {label: float(np.mean([v["path_length_m"] for v in _vehicles(results, label)])) for label in (COOP, ALONE, WORST, TUNED)}
     tried = "; ".join(f"{s:.2f} m {'passes' if ok else 'fails'} ({len(run)} seeds run)" for s, ok, run in tuned.evaluations)
+    if not np.isfinite(tuned.sigma_m):
+        tried += f"; no sigma up to {derived:.1f} m completes on every seed: the tuned row shows the missions at {derived:.1f} m"
     lines += [
         "",
         f"Adaptive + cooperative against the worst-case lawnmower: {path[COOP] / path[WORST]:.2f} of its path; against the "
@@ -182,11 +191,12 @@ def paper_table(seeds: list[int]) -> tuple[str, list[dict[str, Any]]]:
     """Table (b): paper mode against Table 1, and the strict criterion in the same workspaces."""
     cases = [(label, PAPER_CONFIG, s, (*ov, *EXTRA)) for label, ov in PAPER for s in seeds]
     cases += [(f"strict: {label}", PAPER_CONFIG, s, (*ov, *PAPER_STRICT, *EXTRA)) for label, ov in PAPER for s in seeds]
-    results = run_cases(cases, workers=2)
+    results = run_cases(cases, workers=2, cache_dir=_cache())
     lines = [
         "| case | V1 path (m) | V2 path (m) | Table 1 path V1 / V2 (m) | V1 mean confidence (%) | V2 mean confidence (%) "
-        "| Table 1 coverage V1 / V2 (%) | strict criterion: V1 / V2 path (m) | strict: complete in truth |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| Table 1 coverage V1 / V2 (%) | cells at w_th in truth, V1 / V2 (%) | strict criterion: V1 / V2 path (m) "
+        "| strict: complete in truth |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     order = []
     for label, _ in PAPER:
@@ -198,10 +208,11 @@ def paper_table(seeds: list[int]) -> tuple[str, list[dict[str, Any]]]:
         svs = _vehicles(results, sl)
         done = sum(v["truth"]["fraction_covered"] > 0.99 for v in svs)
         order.append((0.5 * (a[0][0] + a[1][0]), label))
+        frac = [100.0 * np.mean([r["vehicles"][n]["truth"]["fraction_covered"] for r in results if r["label"] == label]) for n in ("auv1", "auv2")]
         lines.append(
             f"| {label} | {a[0][0]:.0f} ± {a[0][1]:.0f} | {a[1][0]:.0f} ± {a[1][1]:.0f} | {p1} / {p2} "
             f"| {c[0][0]:.2f} ± {c[0][1]:.2f} | {c[1][0]:.2f} ± {c[1][1]:.2f} | {c1} / {c2} "
-            f"| {sa[0][0]:.0f} / {sa[1][0]:.0f} | {done}/{len(svs)} |"
+            f"| {frac[0]:.1f} / {frac[1]:.1f} | {sa[0][0]:.0f} / {sa[1][0]:.0f} | {done}/{len(svs)} |"
         )
     ranked = " < ".join(label for _, label in sorted(order))
     coop = np.mean([v["path_length_m"] for v in _vehicles(results, COOP)])
@@ -223,7 +234,7 @@ def consistency(seeds: list[int]) -> tuple[str, list[dict[str, Any]]]:
         (f"{p:.0%}", CONFIG, s, ('mission.planner="zero-error"', "channel.comms=true", f"channel.loss_probability={p}", *EXTRA))
         for p in (0.0, 0.5) for s in seeds
     ]
-    results = run_cases(cases)
+    results = run_cases(cases, workers=2, cache_dir=_cache())
     lines = [
         "| packet loss | vehicle-missions | keyframes with NEES inside the 95 % band | mean NEES (2 is consistent) "
         "| worst vehicle-mission inside |",
@@ -255,7 +266,7 @@ def loss_sweep(seeds: list[int], out: Path) -> tuple[str, list[dict[str, Any]]]:
         (f"{p:.0%}", CONFIG, s, ('mission.planner="zero-error"', "channel.comms=true", f"channel.loss_probability={p}", *EXTRA))
         for p in LOSSES for s in seeds
     ]
-    results = run_cases(cases, history=True)
+    results = run_cases(cases, history=True, workers=2, cache_dir=_cache())
     fig, ax = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
     lines = ["| packet loss | packets used per vehicle | final smoothed trace (m²) | NEES inside 95 % band |", "|---|---|---|---|"]
     finals = {}
@@ -299,7 +310,7 @@ def one_gps(seed: int, out: Path) -> tuple[str, list[dict[str, Any]]]:
 
     ov = ('mission.planner="zero-error"', "channel.comms=true", "planner.surface_every_tracks=1",
           "vehicles.auv2.gps=false")
-    results = run_cases([("one GPS", CONFIG, seed, (*ov, *EXTRA))], history=True, workers=1)
+    results = run_cases([("one GPS", CONFIG, seed, (*ov, *EXTRA))], history=True, workers=1, cache_dir=_cache())
     r = results[0]
     v1, v2 = r["vehicles"]["auv1"], r["vehicles"]["auv2"]
     t = np.array(v2["history"]["t_s"])
@@ -352,16 +363,24 @@ def _fix_bursts(times: list[float], gap_s: float = 60.0) -> list[float]:
     return out
 
 
-CRITERIA = """What each criterion guarantees. **Strict** (the default, `coverage.criterion = "strict"`): every cell
-the survey counts as covered has probability at least P2 = 0.5 that the sonar saw it with confidence w_th = 0.95
-or more, given the estimated pose and its covariance, and more than P1 = 99 % of the cells are such cells; the
-planners credit a pass only with the Theorem 1 lower bound of that probability and never credit a pass's own
-nadir, so the guarantee holds in the planning model, and it holds in truth as long as the covariance is honest.
-**Paper** (`coverage.criterion = "paper"`, the trial's code): the grid mean of each cell's mean confidence
-reaches the completion value 0.99; tracks are placed at the effective range, which ignores the nadir, and a
-survey may stop with a strip at the far edge short of its range. It guarantees an average: many cells, the
-nadirs among them, may stay below w_th in truth (the "truth covered" figures of the paper-mode runs are far
-below 99 %) while the mean still reads 99 %."""
+def criteria(paper_results: list[dict[str, Any]]) -> str:
+    """The paragraph on what each criterion guarantees, with the paper-mode runs' own truth figures."""
+    adaptive = [v for label in (COOP, ALONE) for v in _vehicles(paper_results, label)]
+    frac = [100.0 * v["truth"]["fraction_covered"] for v in adaptive]
+    mean = [100.0 * v["truth_trial"]["mean_confidence"] for v in adaptive]
+    return (
+        "What each criterion guarantees. **Strict** (the default, `coverage.criterion = \"strict\"`): every cell the "
+        "survey counts as covered has a probability of at least P2 = 0.5 that the sonar saw it with a confidence of "
+        "w_th = 0.95 or more, given the estimated poses and their covariance, and more than P1 = 99 % of the cells are "
+        "such cells. The planners credit a pass only with the Theorem 1 lower bound of that probability and never with "
+        "its own nadir, so the guarantee holds in the planning model, and in truth as far as the covariance is honest "
+        "(the NEES figures below). **Paper** (`coverage.criterion = \"paper\"`, what the trial's code did): the grid "
+        "mean of each cell's mean confidence reaches the completion value 0.99. Tracks are placed at the effective "
+        "range, which leaves the nadir out, and the survey stops once the next track would lie beyond the far edge. "
+        "It guarantees an average, not cells: in the paper-mode runs above, the adaptive surveys reach a mean "
+        f"confidence of {np.mean(mean):.1f} % (the trial's ground truth) while only {np.mean(frac):.1f} % of their cells "
+        f"(min {min(frac):.1f} %) reach w_th in truth; the strict criterion asks for more than 99 % of them."
+    )
 
 
 def fleet_section(seeds: int, paper_seeds: int, out: Path) -> str:
@@ -412,7 +431,7 @@ def fleet_section(seeds: int, paper_seeds: int, out: Path) -> str:
         "",
         p,
         "",
-        CRITERIA,
+        criteria(rp),
         "",
         f"### Consistency of the cooperative estimate (zero-error lawnmower path, seeds 1 to {len(s10)})",
         "",
@@ -435,7 +454,10 @@ def main() -> None:
     ap.add_argument("--paper-seeds", type=int, default=10, help="seeds of the paper-mode table (1 to N)")
     ap.add_argument("--out", default=str(REPO / "docs"))
     ap.add_argument("--max-duration", type=float, help="cut every mission short (s), for a quick check")
+    ap.add_argument("--resume", metavar="DIR", help="keep finished missions in DIR and reuse them (an interrupted run resumes)")
     args = ap.parse_args()
+    if args.resume:
+        CACHE.append(Path(args.resume))
     if args.max_duration is not None:
         EXTRA.append(f"mission.max_duration_s={args.max_duration}")
     out = Path(args.out)

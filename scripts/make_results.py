@@ -35,6 +35,7 @@ def main() -> None:
     ap.add_argument("--docs", default=str(REPO / "docs"), help="where results.md and results/ are written")
     ap.add_argument("--config", default=str(REPO / "configs" / "single_auv.toml"))
     ap.add_argument("--no-fleet", action="store_true", help="reuse DOCS/fleet_results.md instead of re-running it")
+    ap.add_argument("--resume", metavar="DIR", help="keep finished two-vehicle missions in DIR and reuse them")
     args = ap.parse_args()
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     t_all = time.perf_counter()
@@ -120,8 +121,10 @@ def main() -> None:
     lines += ["Per-run figures: `docs/results/planners.json`.", ""]
     fleet_md = docs / "fleet_results.md"
     if not args.no_fleet:
-        from scripts.fleet_results import fleet_section
+        from scripts.fleet_results import CACHE, fleet_section
 
+        if args.resume:
+            CACHE.append(Path(args.resume))
         fleet_md.write_text(fleet_section(args.fleet_seeds, args.paper_seeds, docs))
     if fleet_md.exists():
         lines += [fleet_md.read_text()]

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -86,14 +88,49 @@ def _case(args: tuple[Case, bool]) -> dict[str, Any]:
     return result
 
 
-def run_cases(cases: Sequence[Case], *, history: bool = False, workers: int | None = None) -> list[dict[str, Any]]:
-    """Run labelled missions (config, seed, overrides) in worker processes; results carry their ``label``."""
-    jobs = [(c, history) for c in cases]
+def run_cases(
+    cases: Sequence[Case], *, history: bool = False, workers: int | None = None, cache_dir: Path | None = None
+) -> list[dict[str, Any]]:
+    """Run labelled missions (config, seed, overrides) in worker processes; results carry their ``label``.
+
+    With ``cache_dir``, a mission whose result is already there (same label, config text, seed, overrides and
+    history flag) is read instead of run, and every new result is written there: a long experiment that was
+    interrupted resumes where it stopped.
+    """
+    out: list[dict[str, Any] | None] = [None] * len(cases)
+    keys = [_cache_key(c, history) for c in cases] if cache_dir is not None else []
+    todo = []
+    for i in range(len(cases)):
+        hit = cache_dir / f"{keys[i]}.json" if cache_dir is not None else None
+        if hit is not None and hit.exists():
+            out[i] = json.loads(hit.read_text())
+        else:
+            todo.append(i)
+    jobs = [(cases[i], history) for i in todo]
     n = workers or min(len(jobs), os.cpu_count() or 1)
-    if n <= 1:
-        return [_case(j) for j in jobs]
-    with ProcessPoolExecutor(max_workers=n) as pool:
-        return list(pool.map(_case, jobs))
+    if n <= 1 or len(jobs) <= 1:
+        done: Iterable[dict[str, Any]] = map(_case, jobs)
+        pool = None
+    else:
+        pool = ProcessPoolExecutor(max_workers=n)
+        done = pool.map(_case, jobs)
+    try:
+        for i, r in zip(todo, done, strict=True):
+            out[i] = r
+            if cache_dir is not None:
+                cache_dir.mkdir(parents=True, exist_ok=True)
+                (cache_dir / f"{keys[i]}.json").write_text(json.dumps(r))
+    finally:
+        if pool is not None:
+            pool.shutdown()
+    return [r for r in out if r is not None]
+
+
+def _cache_key(case: Case, history: bool) -> str:
+    label, config, seed, overrides = case
+    text = Path(config).read_text()
+    blob = json.dumps([label, text, seed, list(overrides), history])
+    return hashlib.sha1(blob.encode()).hexdigest()[:20]
 
 
 def summarize_by_label(results: list[dict[str, Any]]) -> dict[str, dict[str, tuple[float, float]]]:
@@ -113,7 +150,8 @@ class TunedLawnmower:
     """The oracle lawnmower of :func:`tune_lawnmower`.
 
     Attributes:
-        sigma_m: the smallest planning sigma (to ``tol_m``) whose lawnmower completed in truth on every seed.
+        sigma_m: the smallest planning sigma (to ``tol_m``) whose lawnmower completed in truth on every seed;
+            NaN when not even ``hi_m`` did (``runs`` are then the missions at ``hi_m`` that were run).
         runs: the missions at that sigma, one per seed (labelled ``label``).
         evaluations: every sigma tried, with whether it passed and the seeds run for it (in order).
     """
@@ -132,12 +170,13 @@ def tune_lawnmower(
     tol_m: float = 0.25,
     label: str = "tuned lawnmower",
     workers: int = 2,
+    cache_dir: Path | None = None,
 ) -> TunedLawnmower:
     """The smallest constant sigma whose worst-case lawnmower completes in truth on every seed, by bisection.
 
     An oracle for results only: it needs the truth of every seed, which no vehicle has. It is the best a
     fixed plan of this family can do with hindsight. Bisection assumes that a lawnmower planned for more
-    sigma (closer tracks) completes wherever one planned for less does; ``hi_m`` must pass (it is checked).
+    sigma (closer tracks) completes wherever one planned for less does; ``hi_m`` is tried first.
     A sigma fails as soon as one seed fails; seeds that failed before are run first, ``workers`` at a time.
 
     Args:
@@ -148,6 +187,7 @@ def tune_lawnmower(
         tol_m: bisection stops when the bracket is narrower than this.
         label: the label of the returned runs.
         workers: worker processes.
+        cache_dir: as for :func:`run_cases`.
     """
     fails: dict[int, int] = {}
     evaluations: list[tuple[float, bool, list[int]]] = []
@@ -158,7 +198,9 @@ def tune_lawnmower(
         done: list[dict[str, Any]] = []
         for i in range(0, len(order), workers):
             batch = order[i : i + workers]
-            rs = run_cases([(label, str(config), s, ov) for s in batch], workers=min(workers, len(batch)))
+            rs = run_cases(
+                [(label, str(config), s, ov) for s in batch], workers=min(workers, len(batch)), cache_dir=cache_dir
+            )
             done += rs
             bad = [r["seed"] for r in rs if not complete_in_truth(r)]
             for s in bad:
@@ -170,8 +212,8 @@ def tune_lawnmower(
         return True, sorted(done, key=lambda r: int(r["seed"]))
 
     ok, best = trial(hi_m)
-    if not ok:
-        raise RuntimeError(f"the lawnmower at sigma {hi_m} m does not complete in truth on every seed")
+    if not ok:  # not even the upper end passes: no sigma of the bracket does (sigma_m is NaN)
+        return TunedLawnmower(math.nan, best, evaluations)
     lo, hi = 0.0, float(hi_m)
     ok0, runs0 = trial(lo)
     if ok0:

@@ -9,11 +9,23 @@ alternate direction, so the rows where one leg was most uncertain are those wher
 tilted or gently curved leg gains there what a straight leg, held at its worst row, gives away.
 
 What the planner credits a flown leg with. Each flown leg is booked per row with an offset and a sigma, and
-its planning credit is the Theorem 1 credit behind it (the side toward the frontier; see
-:mod:`vehicle_agent.spacing`). A cell within sonar range of a flown leg counts with the smaller of the map's
-value and that credit: the map (Lemma 1) alone cannot be trusted near a nadir (with P2 = 0.5 it blurs and
-credits the nadir gap once sigma exceeds about 2 m), and what a pass saw ahead of itself is left for the
-next one. The map still lowers the credit where the estimated track left real holes.
+its planning credit is the Theorem 1 credit (see :mod:`vehicle_agent.spacing`), on both sides of its nadir
+(``planner.credit_ahead``, the default; off: behind it only, the side toward the frontier). A cell within
+sonar range of a flown leg counts with the smaller of the map's value and that credit: the map (Lemma 1)
+alone cannot be trusted near a nadir (with P2 = 0.5 it blurs and credits the nadir gap once sigma exceeds
+about 2 m). The map still lowers the credit where the estimated track left real holes.
+
+Pairs. A pass never covers its own nadir; behind-only credit leaves every nadir to the next pass, so every
+pass must come back to within about 20 m of the previous one (the lawnmowers' rule too). With both sides
+credited the spacing rule's ``frontier`` objective keeps a pass B where the previous pass A's far side covers
+B's nadir (at most two nadir gaps short of the farthest offset); A's nadir is B's behind side's, and the next
+pass jumps a whole swath: the legs come in pairs, about (3R − g)/2 apart on average instead of R − g (R the
+reach, g the nadir gap at the planning sigma: 26 m instead of 14 m per leg at sigma 5 m). Every cell is still
+brought to P2 by the Theorem 1 bound; what changes is that most cells are covered by one pass rather than
+two, and that the pass which covers a nadir is the one before or after it, whose error relative to it is far
+smaller than either's absolute error. Within one swath of the far edge, cells are planned from behind only:
+there only a single pass at the end of the survey, when sigma is largest, would reach them from its far
+side; the last pass is placed at or beyond the edge instead, as a lawnmower's is.
 
 The offset and sigma a leg is booked with are read from the map itself, not taken from the plan: until the
 next leg starts, nothing but the last flown leg reaches further ahead than its own outer swath edge, where
@@ -33,10 +45,18 @@ edge).
 
 Why this rather than taking the map's values outside a nadir band: where a leg's nadir band lies after
 smoothing is exactly what the edge tells, and Lemma 1 near a nadir is where the level set is not convex;
-booking the smoothed leg with its Theorem 1 credit keeps one rule (behind only, Theorem 1) for every leg,
-and crediting a pass's far side would let the next leg skip a whole swath (the spacing would alternate
-between ~18 m and ~40 m, fewer legs than a lawnmower spaced for zero error, on the strength of P2 = 0.5 at
-the swath edges).
+booking the smoothed leg with its Theorem 1 credit keeps one rule for every leg.
+
+Finishing leg (``planner.finishing_leg``, off by default): when one leg can bring every cell left to P2 (both
+sides credited, within a tenth of the criterion's allowance), the planner flies it as the boustrophedon's
+last (the completion machinery of :mod:`vehicle_agent.completion` places it) instead of the spacing rule's
+next leg.
+
+Paper mode (``coverage.criterion = "paper"``): the same legs, feedback and surfacing, with the trial's
+spacing rule instead (:mod:`vehicle_agent.effective_range`): per row, the effective range of the current
+cross-track sigma beyond the covered edge of the map's mean confidence; the boustrophedon ends when the map's
+grid mean reaches the completion value or when the next track would lie beyond the far edge, and no
+completion legs follow (the trial's planner had none).
 
 Cells left uncovered more than a nadir gap and a cell behind the last leg (per row) are not revisited by
 the boustrophedon, and its legs advance by at least one cell per row, which bounds the number of legs.

@@ -46,3 +46,48 @@ def test_zero_error_is_shortest_and_misses_cells(runs: dict[str, list[dict[str, 
     mean_truth = sum(r["truth"]["fraction_covered"] for r in runs["zero-error"]) / len(SEEDS)
     assert mean_truth < runs["zero-error"][0]["p1"]
     assert all(r["truth"]["fraction_covered"] < 1.0 for r in runs["zero-error"])
+
+
+# ---------------------------------------------------------------------------------------------- two vehicles
+
+TWO = str(REPO / "configs" / "two_vehicles.toml")
+# The strict two-vehicle mission on workspaces half as wide and 150 m long (a quarter of the time), seeds 1-3:
+# the adaptive planner with cooperation against the worst-case lawnmower at the sigma the mission derives
+# (its surfacing bound), both flying with the team's cooperative estimator.
+HALF = (
+    'vehicles.auv1.workspace="50,-60:150,-60:150,-210:50,-210"',
+    'vehicles.auv2.workspace="250,-60:350,-60:350,-210:250,-210"',
+    "channel.comms=true",
+)
+TWO_SEEDS = (1, 2, 3)
+
+
+@pytest.fixture(scope="module")
+def two_vehicle_runs() -> dict[str, list[dict[str, Any]]]:
+    from simulation.experiments import run_cases
+
+    cases = [
+        (p, TWO, s, (*HALF, f'mission.planner="{p}"')) for p in ("adaptive", "worst-case") for s in TWO_SEEDS
+    ]
+    by: dict[str, list[dict[str, Any]]] = {}
+    for r in run_cases(cases, workers=2):
+        by.setdefault(r["label"], []).append(r)
+    return by
+
+
+@pytest.mark.slow
+def test_adaptive_is_shorter_than_the_derived_worst_case_at_equal_completeness(
+    two_vehicle_runs: dict[str, list[dict[str, Any]]],
+) -> None:
+    paths: dict[str, list[float]] = {}
+    for planner, runs in two_vehicle_runs.items():
+        for r in runs:
+            for v in r["vehicles"].values():
+                assert v["truth"]["fraction_covered"] > r["criterion"]["p1"], (planner, r["seed"], v["truth"])
+                assert v["complete"], (planner, r["seed"], v["estimate"])
+                if planner == "worst-case":  # derived from the mission, not chosen
+                    assert (v["planner_sigma_m"], v["planner_sigma_source"]) == (10.0, "surfacing bound")
+                paths.setdefault(planner, []).append(v["path_length_m"])
+    assert len(paths["adaptive"]) == len(paths["worst-case"]) == 2 * len(TWO_SEEDS)
+    for seed_adaptive, seed_worst in zip(paths["adaptive"], paths["worst-case"], strict=True):
+        assert seed_adaptive < seed_worst

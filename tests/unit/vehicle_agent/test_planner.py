@@ -49,8 +49,11 @@ class Grid:
 def adaptive(
     vehicle: VehicleConfig = SMALL, *, noise: NoiseConfig = QUIET, **planner: float
 ) -> AdaptivePlanner:
-    # The paper's rule (P2 everywhere) unless a test asks for the single-pass target.
-    pc = PlannerConfig(**{"surface_every_tracks": 0, "single_pass_p2": COVERAGE.p2, **planner})  # type: ignore[arg-type]
+    # The paper's rule (P2 everywhere, each pass credited behind itself only) unless a test asks for the
+    # single-pass target or the credit of both sides.
+    pc = PlannerConfig(
+        **{"surface_every_tracks": 0, "single_pass_p2": COVERAGE.p2, "credit_ahead": False, **planner}  # type: ignore[arg-type]
+    )
     ws = Workspace.from_polygon(vehicle.polygon, COVERAGE.cell_m)
     return AdaptivePlanner(
         workspace=ws,
@@ -655,3 +658,18 @@ def test_surfaces_before_a_leg_whose_predicted_sigma_exceeds_the_bound() -> None
     # Planned with the fixes of the surfacing: the leg starts at the fixes' sigma, not at 5 m.
     assert outcomes[5.5][1].min() < 1.5 < 5.0 <= outcomes[0.0][1].min()
     assert outcomes[9.0][1].max() > 5.5
+
+
+WIDE = VehicleConfig(workspace="0,0:200,0:200,60:0,60", start_east_m=-5.0, start_north_m=-5.0)
+
+
+def test_crediting_both_sides_pairs_the_legs_and_still_covers_every_cell() -> None:
+    # sigma 0: behind-only credit gives the zero-error lawnmower's 20 m spacing; crediting the far side of
+    # flown legs keeps every other leg where the previous one's far side covers its nadir, and jumps a
+    # whole swath after it. Within one swath of the far edge, cells are planned from behind as before.
+    behind, _ = run_adaptive(adaptive(WIDE), WIDE, 0.0)
+    both, cmap = run_adaptive(adaptive(WIDE, credit_ahead=True), WIDE, 0.0)
+    assert len(both) < len(behind) - 1, (both, behind)
+    steps = np.diff(both)
+    assert np.any(steps > 40.0) and np.any(steps < 22.0)  # pairs 20 m apart, a swath between pairs
+    assert cmap.metrics().fraction_covered == 1.0
