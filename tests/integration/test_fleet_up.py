@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import time
@@ -18,6 +19,7 @@ from pathlib import Path
 import pytest
 
 from fleet.keys import FleetKeys
+from fleet.process_kit import TIME_PREFIX
 from fleet.transport.port import TransportError
 from fleet.transport.zenoh_config import tool_config
 from fleet.transport.zenoh_transport import ZenohTransport
@@ -81,6 +83,13 @@ def test_fleet_up_survey_through_the_emulator_with_a_fault(tmp_path: Path) -> No
     log = (tmp_path / "up.log").read_text()
     assert rc == 0, log
     assert "results:" in log and "emulator: router" in log and "agent auv1" in log and "sim:" in log
+    # The terminal shows the mission's progress; every line of the pieces' logs carries wall and mission time.
+    assert re.search(r"^mission \d+ s: estimated coverage auv1 [0-9.]+ %, auv2 [0-9.]+ %$", log, re.M), log[-2000:]
+    for piece in ("agent_auv1", "agent_auv2", "sim", "emulator"):
+        lines = [x for x in (out / "logs" / f"{piece}.log").read_text().splitlines() if x.strip()]
+        stamped = [x for x in lines if TIME_PREFIX.match(x)]
+        assert lines and len(stamped) == len(lines), (piece, [x for x in lines if not TIME_PREFIX.match(x)][:3])
+        assert any("mission=+" in x for x in stamped), piece  # the mission clock, once it is known
 
     # Shutdown leaves nothing behind.
     assert wait_for(lambda: not processes_mentioning(str(out)), 10.0), processes_mentioning(str(out))
