@@ -483,6 +483,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     keys = FleetKeys(cfg.runtime.fleet_id)
     ep = process_kit.router_endpoint(cfg, args.router)
     epoch = process_kit.parse_epoch(args.epoch)
+    if epoch is not None:  # the fleet's mission clock stamps this agent's log from the start
+        process_kit.clock_from_epoch(cfg, epoch)
     out = process_kit.out_dir(args.out)
     with process_kit.StopOnSignal() as sig, ZenohTransport(
         agent_config(vehicle=name, router=ep, shared_memory=cfg.runtime.shared_memory), name=f"agent-{name}"
