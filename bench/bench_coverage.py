@@ -37,8 +37,12 @@ def _model(levels: int) -> SingleReadingModel:
     return SingleReadingModel(CURVE, ConfidenceLevels(levels, 0.95))
 
 
-def throughput(levels: int, *, length_m: float = 3000.0) -> dict[str, float]:
-    """Cell-updates per second recording a straight pass, per-pass crediting, sigma growing 1..4 m."""
+def throughput(levels: int, *, length_m: float = 3000.0, repeats: int = 3) -> dict[str, float]:
+    """Cell-updates per second recording a straight pass, per-pass crediting, sigma growing 1..4 m.
+
+    ``cell_updates_per_s``: the pass as one run (a window replay, a pass, a completion leg), best of
+    ``repeats``; ``per_segment_cell_updates_per_s``: one segment per call, as each new keyframe is recorded.
+    """
     model = _model(levels)
     ws = Workspace.from_polygon(((0.0, 0.0), (400.0, 0.0), (400.0, 3200.0), (0.0, 3200.0)), 1.0)
     cmap = CoverageMap(model, ws, CoverageConfig(levels=levels))
@@ -46,12 +50,21 @@ def throughput(levels: int, *, length_m: float = 3000.0) -> dict[str, float]:
     beliefs = [PoseBelief(0.0, 200.0, 100.0 + i, math.pi / 2, np.eye(2) * (1.0 + 3.0 * i / n) ** 2) for i in range(n + 1)]
     for b0, b1 in itertools.pairwise(beliefs):  # warm the tables
         cmap.record_segment(b0, b1)
+    best = math.inf
+    for _ in range(repeats):
+        cmap.updates = 0
+        t = time.perf_counter()
+        cmap.record_segments(beliefs)
+        best = min(best, time.perf_counter() - t)
     cmap.updates = 0
     t = time.perf_counter()
     for b0, b1 in itertools.pairwise(beliefs):
         cmap.record_segment(b0, b1)
     dt = time.perf_counter() - t
-    return {"levels": levels, "cell_updates": cmap.updates, "seconds": dt, "cell_updates_per_s": cmap.updates / dt}
+    per_segment = cmap.updates / dt
+    run = cmap.updates / best
+    return {"levels": levels, "cell_updates": cmap.updates, "seconds": cmap.updates / run,
+            "cell_updates_per_s": run, "per_segment_cell_updates_per_s": per_segment}
 
 
 def _lawnmower_odometry(hours: float, leg_m: float = 310.0, spacing_m: float = 40.0):
@@ -112,25 +125,30 @@ def recompute(hours: float, full_batch: bool, levels: int = 64) -> dict[str, flo
 
 
 def map_memory(levels: int = 64, side_m: float = 2000.0, spacing_m: float = 40.0) -> dict[str, float]:
-    """Peak traced memory of a fully surveyed side × side map (per-pass, sigma 2 m)."""
+    """Build time and peak traced memory of a fully surveyed side × side map (per-pass, sigma 2 m).
+
+    The compiled kernels are loaded first (on a small map), so the trace holds the model, the workspace
+    and the map, not the compiler's one-time objects.
+    """
+    small = CoverageMap(_model(levels), Workspace.from_polygon(((0.0, 0.0), (50.0, 0.0), (50.0, 50.0), (0.0, 50.0)), 1.0),
+                        CoverageConfig(levels=levels))
+    small.record_segments([PoseBelief(0.0, 25.0, float(n), math.pi / 2, np.eye(2)) for n in range(50)])
+    small.metrics()
     tracemalloc.start()
     model = _model(levels)
     ws = Workspace.from_polygon(((0.0, 0.0), (side_m, 0.0), (side_m, side_m), (0.0, side_m)), 1.0)
     cmap = CoverageMap(model, ws, CoverageConfig(levels=levels))
     cov = np.eye(2) * 4.0
     t = time.perf_counter()
-    for east in np.arange(spacing_m / 2, side_m, spacing_m):
-        prev = None
-        for north in np.arange(0.0, side_m + 1.0, 2.0):
-            b = PoseBelief(0.0, float(east), float(north), math.pi / 2, cov)
-            if prev is not None:
-                cmap.record_segment(prev, b)
-            prev = b
+    for east in np.arange(spacing_m / 2, side_m, spacing_m):  # one pass at a time
+        cmap.record_segments(
+            [PoseBelief(0.0, float(east), float(north), math.pi / 2, cov) for north in np.arange(0.0, side_m + 1.0, 2.0)]
+        )
     dt = time.perf_counter() - t
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     return {"levels": levels, "side_m": side_m, "cells": ws.cell_count, "tiles": cmap.tile_count,
-            "map_bytes": cmap.memory_bytes(), "peak_traced_bytes": peak, "build_seconds": dt,
+            "map_bytes": cmap.memory_bytes(), "pool_bytes": cmap.pool_bytes(), "peak_traced_bytes": peak, "build_seconds": dt,
             "fraction_covered": cmap.metrics().fraction_covered}
 
 
@@ -139,9 +157,10 @@ def main() -> None:
     tp = [throughput(k) for k in (64, 128)]
     out["throughput"] = tp
     print("coverage update throughput (per-pass, straight 3 km pass)")
-    print(f"{'levels':>7} {'cell-updates':>13} {'s':>7} {'updates/s':>12}")
+    print(f"{'levels':>7} {'cell-updates':>13} {'s':>7} {'updates/s':>12} {'per segment':>12}")
     for r in tp:
-        print(f"{r['levels']:>7} {r['cell_updates']:>13,} {r['seconds']:>7.2f} {r['cell_updates_per_s']:>12,.0f}")
+        print(f"{r['levels']:>7} {r['cell_updates']:>13,} {r['seconds']:>7.3f} {r['cell_updates_per_s']:>12,.0f} "
+              f"{r['per_segment_cell_updates_per_s']:>12,.0f}")
     rc = [recompute(h, fb) for h in (0.5, 2.0, 8.0) for fb in (False, True)]
     out["recompute"] = rc
     print("\nlast global update (smoother solve + coverage recompute from window start)")

@@ -13,8 +13,10 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 
+import numpy as np
+
 from vehicle_agent.beliefs import Odometry, PoseBelief, PositionFix
-from vehicle_agent.coverage_map import CoverageMap, MapSnapshot
+from vehicle_agent.coverage_map import CoverageMap, MapSnapshot, TrackArrays
 from vehicle_agent.smoother import TrajectorySmoother
 
 __all__ = ["CoverageEstimator", "UpdateStats"]
@@ -82,6 +84,35 @@ class CoverageEstimator:
             raise RuntimeError(f"map snapshot at keyframe {self._snap_k} but window started at {old}")
         beliefs = upd.beliefs
         self.coverage.restore(self._snap)
+        if self.coverage.cfg.pass_credit == "per-pass":
+            replayed, snap = self._replay_runs(old, new, beliefs)
+        else:
+            replayed, snap = self._replay_samples(old, new, beliefs)
+        self._snap, self._snap_k = snap, new
+        stats = UpdateStats(old, new, replayed, len(beliefs))
+        self.updates.append(stats)
+        _log.debug("global update: window %d -> %d, %d segments replayed", old, new, replayed)
+        return stats
+
+    def _replay_runs(self, old: int, new: int, beliefs: tuple[PoseBelief, ...]) -> tuple[int, MapSnapshot]:
+        """Per-pass replay of keyframes ``old .. old + len(beliefs) - 1`` in two sweeps, split at ``new``.
+
+        Pass ends only restart per-sample crediting, so per-pass the window is one run of segments.
+        """
+        track = TrackArrays.from_beliefs(beliefs)
+        rec = np.array(self._recorded[old + 1 : old + len(beliefs)], dtype=np.bool_)
+        cut = new - old  # segments before the cut end at or before keyframe new
+        self.coverage.record_track(_head(track, cut + 1), rec[:cut])
+        if any(self._pass_end[old + 1 : new + 1]):
+            self.coverage.end_pass()
+        snap = self.coverage.snapshot()
+        self.coverage.record_track(_tail(track, cut), rec[cut:])
+        if any(self._pass_end[new + 1 : old + len(beliefs)]):
+            self.coverage.end_pass()
+        return int(rec.sum()), snap
+
+    def _replay_samples(self, old: int, new: int, beliefs: tuple[PoseBelief, ...]) -> tuple[int, MapSnapshot]:
+        """Per-sample replay, segment by segment (the sample positions carry over from one to the next)."""
         replayed = 0
         snap = self._snap if new == old else None
         for j in range(old + 1, old + len(beliefs)):
@@ -94,8 +125,12 @@ class CoverageEstimator:
                 snap = self.coverage.snapshot()
         if snap is None:  # pragma: no cover - new start is always within the replayed range
             raise RuntimeError(f"window start {new} outside the replayed keyframes {old}..{old + len(beliefs) - 1}")
-        self._snap, self._snap_k = snap, new
-        stats = UpdateStats(old, new, replayed, len(beliefs))
-        self.updates.append(stats)
-        _log.debug("global update: window %d -> %d, %d segments replayed", old, new, replayed)
-        return stats
+        return replayed, snap
+
+
+def _head(track: TrackArrays, m: int) -> TrackArrays:
+    return TrackArrays(track.east_m[:m], track.north_m[:m], track.yaw_rad[:m], track.cov_en_m2[:m])
+
+
+def _tail(track: TrackArrays, i: int) -> TrackArrays:
+    return TrackArrays(track.east_m[i:], track.north_m[i:], track.yaw_rad[i:], track.cov_en_m2[i:])

@@ -4,35 +4,67 @@ Each cell holds G_k = P(W >= w_k) on the discrete confidence levels (W = 0.5 eve
 reading with P(W̆ >= w_k) = Ğ_k combines by MAX: the CDFs multiply, so
 G_k ← 1 − (1 − G_k)(1 − Ğ_k), which never lowers G (paper, eq. 33).
 
-Storage: square tiles of ``tile_cells`` × ``tile_cells`` cells × K levels of uint16 (G scaled by 65535),
-allocated on first touch; cells outside the workspace's bounding box (plus a margin) are not stored.
-Alongside, dense float32 grids over the workspace box keep each cell's P(W >= w_th) and mean confidence,
-so metrics, pictures and the planner never decode tiles. Snapshots (for the sliding window) share tiles
-copy-on-write: taking one costs O(number of tiles), and a tile is copied only when next written.
+Storage: square tiles of ``tile_cells`` × ``tile_cells`` cells × K' levels of uint16 (G scaled by 65535),
+allocated on first touch from a pool of fixed-size blocks; cells outside the workspace's bounding box (plus a
+margin) are not stored, nor are the levels above the sensor curve's maximum (no reading can raise them,
+:attr:`SingleReadingModel.stored_levels`). Alongside, a dense float32 grid over the workspace box keeps each
+cell's mean confidence, so metrics and pictures never decode all levels; P(W >= w_th) is one stored level,
+gathered from the tiles when asked for. Snapshots (for the sliding window) share tiles copy-on-write: taking one costs
+O(number of tiles), and a tile is copied only when next written.
 
 Crediting: ``per-pass`` (default) applies each swept segment once (cells tile the track without overlap,
 see :mod:`vehicle_agent.swath`), so a cell is credited once per pass. ``per-sample`` steps along the track
 every ``sample_step_m`` and updates the cells on the beam line at each step, as the authors' code did.
+
+Speed: the work is done by compiled kernels (numba) that sweep a whole run of segments at once, look the
+readings up in the flat Lemma 1 tables and combine them into the tiles in place, cell by cell in segment
+order, so a run gives exactly what applying its segments one at a time does
+(``tests/unit/vehicle_agent/test_coverage_engine.py`` holds the per-segment reference).
 """
 
 from __future__ import annotations
 
+import itertools
 import math
+import weakref
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+from numba import njit, types
+from numba.typed import List as TypedList
 
 from fleet.config import CoverageConfig
 from vehicle_agent.beliefs import PoseBelief, wrap_angle
-from vehicle_agent.reading_model import SingleReadingModel
-from vehicle_agent.swath import CellReadings, beam_line_cells, cross_track_sigma, segment_cells
+from vehicle_agent.reading_model import (
+    KernelTables,
+    SingleReadingModel,
+    slice_index,
+    table_at,
+    table_blend,
+    table_rows,
+)
+from vehicle_agent.swath import (
+    CellReadings,
+    beam_line_cells,
+    column_range,
+    cross_track_sigma,
+    cross_track_sigma_nb,
+)
 from vehicle_agent.workspace import Workspace
 
-__all__ = ["CoverageMap", "CoverageMetrics", "MapSnapshot"]
+__all__ = ["CoverageMap", "CoverageMetrics", "MapSnapshot", "TrackArrays"]
 
 _Q = 65535.0
+_BLOCK_SHIFT = 2  # tiles per pool block: 4 (a few hundred kB; a map wastes at most 3 tiles)
+_BLOCK_TILES = 1 << _BLOCK_SHIFT
 F32Array = npt.NDArray[np.float32]
+U16Array = npt.NDArray[np.uint16]
+I32Array = npt.NDArray[np.int32]
+
+# Integer geometry handed to the kernels, by index.
+_G_LO0, _G_LO1, _G_HI0, _G_HI1, _G_T0X, _G_T0Y, _G_WX0, _G_WY0, _G_NX, _G_NY, _G_TILE, _G_TH = range(12)
 
 
 @dataclass(frozen=True, slots=True)
@@ -60,15 +92,50 @@ class CoverageMetrics:
         }
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class MapSnapshot:
-    """A restorable state of a :class:`CoverageMap` (tiles shared copy-on-write)."""
+    """A restorable state of a :class:`CoverageMap` (tiles shared copy-on-write).
 
-    tiles: dict[tuple[int, int], npt.NDArray[np.uint16]]
-    p_th: F32Array
+    Attributes:
+        index: (tiles x, tiles y) pool slot of each tile, -1 where none.
+        mean: (nx, ny) mean confidence.
+        carry_m: per-sample crediting's arc length since the last sample.
+        updates: cell-updates applied when the snapshot was taken.
+    """
+
+    index: I32Array
     mean: F32Array
     carry_m: float
     updates: int
+
+
+@dataclass(frozen=True, slots=True)
+class TrackArrays:
+    """A run of poses as arrays, for :meth:`CoverageMap.record_track`.
+
+    Attributes:
+        east_m, north_m, yaw_rad: (m,) mean poses, local frame, yaw counter-clockwise from east.
+        cov_en_m2: (m, 3) position covariance (east-east, east-north, north-north), local frame.
+    """
+
+    east_m: npt.NDArray[np.float64]
+    north_m: npt.NDArray[np.float64]
+    yaw_rad: npt.NDArray[np.float64]
+    cov_en_m2: npt.NDArray[np.float64]
+
+    @classmethod
+    def from_beliefs(cls, beliefs: Sequence[PoseBelief]) -> TrackArrays:
+        m = len(beliefs)
+        e, n, y = np.empty(m), np.empty(m), np.empty(m)
+        cov = np.empty((m, 3))
+        for i, b in enumerate(beliefs):
+            e[i], n[i], y[i] = b.east_m, b.north_m, b.yaw_rad
+            c = b.cov_en_m2
+            cov[i, 0], cov[i, 1], cov[i, 2] = c[0, 0], c[0, 1], c[1, 1]
+        return cls(e, n, y, cov)
+
+    def __len__(self) -> int:
+        return int(self.east_m.shape[0])
 
 
 class CoverageMap:
@@ -87,14 +154,30 @@ class CoverageMap:
         self.cfg = cfg
         self.levels = model.levels
         self.tile = cfg.tile_cells
+        self._kp = model.stored_levels
         nx, ny = workspace.shape
         pad = math.ceil(margin_m / cfg.cell_m)
         self._lo = (workspace.ix0 - pad, workspace.iy0 - pad)
         self._hi = (workspace.ix0 + nx + pad, workspace.iy0 + ny + pad)
-        self._tiles: dict[tuple[int, int], npt.NDArray[np.uint16]] = {}
-        self._owned: set[tuple[int, int]] = set()
-        self._p_th: F32Array = np.zeros((nx, ny), dtype=np.float32)
+        t = self.tile
+        t0x, t0y = self._lo[0] // t, self._lo[1] // t
+        ntx, nty = (self._hi[0] - 1) // t - t0x + 1, (self._hi[1] - 1) // t - t0y + 1
+        self._geo = np.array(
+            [*self._lo, *self._hi, t0x, t0y, workspace.ix0, workspace.iy0, nx, ny, t, self.levels.th_index],
+            dtype=np.int64,
+        )
+        self._index: I32Array = np.full((ntx, nty), -1, dtype=np.int32)
+        self._blocks: TypedList = TypedList.empty_list(types.Array(types.uint16, 4, "C"))
+        self._owned = np.zeros(0, dtype=np.uint8)
+        self._free = np.zeros(0, dtype=np.int32)
+        self._nfree = np.zeros(1, dtype=np.int64)
+        self._snapshots: weakref.WeakSet[MapSnapshot] = weakref.WeakSet()
         self._mean: F32Array = np.full((nx, ny), 0.5, dtype=np.float32)
+        self._mean_w = np.ascontiguousarray(self.levels.mean_weights[: self._kp], dtype=np.float64)
+        # Covered: P(W >= w_th) >= P2, read on the quantised value exactly as on its float32 image.
+        q = np.arange(65536, dtype=np.float64)
+        first = int(np.searchsorted((q * (1.0 / _Q)).astype(np.float32) >= np.float32(cfg.p2 - 0.5 / _Q), True))
+        self._covered_q: int | None = first if first <= 65535 else None
         self._carry_m = cfg.sample_step_m
         self.updates = 0  # cell-updates applied, for benchmarks
 
@@ -103,10 +186,49 @@ class CoverageMap:
     def record_segment(self, b0: PoseBelief, b1: PoseBelief) -> int:
         """Apply the sonar data recorded between two consecutive poses; returns cell-updates made."""
         if self.cfg.pass_credit == "per-pass":
-            sigma = cross_track_sigma(0.5 * (b0.cov_en_m2 + b1.cov_en_m2), b0.yaw_rad)
-            cells = segment_cells(b0, b1, cell_m=self.cfg.cell_m, reach_m=self.model.reach_m(sigma))
-            return self.apply(cells)
+            return self.record_track(TrackArrays.from_beliefs((b0, b1)))
         return self._record_samples(b0, b1)
+
+    def record_segments(self, beliefs: Sequence[PoseBelief]) -> int:
+        """Apply the segments between consecutive ``beliefs`` (one run, no pass end inside), in order."""
+        if len(beliefs) < 2:
+            return 0
+        if self.cfg.pass_credit == "per-pass":
+            return self.record_track(TrackArrays.from_beliefs(beliefs))
+        return sum(self._record_samples(a, b) for a, b in itertools.pairwise(beliefs))
+
+    def record_track(self, track: TrackArrays, recorded: npt.NDArray[np.bool_] | None = None) -> int:
+        """Per-pass crediting of the segments (i, i + 1) of ``track`` where ``recorded[i]`` (default all).
+
+        The same result as :meth:`record_segment` on each recorded segment in order, in one compiled sweep.
+        """
+        if self.cfg.pass_credit != "per-pass":
+            raise ValueError("record_track is per-pass crediting; per-sample steps along the track")
+        m = len(track)
+        if m < 2:
+            return 0
+        rec = np.ones(m - 1, dtype=np.bool_) if recorded is None else np.ascontiguousarray(recorded, dtype=np.bool_)
+        e, n, y = (np.ascontiguousarray(a, dtype=np.float64) for a in (track.east_m, track.north_m, track.yaw_rad))
+        cov = np.ascontiguousarray(track.cov_en_m2, dtype=np.float64)
+        tabs = self.model.kernel_tables()
+        done, start = 0, 0
+        while True:
+            start, got, need, slice_code = _sweep(
+                e, n, y, cov, rec, start, self.model.max_range_m, self.cfg.cell_m,
+                tabs.flat, tabs.offset, tabs.rows, tabs.step_m, tabs.sigma_min_m, tabs.log_ratio, tabs.n_sigma,
+                self._blocks, self._index, self._owned, self._free, self._nfree,
+                self._mean, self._mean_w, self._geo,
+            )
+            done += got
+            if start < 0:
+                break
+            # The kernel stopped before a segment whose table slices are not built yet, or that needs more
+            # free tiles than the pool has.
+            if slice_code >= 0:
+                tabs = self.model.kernel_tables([slice_code - 1])
+            self._reserve(need)
+        self.updates += done
+        return done
 
     def end_pass(self) -> None:
         """The sonar stopped recording (end of a straight track): the next pass starts afresh."""
@@ -140,84 +262,70 @@ class CoverageMap:
 
     def apply(self, readings: CellReadings) -> int:
         """Combine one reading into its cells by MAX; returns the number of cells updated."""
-        ix, iy = readings.ix, readings.iy
-        inb = (ix >= self._lo[0]) & (ix < self._hi[0]) & (iy >= self._lo[1]) & (iy < self._hi[1])
-        if not np.all(inb):
-            ix, iy, mu = ix[inb], iy[inb], readings.mu_y_m[inb]
-        else:
-            mu = readings.mu_y_m
-        if ix.size == 0:
+        if readings.size == 0:
             return 0
-        g = self.model.lookup(mu, readings.sigma_y_m)
-        live = g[:, 0] > 0.0  # a cell whose lowest level gains nothing gains nothing at all
-        if not np.all(live):
-            ix, iy, g = ix[live], iy[live], g[live]
-        if ix.size == 0:
-            return 0
+        ix = np.ascontiguousarray(readings.ix, dtype=np.int64)
+        iy = np.ascontiguousarray(readings.iy, dtype=np.int64)
+        mu = np.ascontiguousarray(readings.mu_y_m, dtype=np.float64)
+        tabs = self.model.kernel_tables()
+        j, s = slice_index(float(readings.sigma_y_m), tabs.sigma_min_m, tabs.log_ratio, tabs.n_sigma)
+        if offset_missing(tabs, j):
+            tabs = self.model.kernel_tables([j])
         t = self.tile
-        tx, ty = ix // t, iy // t
-        keys = (tx - tx.min()) * (int(ty.max() - ty.min()) + 1) + (ty - ty.min())
-        order = np.argsort(keys, kind="stable")
-        keys_sorted = keys[order]
-        bounds = np.flatnonzero(np.diff(keys_sorted)) + 1
-        starts = np.concatenate(([0], bounds))
-        ends = np.concatenate((bounds, [keys_sorted.size]))
-        new_rows: list[npt.NDArray[np.uint16]] = []
-        idx_rows: list[npt.NDArray[np.int64]] = []
-        for a, b in zip(starts.tolist(), ends.tolist(), strict=True):
-            sel = order[a:b]
-            key = (int(tx[sel[0]]), int(ty[sel[0]]))
-            tile = self._writable(key)
-            lx, ly = ix[sel] - key[0] * t, iy[sel] - key[1] * t
-            old = tile[lx, ly]
-            og = old.astype(np.float32) * np.float32(1.0 / _Q)
-            gs = g[sel]
-            comb = og + gs - og * gs
-            new = np.maximum(np.rint(comb * np.float32(_Q)).astype(np.uint16), old)
-            tile[lx, ly] = new
-            new_rows.append(new)
-            idx_rows.append(sel)
-        self._refresh_dense(ix, iy, np.concatenate(idx_rows), np.concatenate(new_rows))
-        self.updates += int(ix.size)
-        return int(ix.size)
+        tx0, tx1 = max(int(ix.min()), self._lo[0]) // t, min(int(ix.max()), self._hi[0] - 1) // t
+        ty0, ty1 = max(int(iy.min()), self._lo[1]) // t, min(int(iy.max()), self._hi[1] - 1) // t
+        self._reserve(max(tx1 - tx0 + 1, 0) * max(ty1 - ty0 + 1, 0))
+        done = int(_apply_cells(
+            ix, iy, mu, j, s, tabs.flat, tabs.offset, tabs.rows, tabs.step_m,
+            self._blocks, self._index, self._owned, self._free, self._nfree,
+            self._mean, self._mean_w, self._geo,
+        ))
+        self.updates += done
+        return done
 
-    def _writable(self, key: tuple[int, int]) -> npt.NDArray[np.uint16]:
-        tile = self._tiles.get(key)
-        if tile is None:
-            tile = np.zeros((self.tile, self.tile, self.levels.count), dtype=np.uint16)
-            self._tiles[key] = tile
-            self._owned.add(key)
-        elif key not in self._owned:
-            tile = tile.copy()
-            self._tiles[key] = tile
-            self._owned.add(key)
-        return tile
+    # ------------------------------------------------------------------------------------ tile pool
 
-    def _refresh_dense(
-        self, ix: npt.NDArray[np.int64], iy: npt.NDArray[np.int64], sel: npt.NDArray[np.int64], g_q: npt.NDArray[np.uint16]
-    ) -> None:
-        gx = ix[sel] - self.workspace.ix0
-        gy = iy[sel] - self.workspace.iy0
-        nx, ny = self.workspace.shape
-        inw = (gx >= 0) & (gx < nx) & (gy >= 0) & (gy < ny)
-        if not np.any(inw):
+    def _reserve(self, count: int) -> None:
+        """At least ``count`` free pool slots: free the slots no map or snapshot refers to, else grow."""
+        if int(self._nfree[0]) >= count:
             return
-        g = g_q[inw].astype(np.float64) * (1.0 / _Q)
-        self._p_th[gx[inw], gy[inw]] = g[:, self.levels.th_index]
-        self._mean[gx[inw], gy[inw]] = self.levels.mean(g)
+        self._collect()
+        while int(self._nfree[0]) < count:  # grow by whole blocks, as few as will do
+            base = len(self._blocks) * _BLOCK_TILES
+            self._blocks.append(np.zeros((_BLOCK_TILES, self.tile, self.tile, self._kp), dtype=np.uint16))
+            self._owned = np.concatenate((self._owned, np.zeros(_BLOCK_TILES, dtype=np.uint8)))
+            nf = int(self._nfree[0])
+            free = np.empty(self._owned.size, dtype=np.int32)
+            free[:nf] = self._free[:nf]
+            free[nf : nf + _BLOCK_TILES] = np.arange(base + _BLOCK_TILES - 1, base - 1, -1, dtype=np.int32)
+            self._free = free
+            self._nfree[0] = nf + _BLOCK_TILES
+
+    def _collect(self) -> None:
+        used = np.zeros(self._owned.size, dtype=np.bool_)
+        for idx in [self._index, *(s.index for s in self._snapshots)]:
+            used[idx[idx >= 0]] = True
+        free = np.flatnonzero(~used).astype(np.int32)[::-1]
+        self._free = np.zeros(self._owned.size, dtype=np.int32)
+        self._free[: free.size] = free
+        self._nfree[0] = free.size
+
+    def _tile(self, slot: int) -> U16Array:
+        return self._blocks[slot >> _BLOCK_SHIFT][slot & (_BLOCK_TILES - 1)]
 
     # ------------------------------------------------------------------------------------ state
 
     def snapshot(self) -> MapSnapshot:
         """The current state; later writes copy the tiles they touch."""
-        self._owned.clear()
-        return MapSnapshot(dict(self._tiles), self._p_th.copy(), self._mean.copy(), self._carry_m, self.updates)
+        self._owned[:] = 0
+        snap = MapSnapshot(self._index.copy(), self._mean.copy(), self._carry_m, self.updates)
+        self._snapshots.add(snap)
+        return snap
 
     def restore(self, snap: MapSnapshot) -> None:
         """Return to a snapshot (which stays valid and can be restored again)."""
-        self._tiles = dict(snap.tiles)
-        self._owned = set()
-        self._p_th = snap.p_th.copy()
+        self._owned[:] = 0
+        self._index = snap.index.copy()
         self._mean = snap.mean.copy()
         self._carry_m = snap.carry_m
 
@@ -225,16 +333,27 @@ class CoverageMap:
 
     def distribution(self, ix: int, iy: int) -> npt.NDArray[np.float64]:
         """(K,) P(W >= w_k) of one cell."""
+        out = np.zeros(self.levels.count)
         t = self.tile
-        tile = self._tiles.get((ix // t, iy // t))
-        if tile is None:
-            return np.zeros(self.levels.count)
-        return tile[ix % t, iy % t].astype(np.float64) / _Q
+        if not (self._lo[0] <= ix < self._hi[0] and self._lo[1] <= iy < self._hi[1]):
+            return out
+        slot = int(self._index[ix // t - self._geo[_G_T0X], iy // t - self._geo[_G_T0Y]])
+        if slot < 0:
+            return out
+        out[: self._kp] = self._tile(slot)[ix % t, iy % t].astype(np.float64) / _Q
+        return out
+
+    def _p_th_q(self) -> U16Array:
+        """(nx, ny) P(W >= w_th) scaled by 65535, gathered from the tiles."""
+        out = np.zeros(self.workspace.shape, dtype=np.uint16)
+        if self.levels.th_index < self._kp and len(self._blocks):
+            _gather_level(self._blocks, self._index, self._geo, self.levels.th_index, out)
+        return out
 
     @property
     def prob_covered_grid(self) -> F32Array:
-        """(nx, ny) P(W >= w_th) over the workspace box (read-only view)."""
-        v = self._p_th.view()
+        """(nx, ny) P(W >= w_th) over the workspace box (read-only float32)."""
+        v: F32Array = (self._p_th_q().astype(np.float64) * (1.0 / _Q)).astype(np.float32)
         v.flags.writeable = False
         return v
 
@@ -247,7 +366,9 @@ class CoverageMap:
 
     def covered_grid(self) -> npt.NDArray[np.bool_]:
         """(nx, ny) True where P(W >= w_th) >= P2."""
-        return self._p_th >= np.float32(self.cfg.p2 - 0.5 / _Q)
+        if self._covered_q is None:
+            return np.zeros(self.workspace.shape, dtype=np.bool_)
+        return self._p_th_q() >= np.uint16(self._covered_q)
 
     def metrics(self) -> CoverageMetrics:
         mask = self.workspace.mask
@@ -258,9 +379,226 @@ class CoverageMap:
 
     @property
     def tile_count(self) -> int:
-        return len(self._tiles)
+        return int(np.count_nonzero(self._index >= 0))
 
     def memory_bytes(self) -> int:
-        """Bytes held by tiles and dense grids (tiles shared with snapshots counted once here)."""
-        per_tile = self.tile * self.tile * self.levels.count * 2
-        return per_tile * len(self._tiles) + self._p_th.nbytes + self._mean.nbytes
+        """Bytes held by the map's tiles and dense grids (tiles shared with snapshots counted once here)."""
+        per_tile = self.tile * self.tile * self._kp * 2
+        return per_tile * self.tile_count + self._mean.nbytes
+
+    def pool_bytes(self) -> int:
+        """Bytes of the tile pool (the map's tiles, those only snapshots hold, and free slots)."""
+        return sum(int(b.nbytes) for b in self._blocks)
+
+
+# ---------------------------------------------------------------------------------------- kernels
+
+
+def offset_missing(tabs: KernelTables, j: int) -> bool:
+    """Whether blend j (:func:`slice_index`) reads a slice ``tabs`` lacks."""
+    return bool(tabs.offset[j + 1] < 0 or (j >= 0 and tabs.offset[j + 2] < 0))
+
+
+@njit(cache=True, nogil=True)
+def _gather_level(blocks: TypedList, index: I32Array, geo: npt.NDArray[np.int64], level: int, out: U16Array) -> None:
+    """``out`` (nx, ny) ← stored level ``level`` of every workspace-box cell that has a tile."""
+    t = geo[_G_TILE]
+    for gx in range(geo[_G_NX]):
+        ix = gx + geo[_G_WX0]
+        tx = ix // t
+        lx = ix - tx * t
+        for gy in range(geo[_G_NY]):
+            iy = gy + geo[_G_WY0]
+            ty = iy // t
+            slot = index[tx - geo[_G_T0X], ty - geo[_G_T0Y]]
+            if slot >= 0:
+                out[gx, gy] = blocks[slot >> _BLOCK_SHIFT][slot & (_BLOCK_TILES - 1), lx, iy - ty * t, level]
+
+
+@njit(cache=True, nogil=True, fastmath={"reassoc", "nsz"})
+def _weighted_sum(row: U16Array, w: npt.NDArray[np.float64]) -> float:
+    """sum_k (row_k / 65535) w_k, in float64; summed in any order (as BLAS does), so it vectorises."""
+    acc = 0.0
+    for k in range(row.shape[0]):
+        acc += (np.float64(row[k]) * (1.0 / _Q)) * w[k]
+    return acc
+
+
+@njit(cache=True, nogil=True)
+def _writable(
+    tx: int, ty: int, blocks: TypedList, index: I32Array, owned: npt.NDArray[np.uint8], free: I32Array,
+    nfree: npt.NDArray[np.int64],
+) -> U16Array:
+    """The (T, T, K') tile at index (tx, ty), taken from the free slots (zeroed, or copied from the tile a
+    snapshot shares) unless the map owns it already."""
+    slot = index[tx, ty]
+    if slot < 0 or owned[slot] == 0:
+        nfree[0] -= 1
+        new = free[nfree[0]]
+        dst = blocks[new >> _BLOCK_SHIFT][new & (_BLOCK_TILES - 1)]
+        if slot < 0:
+            dst[:] = 0
+        else:
+            dst[:] = blocks[slot >> _BLOCK_SHIFT][slot & (_BLOCK_TILES - 1)]
+        index[tx, ty] = new
+        owned[new] = 1
+        return dst
+    return blocks[slot >> _BLOCK_SHIFT][slot & (_BLOCK_TILES - 1)]
+
+
+@njit(cache=True, nogil=True)
+def _gains(flat: F32Array, at: tuple[bool, int, int, int, int, np.float32, np.float32, np.float32]) -> bool:
+    """Whether the reading located by ``at`` (:func:`table_rows`) raises the lowest level at all."""
+    ok, pr, qr, rr, tr, a, b, f = at
+    if not ok:
+        return False
+    lo0 = a * flat[pr, 0] + b * flat[rr, 0]
+    return bool(lo0 + (a * flat[qr, 0] + b * flat[tr, 0] - lo0) * f > 0.0)
+
+
+@njit(cache=True, nogil=True)
+def _combine(
+    tile: U16Array, lx: int, ly: int, gx: int, gy: int, flat: F32Array,
+    at: tuple[bool, int, int, int, int, np.float32, np.float32, np.float32],
+    mean: F32Array, mean_w: npt.NDArray[np.float64], geo: npt.NDArray[np.int64],
+) -> None:
+    """G ← 1 − (1 − G)(1 − Ğ) in cell (lx, ly) of its ``tile``, and the mean grid at workspace cell (gx, gy)."""
+    _, pr, qr, rr, tr, a, b, f = at
+    row = tile[lx, ly]
+    _blend_combine(flat[pr], flat[qr], flat[rr], flat[tr], a, b, f, row)
+    if 0 <= gx < geo[_G_NX] and 0 <= gy < geo[_G_NY]:
+        mean[gx, gy] = np.float32(0.5 + _weighted_sum(row, mean_w))
+
+
+@njit(cache=True, nogil=True)
+def _blend_combine(
+    p: F32Array, q_: F32Array, r: F32Array, t: F32Array, a: np.float32, b: np.float32, f: np.float32, row: U16Array
+) -> None:
+    """row_k ← max(row_k, rint(65535 (G + Ğ − G Ğ))), Ğ_k as :func:`blend_rows`, G_k = row_k / 65535."""
+    inv_q = np.float32(1.0 / _Q)
+    qq = np.float32(_Q)
+    for k in range(row.shape[0]):
+        lo = a * p[k] + b * r[k]
+        hi = a * q_[k] + b * t[k]
+        gs = lo + (hi - lo) * f
+        old = np.float32(row[k])
+        og = old * inv_q
+        v = np.rint((og + gs - og * gs) * qq)
+        row[k] = np.uint16(v if v > old else old)
+
+
+@njit(cache=True, nogil=True)
+def _apply_cells(
+    ix: npt.NDArray[np.int64], iy: npt.NDArray[np.int64], mu: npt.NDArray[np.float64], j: int, s: float,
+    flat: F32Array, offset: npt.NDArray[np.int64], rows: npt.NDArray[np.int64], step_m: npt.NDArray[np.float64],
+    blocks: TypedList, index: I32Array, owned: npt.NDArray[np.uint8], free: I32Array,
+    nfree: npt.NDArray[np.int64], mean: F32Array, mean_w: npt.NDArray[np.float64],
+    geo: npt.NDArray[np.int64],
+) -> int:
+    """One reading (one sigma) into its cells; returns the cells updated."""
+    done = 0
+    for i in range(ix.shape[0]):
+        cx, cy = ix[i], iy[i]
+        if not (geo[_G_LO0] <= cx < geo[_G_HI0] and geo[_G_LO1] <= cy < geo[_G_HI1]):
+            continue
+        at = table_rows(offset, rows, step_m, j, s, abs(mu[i]))
+        if _gains(flat, at):
+            t = geo[_G_TILE]
+            tx, ty = cx // t, cy // t
+            tile = _writable(tx - geo[_G_T0X], ty - geo[_G_T0Y], blocks, index, owned, free, nfree)
+            _combine(tile, cx - tx * t, cy - ty * t, cx - geo[_G_WX0], cy - geo[_G_WY0], flat, at, mean, mean_w, geo)
+            done += 1
+    return done
+
+
+@njit(cache=True, nogil=True)
+def _sweep(
+    e: npt.NDArray[np.float64], n: npt.NDArray[np.float64], y: npt.NDArray[np.float64],
+    cov: npt.NDArray[np.float64], rec: npt.NDArray[np.bool_], start: int, max_range_m: float, cell_m: float,
+    flat: F32Array, offset: npt.NDArray[np.int64], rows: npt.NDArray[np.int64], step_m: npt.NDArray[np.float64],
+    sigma_min_m: float, log_ratio: float, n_sigma: int,
+    blocks: TypedList, index: I32Array, owned: npt.NDArray[np.uint8], free: I32Array,
+    nfree: npt.NDArray[np.int64], mean: F32Array, mean_w: npt.NDArray[np.float64],
+    geo: npt.NDArray[np.int64],
+) -> tuple[int, int, int, int]:
+    """Per-pass crediting of segments ``start..`` (as :func:`vehicle_agent.swath.segment_cells` + apply).
+
+    Returns (the segment to resume at, else -1; cells updated; the free tiles that segment needs; the
+    table slice it needs built plus one, else -1). The kernel stops before a segment whose blend needs a slice not
+    built yet, or that could touch more tiles than the pool has free.
+    """
+    done = 0
+    t = geo[_G_TILE]
+    lo0, lo1, hi0, hi1 = geo[_G_LO0], geo[_G_LO1], geo[_G_HI0] - 1, geo[_G_HI1] - 1
+    t0x, t0y, wx0, wy0 = geo[_G_T0X], geo[_G_T0Y], geo[_G_WX0], geo[_G_WY0]
+    for i in range(start, rec.shape[0]):
+        if not rec[i]:
+            continue
+        e0, n0, y0, e1, n1, y1 = e[i], n[i], y[i], e[i + 1], n[i + 1], y[i + 1]
+        c00 = 0.5 * (cov[i, 0] + cov[i + 1, 0])
+        c01 = 0.5 * (cov[i, 1] + cov[i + 1, 1])
+        c11 = 0.5 * (cov[i, 2] + cov[i + 1, 2])
+        reach = max_range_m + 5.0 * max(cross_track_sigma_nb(c00, c01, c11, y0), 0.0) + 1.0
+        dyaw = (y1 - y0 + math.pi) % (2.0 * math.pi) - math.pi
+        a0x, a0y = math.cos(y0), math.sin(y0)
+        a1x, a1y = math.cos(y1), math.sin(y1)
+        xa, xb, xc, xd = e0 - reach * a0y, e0 + reach * a0y, e1 - reach * a1y, e1 + reach * a1y
+        ya, yb, yc, yd = n0 + reach * a0x, n0 - reach * a0x, n1 + reach * a1x, n1 - reach * a1x
+        bx0 = max(math.floor(min(min(xa, xb), min(xc, xd)) / cell_m), lo0)
+        bx1 = min(math.floor(max(max(xa, xb), max(xc, xd)) / cell_m), hi0)
+        by0 = max(math.floor(min(min(ya, yb), min(yc, yd)) / cell_m), lo1)
+        by1 = min(math.floor(max(max(ya, yb), max(yc, yd)) / cell_m), hi1)
+        if bx1 < bx0 or by1 < by0:
+            continue
+        need = (bx1 // t - bx0 // t + 1) * (by1 // t - by0 // t + 1)
+        j, s = slice_index(cross_track_sigma_nb(c00, c01, c11, y0 + 0.5 * dyaw), sigma_min_m, log_ratio, n_sigma)
+        if offset[j + 1] < 0 or (j >= 0 and offset[j + 2] < 0):
+            return i, done, need, j + 1
+        if nfree[0] < need:
+            return i, done, need, -1
+        blend = table_blend(offset, rows, step_m, j, s)
+        tile = blocks[0][0]  # the tile of the last cell written, while the next ones stay in it
+        tile_x, tile_y = -1, -1
+        de, dn = e1 - e0, n1 - n0
+        # On a straight segment yaw = y0 + f * 0 is y0 exactly: its sine and cosine once, not per cell.
+        straight = dyaw == 0.0
+        sy0, cy0 = math.sin(y0), math.cos(y0)
+        for cx in range(bx0, bx1 + 1):
+            ce = (cx + 0.5) * cell_m
+            r0, r1 = column_range(ce, e0, n0, a0x, a0y, e1, n1, a1x, a1y, by0, by1, cell_m)
+            if r1 < r0:
+                continue
+            tx = cx // t
+            lx, gx = cx - tx * t, cx - wx0
+            tx -= t0x
+            ty = r0 // t
+            ly = r0 - ty * t - 1
+            ty -= t0y
+            for cy in range(r0, r1 + 1):
+                ly += 1
+                if ly == t:
+                    ly = 0
+                    ty += 1
+                cn = (cy + 0.5) * cell_m
+                u0 = a0x * (ce - e0) + a0y * (cn - n0)
+                u1 = a1x * (ce - e1) + a1y * (cn - n1)
+                if not (u0 >= 0.0 and u1 < 0.0):
+                    continue
+                f = u0 / (u0 - u1)
+                if straight:
+                    sy, cy_ = sy0, cy0
+                else:
+                    yaw = y0 + f * dyaw
+                    sy, cy_ = math.sin(yaw), math.cos(yaw)
+                mu = -sy * (ce - (e0 + f * de)) + cy_ * (cn - (n0 + f * dn))
+                if abs(mu) > reach:
+                    continue
+                at = table_at(blend, abs(mu))
+                if not _gains(flat, at):
+                    continue
+                if tx != tile_x or ty != tile_y:
+                    tile = _writable(tx, ty, blocks, index, owned, free, nfree)
+                    tile_x, tile_y = tx, ty
+                _combine(tile, lx, ly, gx, cy - wy0, flat, at, mean, mean_w, geo)
+                done += 1
+    return -1, done, 0, -1

@@ -9,19 +9,36 @@ sigma on a log-spaced sigma grid (ratio ``sigma_ratio``) and a mu grid whose ste
 lookup blends the two neighbouring sigma slices into one table per reading, then interpolates linearly in
 |mu|. The tables are built lazily, on first use of a sigma slice. ``tests/unit`` bound the lookup's error
 against :meth:`exact`.
+
+The coverage engine's compiled kernels read the same slices from one flat array (:class:`KernelTables`) and
+do the blend per cell (:func:`lookup_level`), in the same float32 operations as :meth:`table_for` and
+:func:`interpolate_rows`, so both paths give the same values.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+from numba import njit
 from scipy.special import ndtr
 
 from vehicle_agent.sensor_curve import SensorCurve
 
-__all__ = ["ConfidenceLevels", "SingleReadingModel"]
+__all__ = [
+    "ConfidenceLevels",
+    "KernelTables",
+    "SingleReadingModel",
+    "blend_rows",
+    "lookup_level",
+    "slice_index",
+    "table_at",
+    "table_blend",
+    "table_rows",
+]
 
 FloatArray = npt.NDArray[np.float64]
 F32Array = npt.NDArray[np.float32]
@@ -82,6 +99,14 @@ class SingleReadingModel:
         # Beyond the lowest level's level set no reading can raise any level.
         ends = [b for _, b in self._intervals[0] if math.isfinite(b)]
         self.max_range_m = max(ends) if ends else curve.max_range_m
+        det_step = 1.0 / 256.0
+        det_max = float(self.curve(np.arange(math.ceil(self.reach_m(0.0) / det_step) + 2) * det_step).max())
+        reachable = [k for k, iv in enumerate(self._intervals) if iv]
+        reachable += np.flatnonzero(det_max >= levels.w - 1e-12).tolist()  # columns of the deterministic table
+        # Levels above the curve's maximum have empty level sets: P(W̆ >= w_k) is 0 for every reading, so
+        # the map need not store them.
+        self.stored_levels = max(reachable) + 1 if reachable else 1
+        self._kernel: KernelTables | None = None
 
     # ------------------------------------------------------------------------------------ exact
 
@@ -150,6 +175,36 @@ class SingleReadingModel:
             self._slices[-1] = hit
         return hit
 
+    @property
+    def n_sigma(self) -> int:
+        """Number of sigma slices on the log grid."""
+        return self._n_sigma
+
+    def kernel_tables(self, slices: Sequence[int] | npt.NDArray[np.int64] = ()) -> KernelTables:
+        """The flat tables for the compiled kernels, with the blend of every slice in ``slices`` built.
+
+        Slice ``j`` (from :func:`slice_index`) is row block ``j + 1`` and blends with ``j + 1``; ``j = -1``
+        is the deterministic table, block 0.
+        """
+        if self._kernel is not None and len(slices) == 0:
+            return self._kernel
+        need: set[int] = set()
+        for j in np.unique(np.asarray(slices, dtype=np.int64)).tolist():
+            need |= {-1} if j < 0 else {j, j + 1}
+        missing = [j for j in sorted(need) if j not in self._slices]
+        if self._kernel is None or missing or not need <= self._kernel.built:
+            for j in missing:
+                if j < 0:
+                    self._deterministic_table()
+                else:
+                    self._slice(j)
+            self._kernel = KernelTables.build(self)
+            # One copy of each slice: the model's own lookups read the flat array too.
+            for j in list(self._slices):
+                o, r = int(self._kernel.offset[j + 1]), int(self._kernel.rows[j + 1])
+                self._slices[j] = (self._slices[j][0], self._kernel.flat[o : o + r])
+        return self._kernel
+
     def lookup(self, mu_y_m: npt.ArrayLike, sigma_y_m: float) -> F32Array:
         """P(W̆ >= w_k) by table: (n, K) float32 for cross-track means ``mu_y_m`` (n,)."""
         step, table = self.table_for(sigma_y_m)
@@ -179,3 +234,128 @@ def interpolate_rows(table: F32Array, step: float, x: FloatArray) -> F32Array:
     if np.any(beyond):
         out[beyond] = 0.0
     return out
+
+
+@dataclass(frozen=True)
+class KernelTables:
+    """Every built slice of a :class:`SingleReadingModel` in one array, for the compiled kernels.
+
+    Attributes:
+        flat: (rows, K) float32, the slices one after the other.
+        offset: (n_sigma + 1,) first row of block ``j + 1`` (slice j; block 0 deterministic), -1 if unbuilt.
+        rows: (n_sigma + 1,) rows of each block.
+        step_m: (n_sigma + 1,) mu step of each block.
+        sigma_min_m, log_ratio, n_sigma: the sigma grid (as in :meth:`SingleReadingModel.table_for`).
+        built: slice indices present (-1: the deterministic table).
+    """
+
+    flat: F32Array
+    offset: npt.NDArray[np.int64]
+    rows: npt.NDArray[np.int64]
+    step_m: npt.NDArray[np.float64]
+    sigma_min_m: float
+    log_ratio: float
+    n_sigma: int
+    built: frozenset[int]
+
+    @classmethod
+    def build(cls, model: SingleReadingModel) -> KernelTables:
+        n = model.n_sigma + 1
+        offset = np.full(n, -1, dtype=np.int64)
+        rows = np.zeros(n, dtype=np.int64)
+        step = np.ones(n)
+        parts = []
+        at = 0
+        for j, (st, table) in sorted(model._slices.items()):
+            offset[j + 1], rows[j + 1], step[j + 1] = at, table.shape[0], st
+            parts.append(table)
+            at += table.shape[0]
+        k = model.levels.count
+        flat = np.ascontiguousarray(np.concatenate(parts, axis=0) if parts else np.zeros((0, k)), dtype=np.float32)
+        built = frozenset(model._slices)
+        return cls(flat, offset, rows, step, model.sigma_min_m, model._log_ratio, model.n_sigma, built)
+
+
+@njit(cache=True, nogil=True)
+def slice_index(sigma_y_m: float, sigma_min_m: float, log_ratio: float, n_sigma: int) -> tuple[int, float]:
+    """(j, s) of :meth:`SingleReadingModel.table_for`: blend slices j and j + 1 with weight s; j = -1: deterministic."""
+    if sigma_y_m < sigma_min_m:
+        return -1, 0.0
+    x = math.log(sigma_y_m / sigma_min_m) / log_ratio
+    j = min(math.floor(x), n_sigma - 2)
+    s = min(max(x - j, 0.0), 1.0)
+    return j, s
+
+
+@njit(cache=True, nogil=True)
+def table_blend(
+    offset: npt.NDArray[np.int64], rows: npt.NDArray[np.int64], step_m: npt.NDArray[np.float64], j: int, s: float,
+) -> tuple[int, int, int, int, float, np.float32, np.float32]:
+    """The blend of slices j and j + 1 with weight s, as :meth:`SingleReadingModel.table_for` makes it.
+
+    Returns (first row of the lower slice, of the upper one, row stride of the lower one, last row of the
+    blended table, its mu step, weights a = 1 - s and b = s). The deterministic table (j = -1) is the blend
+    of itself with weights 1 and 0, which is exact.
+    """
+    if j < 0:
+        return offset[0], offset[0], 1, rows[0] - 1, step_m[0], np.float32(1.0), np.float32(0.0)
+    o0, n0, st0 = offset[j + 1], rows[j + 1], step_m[j + 1]
+    o1, n1, st1 = offset[j + 2], rows[j + 2], step_m[j + 2]
+    ratio = 1
+    if st1 != st0:  # slice j + 1 is on a coarser grid: slice j is read every ratio rows
+        ratio = round(st1 / st0)
+    n = min((n0 + ratio - 1) // ratio, n1)
+    return o0, o1, ratio, n - 1, max(st0, st1), np.float32(1.0 - s), np.float32(s)
+
+
+@njit(cache=True, nogil=True)
+def table_at(
+    blend: tuple[int, int, int, int, float, np.float32, np.float32], abs_mu_m: float,
+) -> tuple[bool, int, int, int, int, np.float32, np.float32, np.float32]:
+    """Where P(W̆ >= w_k) at |mu| comes from in the flat table, for a :func:`table_blend`.
+
+    Returns (inside the table, rows p, q of the lower slice and r, t of the upper one, weights a, b, f):
+    the value is ``lo + (hi - lo) f`` with ``lo = a p + b r`` and ``hi = a q + b t`` (:func:`blend_rows`),
+    the same float32 operations, in the same order, as :meth:`SingleReadingModel.table_for` followed by
+    :func:`interpolate_rows`.
+    """
+    o0, o1, ratio, last, st, a, b = blend
+    idx = abs_mu_m / st
+    if idx >= last:
+        return False, 0, 0, 0, 0, a, b, np.float32(0.0)
+    i0 = min(int(idx), last - 1)
+    f = np.float32(min(max(idx - i0, 0.0), 1.0))
+    r0 = o0 + i0 * ratio
+    return True, r0, r0 + ratio, o1 + i0, o1 + i0 + 1, a, b, f
+
+
+@njit(cache=True, nogil=True)
+def table_rows(
+    offset: npt.NDArray[np.int64], rows: npt.NDArray[np.int64], step_m: npt.NDArray[np.float64],
+    j: int, s: float, abs_mu_m: float,
+) -> tuple[bool, int, int, int, int, np.float32, np.float32, np.float32]:
+    """:func:`table_at` of :func:`table_blend` (j, s)."""
+    return table_at(table_blend(offset, rows, step_m, j, s), abs_mu_m)
+
+
+@njit(cache=True, nogil=True)
+def blend_rows(
+    p: F32Array, q: F32Array, r: F32Array, t: F32Array, a: np.float32, b: np.float32, f: np.float32, out: F32Array
+) -> None:
+    """out_k = lo + (hi - lo) f, lo = a p_k + b r_k, hi = a q_k + b t_k (float32), for k < len(out)."""
+    for k in range(out.shape[0]):
+        lo = a * p[k] + b * r[k]
+        hi = a * q[k] + b * t[k]
+        out[k] = lo + (hi - lo) * f
+
+
+@njit(cache=True, nogil=True)
+def lookup_level(
+    flat: F32Array, offset: npt.NDArray[np.int64], rows: npt.NDArray[np.int64], step_m: npt.NDArray[np.float64],
+    j: int, s: float, abs_mu_m: float, out: F32Array,
+) -> bool:
+    """P(W̆ >= w_k) into ``out`` (K',) at |mu| for blend (j, s); False (``out`` untouched) beyond the table."""
+    ok, p, q, r, t, a, b, f = table_rows(offset, rows, step_m, j, s, abs_mu_m)
+    if ok:
+        blend_rows(flat[p], flat[q], flat[r], flat[t], a, b, f, out)
+    return ok

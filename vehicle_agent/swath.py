@@ -21,10 +21,11 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+from numba import njit
 
 from vehicle_agent.beliefs import PoseBelief, wrap_angle
 
-__all__ = ["CellReadings", "beam_line_cells", "cross_track_sigma", "segment_cells"]
+__all__ = ["CellReadings", "beam_line_cells", "column_range", "cross_track_sigma", "cross_track_sigma_nb", "segment_cells"]
 
 IntArray = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]
@@ -59,6 +60,43 @@ def cross_track_sigma(cov_en_m2: FloatArray, yaw_rad: float) -> float:
     s, c = math.sin(yaw_rad), math.cos(yaw_rad)
     var = cov_en_m2[0, 0] * s * s - 2.0 * cov_en_m2[0, 1] * s * c + cov_en_m2[1, 1] * c * c
     return math.sqrt(max(var, 0.0))
+
+
+@njit(cache=True, nogil=True)
+def cross_track_sigma_nb(c00: float, c01: float, c11: float, yaw_rad: float) -> float:
+    """:func:`cross_track_sigma` for the compiled kernels (the same operations in the same order)."""
+    s, c = math.sin(yaw_rad), math.cos(yaw_rad)
+    var = c00 * s * s - 2.0 * c01 * s * c + c11 * c * c
+    return math.sqrt(max(var, 0.0))
+
+
+@njit(cache=True, nogil=True)
+def column_range(
+    ce: float, e0: float, n0: float, a0x: float, a0y: float, e1: float, n1: float, a1x: float, a1y: float,
+    iy_lo: int, iy_hi: int, cell_m: float,
+) -> tuple[int, int]:
+    """Rows of cell column ``ce`` that may lie ahead of beam line 0 and behind beam line 1 (inclusive range).
+
+    A superset, by a margin far above round-off, of the rows whose centre passes the exact test of
+    :func:`segment_cells` (u0 >= 0 and u1 < 0); the caller applies that test. Each condition is a half-line in
+    the row's centre northing, or no condition when the line is nearly parallel to the column.
+    """
+    lo, hi = float(iy_lo), float(iy_hi)
+    if abs(a0y) > 1e-9:  # u0 = a0x (ce - e0) + a0y (cn - n0) >= 0
+        b = (n0 - a0x * (ce - e0) / a0y) / cell_m - 0.5
+        margin = 1e-6 + 1e-9 * abs(b)
+        if a0y > 0:
+            lo = max(lo, math.floor(b - margin))
+        else:
+            hi = min(hi, math.ceil(b + margin))
+    if abs(a1y) > 1e-9:  # u1 = a1x (ce - e1) + a1y (cn - n1) < 0
+        b = (n1 - a1x * (ce - e1) / a1y) / cell_m - 0.5
+        margin = 1e-6 + 1e-9 * abs(b)
+        if a1y > 0:
+            hi = min(hi, math.ceil(b + margin))
+        else:
+            lo = max(lo, math.floor(b - margin))
+    return int(lo), int(hi)
 
 
 def _cells_in_box(e_min: float, e_max: float, n_min: float, n_max: float, cell_m: float) -> tuple[IntArray, IntArray]:
