@@ -168,10 +168,15 @@ class EstimatorConfig:
     prior_sigma_deg: float = 2.0
     full_batch: bool = False
     max_contact_age_s: float = 300.0
+    # The most keyframes the window holds, whatever the channel does (none of its contact points, no GPS):
+    # beyond it the oldest are marginalised, an eighth of the cap at a time. Ignored with full_batch.
+    max_window_keyframes: int = 1800
 
     def problems(self) -> Iterator[tuple[str, Any, str]]:
         if not self.max_contact_age_s > 0:
             yield "max_contact_age_s", self.max_contact_age_s, "a duration > 0"
+        if not (isinstance(self.max_window_keyframes, int) and self.max_window_keyframes >= 16):
+            yield "max_window_keyframes", self.max_window_keyframes, "an integer >= 16"
         if not 0.05 <= self.keyframe_s <= 60:
             yield "keyframe_s", self.keyframe_s, "a keyframe interval in [0.05, 60] s"
         if not self.window_epsilon_nats > 0:

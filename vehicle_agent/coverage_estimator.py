@@ -6,6 +6,9 @@ and picks the new window start t_sw; the map is restored to its snapshot at the 
 forward with the new means and marginal covariances, a snapshot is taken when the replay passes the new
 t_sw, and the smoother marginalises everything older. Because the smoother decides t_sw before the map is
 replayed, one replay both refreshes the map and stores the state at the new window start.
+
+When the smoother's window cap marginalises keyframes between global updates, the snapshot follows: the
+segments leaving the window are applied to it with the beliefs the map holds for them.
 """
 
 from __future__ import annotations
@@ -48,6 +51,8 @@ class CoverageEstimator:
         self._pass_end: list[bool] = [False]
         self._snap: MapSnapshot = coverage.snapshot()
         self._snap_k = 0
+        # The beliefs the map holds for keyframes snap_k .. newest (what their segments were applied with).
+        self._applied: list[PoseBelief] = [smoother.belief(0)]
         self.updates: list[UpdateStats] = []
 
     @property
@@ -67,9 +72,32 @@ class CoverageEstimator:
             self._pass_end[-1] = True
         self._recorded.append(recording)
         self._pass_end.append(False)
+        b = self.smoother.belief(k)
+        self._applied.append(b)
+        if self.smoother.window_start > self._snap_k:  # the window cap marginalised its oldest keyframes
+            self._advance_snapshot(self.smoother.window_start)
         if recording:
-            self.coverage.record_segment(self.smoother.belief(prev), self.smoother.belief(k))
+            self.coverage.record_segment(self._applied[prev - self._snap_k], b)
         return k
+
+    def _advance_snapshot(self, new: int) -> None:
+        """Move the map snapshot from the window start ``_snap_k`` forward to keyframe ``new``."""
+        old = self._snap_k
+        live = self.coverage.snapshot()
+        self.coverage.restore(self._snap)
+        beliefs = tuple(self._applied[: new - old + 1])
+        if self.coverage.cfg.pass_credit == "per-pass":
+            track = TrackArrays.from_beliefs(beliefs)
+            self.coverage.record_track(track, np.array(self._recorded[old + 1 : new + 1], dtype=np.bool_))
+            if any(self._pass_end[old + 1 : new + 1]):
+                self.coverage.end_pass()
+            snap = self.coverage.snapshot()
+        else:
+            _, snap = self._replay_samples(old, new, beliefs)
+        self.coverage.restore(live)
+        self._snap, self._snap_k = snap, new
+        del self._applied[: new - old]
+        _log.debug("window cap: map snapshot moved from keyframe %d to %d", old, new)
 
     def add_position_fix(self, fix: PositionFix) -> None:
         self.smoother.add_position_fix(self.newest, fix)
@@ -89,6 +117,7 @@ class CoverageEstimator:
         else:
             replayed, snap = self._replay_samples(old, new, beliefs)
         self._snap, self._snap_k = snap, new
+        self._applied = list(beliefs[new - old :])
         stats = UpdateStats(old, new, replayed, len(beliefs))
         self.updates.append(stats)
         _log.debug("global update: window %d -> %d, %d segments replayed", old, new, replayed)

@@ -97,7 +97,12 @@ class TrajectorySmoother:
 
     Concurrency: not thread-safe; owned by the one thread that runs the vehicle's estimator.
 
-    Cost: :meth:`add_odometry` is O(1) (appends one factor and one value, propagates one 3x3 covariance).
+    Window cap: the window never holds more than ``cfg.max_window_keyframes`` keyframes. When a new keyframe
+    would exceed it, the oldest eighth of the cap is marginalised at once (as a global update marginalises),
+    so the cost of a global update stays bounded however long the vehicle goes without a fix or a packet.
+
+    Cost: :meth:`add_odometry` is O(1) (appends one factor and one value, propagates one 3x3 covariance;
+    amortised O(1) for the cap's marginalisation).
     :meth:`optimize` is O(window size): a batch Levenberg–Marquardt solve, a Bayes-tree marginal for every
     window pose, and a partial elimination of the dropped states.
     """
@@ -188,6 +193,9 @@ class TrajectorySmoother:
         covariance is ``Ad(Δ⁻¹) Σ_{n-1} Ad(Δ⁻¹)ᵀ + Q`` (GTSAM's right-perturbation convention), which is
         exactly what ``gtsam.Marginals`` gives on the same chain at the composed means.
 
+        When the window would exceed ``cfg.max_window_keyframes``, its oldest keyframes are marginalised
+        (the window start moves; the caller's map follows it, :class:`~vehicle_agent.coverage_estimator.CoverageEstimator`).
+
         Returns:
             The new keyframe's index.
 
@@ -214,6 +222,9 @@ class TrajectorySmoother:
         self._times.append(float(odo.t_s))
         self._poses.append(pose)
         self._covs.append(ad @ self._covs[-1] @ ad.T + q)
+        cap = self._cfg.max_window_keyframes
+        if not self._cfg.full_batch and self.window_size > cap:
+            self._marginalize_before(self.num_keyframes - (cap - cap // 8))
         return k
 
     def add_position_fix(self, k: int, fix: PositionFix) -> None:

@@ -382,3 +382,52 @@ def test_gtsam_failure_is_an_estimator_error(monkeypatch: pytest.MonkeyPatch) ->
     assert sm.global_update_pending and sm.window_size == 21
     monkeypatch.undo()
     assert sm.optimize() is not None
+
+
+# ---------------------------------------------------------------------------------------------- keyframe cap
+
+
+def test_the_window_never_exceeds_its_cap_and_marginalising_a_chain_changes_no_belief() -> None:
+    rng = np.random.default_rng(21)
+    odos, _ = _mission(rng, 400)
+    capped, free = _smoother(max_window_keyframes=64), _smoother(max_window_keyframes=1000)
+    sizes = []
+    for odo in odos:
+        capped.add_odometry(odo)
+        free.add_odometry(odo)
+        sizes.append(capped.window_size)
+    assert max(sizes) == 64 and min(sizes[100:]) >= 64 - 64 // 8
+    assert capped.window_start > 300 and free.window_start == 0
+    # Dead reckoning only: the marginal prior on the start reproduces the chain exactly.
+    for k in range(capped.window_start, 401):
+        np.testing.assert_allclose(capped.cov_pose(k), free.cov_pose(k), rtol=1e-9, atol=1e-12)
+        bc, bf = capped.belief(k), free.belief(k)
+        assert (bc.east_m, bc.north_m, bc.yaw_rad) == pytest.approx((bf.east_m, bf.north_m, bf.yaw_rad), abs=1e-9)
+
+
+def test_a_capped_window_stays_consistent() -> None:
+    """NEES of the newest position over missions with rare fixes, cap far below the time between fixes."""
+    nees, rel = [], []
+    for seed in range(40):
+        rng = np.random.default_rng(1000 + seed)
+        odos, truth = _mission(rng, 600)
+        sm = _smoother(max_window_keyframes=48)
+        sm_ref = _smoother(max_window_keyframes=1000)
+        for k, odo in enumerate(odos, start=1):
+            sm.add_odometry(odo)
+            sm_ref.add_odometry(odo)
+            if k % 200 == 0:
+                fix = _fix(rng, k, truth[k])
+                for s in (sm, sm_ref):
+                    s.add_position_fix(k, fix)
+                    s.optimize()
+        b = sm.belief(600)
+        d = np.array([b.east_m - truth[600].x(), b.north_m - truth[600].y()])
+        nees.append(float(d @ np.linalg.solve(b.cov_en_m2, d)))
+        ref = sm_ref.belief(600)
+        assert math.hypot(b.east_m - ref.east_m, b.north_m - ref.north_m) < 0.05
+        rel.append(float(np.linalg.norm(b.cov_en_m2 - ref.cov_en_m2) / np.linalg.norm(ref.cov_en_m2)))
+    # The cap fixes old linearisation points: the newest covariance moves by under 2 % (0.6 % measured).
+    assert max(rel) < 0.02, max(rel)
+    # 40 draws of a chi-square with 2 degrees of freedom: the mean is 2 within about +-0.9 (3 sigma).
+    assert 2.0 - 0.9 < float(np.mean(nees)) < 2.0 + 0.9, float(np.mean(nees))
