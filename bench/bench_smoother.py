@@ -10,8 +10,14 @@ frequent add little information far back). It times
 * a global update: ``add_position_fix`` plus ``optimize`` (window solve, marginals of every window pose,
   information gains, marginalisation of the STEP oldest poses).
 
+The window cap (``estimator.max_window_keyframes``) is raised above the largest window measured here.
+
+A last row runs the two-vehicle mission in process with every acoustic packet lost (``loss_rows``): with no
+contact the window is bounded only by GPS fixes and the cap; it records the slowest keyframe (a fleet step:
+both vehicles' keyframes with their global updates) and the largest window.
+
 Run from the repository root: ``python -m bench.bench_smoother`` (or ``python bench/bench_smoother.py``).
-Prints a table and writes ``bench/out/smoother.json``.
+Prints tables and writes ``bench/out/smoother.json``.
 """
 
 from __future__ import annotations
@@ -33,7 +39,8 @@ if str(_ROOT) not in sys.path:
 import gtsam  # noqa: E402
 
 from bench.common import machine_info  # noqa: E402
-from fleet.config import EstimatorConfig  # noqa: E402
+from fleet.config import EstimatorConfig, load_config  # noqa: E402
+from fleet.runner import FleetRun  # noqa: E402
 from vehicle_agent.beliefs import Odometry, PositionFix  # noqa: E402
 from vehicle_agent.smoother import TrajectorySmoother  # noqa: E402
 
@@ -47,7 +54,8 @@ OUT = _ROOT / "bench" / "out" / "smoother.json"
 
 
 def _run(window: int, rng: np.random.Generator) -> dict[str, Any]:
-    sm = TrajectorySmoother(EstimatorConfig(), t0_s=0.0, east_m=0.0, north_m=0.0, yaw_rad=0.0)
+    cfg = EstimatorConfig(max_window_keyframes=window + 4 * STEP)
+    sm = TrajectorySmoother(cfg, t0_s=0.0, east_m=0.0, north_m=0.0, yaw_rad=0.0)
     chol = np.linalg.cholesky(Q_ODO)
     truth = gtsam.Pose2()
     turn = 0.0
@@ -102,6 +110,29 @@ def _run(window: int, rng: np.random.Generator) -> dict[str, Any]:
     }
 
 
+def loss_rows(loss: float = 1.0, seed: int = 3) -> dict[str, Any]:
+    """The two-vehicle mission in process with ``loss`` of the packets lost: slowest keyframe, largest window."""
+    cfg = load_config(_ROOT / "configs" / "two_vehicles.toml", [f"channel.loss_probability={loss}", f"mission.seed={seed}"])
+    fleet = FleetRun(cfg)
+    step_ms: list[float] = []
+    window = 0
+    while not fleet.done:
+        t0 = time.perf_counter_ns()
+        fleet.step()
+        step_ms.append((time.perf_counter_ns() - t0) / 1e6)
+        window = max(window, *(r.core.estimator.smoother.window_size for r in fleet.runs))
+    ms = np.array(step_ms)
+    return {
+        "loss": loss,
+        "keyframes": int(ms.size),
+        "max_window_keyframes": int(window),
+        "window_cap": cfg.estimator.max_window_keyframes,
+        "step_median_ms": float(np.median(ms)),
+        "step_p99_ms": float(np.percentile(ms, 99)),
+        "step_max_ms": float(ms.max()),
+    }
+
+
 def main() -> None:
     rng = np.random.default_rng(1)
     rows = [_run(w, rng) for w in WINDOWS]
@@ -118,6 +149,11 @@ def main() -> None:
             f"{r['odometry_p99_us']:>10.1f} | {r['global_median_ms']:>11.1f} {r['global_p99_ms']:>11.1f} "
             f"{r['global_samples']:>4}"
         )
+    loss = loss_rows()
+    print("\ntwo vehicles, every packet lost, in process (a fleet step = one keyframe of each vehicle)")
+    print(f"{'keyframes':>9} {'max window':>10} {'cap':>5} | {'step med ms':>11} {'p99 ms':>8} {'max ms':>8}")
+    print(f"{loss['keyframes']:>9} {loss['max_window_keyframes']:>10} {loss['window_cap']:>5} | "
+          f"{loss['step_median_ms']:>11.2f} {loss['step_p99_ms']:>8.2f} {loss['step_max_ms']:>8.1f}")
     OUT.parent.mkdir(parents=True, exist_ok=True)
     report = {
         "benchmark": "smoother",
@@ -126,6 +162,7 @@ def main() -> None:
         "gtsam": importlib.metadata.version("gtsam"),
         "step_keyframes_between_fixes": STEP,
         "rows": rows,
+        "total_loss": loss,
     }
     OUT.write_text(json.dumps(report, indent=2) + "\n")
     print(f"wrote {OUT.relative_to(_ROOT)}")

@@ -368,6 +368,10 @@ def test_fix_before_the_window_start_is_rejected() -> None:
 
 def test_gtsam_failure_is_an_estimator_error(monkeypatch: pytest.MonkeyPatch) -> None:
     sm, truth = _dead_reckoned(20)
+    # A teammate's pose hands the window to GTSAM.
+    sm.add_foreign_node(int(gtsam.symbol("A", 0)), gtsam.Pose2(5.0, 5.0, 0.0), anchor=20)
+    sm.add_factor(gtsam.PriorFactorPose2(int(gtsam.symbol("A", 0)), gtsam.Pose2(5.0, 5.0, 0.0), gtsam.noiseModel.Isotropic.Sigma(3, 1.0)))
+    assert sm.uses_graph
     sm.add_position_fix(20, _fix(np.random.default_rng(1), 20, truth[20]))
 
     def broken(*args: object) -> object:
@@ -382,6 +386,57 @@ def test_gtsam_failure_is_an_estimator_error(monkeypatch: pytest.MonkeyPatch) ->
     assert sm.global_update_pending and sm.window_size == 21
     monkeypatch.undo()
     assert sm.optimize() is not None
+
+
+def test_a_diverging_chain_solve_is_an_estimator_error(monkeypatch: pytest.MonkeyPatch) -> None:
+    import vehicle_agent.smoother as smoother_module
+
+    sm, truth = _dead_reckoned(20)
+    sm.add_position_fix(20, _fix(np.random.default_rng(1), 20, truth[20]))
+    monkeypatch.setattr(smoother_module, "_chain_solve", lambda *args: -1)
+    with pytest.raises(EstimatorError, match="diverged"):
+        sm.optimize()
+    assert sm.global_update_pending and sm.window_size == 21
+    monkeypatch.undo()
+    assert sm.optimize() is not None
+
+
+# ---------------------------------------------------------------------------------------------- back-ends
+
+
+def _graph_twin(sm: TrajectorySmoother) -> TrajectorySmoother:
+    """The same smoother handed to GTSAM (a teammate's pose with a prior of its own, unconnected)."""
+    key = int(gtsam.symbol("A", 0))
+    sm.add_foreign_node(key, gtsam.Pose2(), anchor=sm.num_keyframes - 1)
+    sm.add_factor(gtsam.PriorFactorPose2(key, gtsam.Pose2(), gtsam.noiseModel.Isotropic.Sigma(3, 1.0)))
+    return sm
+
+
+def test_the_chain_back_end_solves_what_gtsam_solves() -> None:
+    """Same mission, one smoother solving its window as a chain, one with GTSAM: the same estimate, the same
+    marginals, the same window moves, before and after marginalisation (the prior a chain leaves)."""
+    rng = np.random.default_rng(77)
+    odos, truth = _mission(rng, 900, turn_sigma_rad=0.03)
+    chain, graph = _smoother(), _graph_twin(_smoother())
+    graph.optimize()  # the teammate's prior alone
+    for k, odo in enumerate(odos, start=1):
+        chain.add_odometry(odo)
+        graph.add_odometry(odo)
+        if k % 150 in (0, 5, 10):
+            fix = _fix(rng, k, truth[k])
+            chain.add_position_fix(k, fix)
+            graph.add_position_fix(k, fix)
+            uc, ug = chain.optimize(), graph.optimize()
+            assert uc is not None and ug is not None
+            assert (uc.window_start_before, uc.window_start) == (ug.window_start_before, ug.window_start)
+            np.testing.assert_allclose(uc.information_gain_nats, ug.information_gain_nats, atol=1e-6)
+            for j in range(chain.window_start, k + 1):
+                bc, bg = chain.belief(j), graph.belief(j)
+                # LM stops at a relative error change of 1e-10, so the two marginalise at points a little apart:
+                # 0.1 mm apart after 900 keyframes.
+                assert math.hypot(bc.east_m - bg.east_m, bc.north_m - bg.north_m) < 1e-3
+                np.testing.assert_allclose(chain.cov_pose(j), graph.cov_pose(j), rtol=1e-3, atol=1e-6)
+    assert not chain.uses_graph and graph.uses_graph and chain.window_start > 400
 
 
 # ---------------------------------------------------------------------------------------------- keyframe cap
