@@ -108,10 +108,16 @@ class CoverageConfig:
     pass_credit: PassCredit = "per-pass"
     sample_step_m: float = 0.5
     tile_cells: int = 32
+    # After a global update (per-pass crediting), recompute only the cells of segments whose poses moved
+    # (position, or yaw at the swath edge) or whose position sigma changed by more than this (m); 0 = every
+    # change counts (the same map as a full recompute).
+    recompute_tolerance_m: float = 0.0
 
     def problems(self) -> Iterator[tuple[str, Any, str]]:
         if not self.cell_m > 0:
             yield "cell_m", self.cell_m, "a cell size > 0"
+        if not 0.0 <= self.recompute_tolerance_m <= 1.0:
+            yield "recompute_tolerance_m", self.recompute_tolerance_m, "a distance in [0, 1] m"
         if not 16 <= self.levels <= 1024:
             yield "levels", self.levels, "an integer in [16, 1024]"
         if not 0.5 < self.w_th <= 1.0:

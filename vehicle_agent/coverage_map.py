@@ -5,7 +5,8 @@ reading with P(W̆ >= w_k) = Ğ_k combines by MAX: the CDFs multiply, so
 G_k ← 1 − (1 − G_k)(1 − Ğ_k), which never lowers G (paper, eq. 33).
 
 Storage: square tiles of ``tile_cells`` × ``tile_cells`` cells × K' levels of uint16 (G scaled by 65535),
-allocated on first touch from a pool of fixed-size blocks; cells outside the workspace's bounding box (plus a
+allocated on first touch from one pool (reserved at twice the tiles of the box: zero pages the system
+commits only when a tile is first written, so a map holds the memory of the tiles it touched); cells outside the workspace's bounding box (plus a
 margin) are not stored, nor are the levels above the sensor curve's maximum (no reading can raise them,
 :attr:`SingleReadingModel.stored_levels`). Alongside, a dense float32 grid over the workspace box keeps each
 cell's mean confidence, so metrics and pictures never decode all levels; P(W >= w_th) is one stored level,
@@ -29,15 +30,16 @@ import math
 import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 import numpy.typing as npt
-from numba import njit, types
-from numba.typed import List as TypedList
+from numba import njit
 
 from fleet.config import CoverageConfig
 from vehicle_agent.beliefs import PoseBelief, wrap_angle
 from vehicle_agent.reading_model import (
+    ConfidenceLevels,
     KernelTables,
     SingleReadingModel,
     slice_index,
@@ -54,15 +56,14 @@ from vehicle_agent.swath import (
 )
 from vehicle_agent.workspace import Workspace
 
-__all__ = ["CoverageMap", "CoverageMetrics", "MapSnapshot", "TrackArrays"]
+__all__ = ["CellMask", "CoverageMap", "CoverageMetrics", "MapSnapshot", "TrackArrays", "TrackLike"]
 
 _Q = 65535.0
-_BLOCK_SHIFT = 2  # tiles per pool block: 4 (a few hundred kB; a map wastes at most 3 tiles)
-_BLOCK_TILES = 1 << _BLOCK_SHIFT
 F32Array = npt.NDArray[np.float32]
 U16Array = npt.NDArray[np.uint16]
 I32Array = npt.NDArray[np.int32]
 
+_SWEEP_ALL, _SWEEP_MASKED, _SWEEP_MARK = 0, 1, 2  # what the sweep kernel does with each swept cell
 # Integer geometry handed to the kernels, by index.
 _G_LO0, _G_LO1, _G_HI0, _G_HI1, _G_T0X, _G_T0Y, _G_WX0, _G_WY0, _G_NX, _G_NY, _G_TILE, _G_TH = range(12)
 
@@ -109,6 +110,20 @@ class MapSnapshot:
     updates: int
 
 
+class TrackLike(Protocol):
+    """A run of pose beliefs as arrays (:class:`TrackArrays`, :class:`vehicle_agent.smoother.WindowTrack`)."""
+
+    @property
+    def east_m(self) -> npt.NDArray[np.float64]: ...
+    @property
+    def north_m(self) -> npt.NDArray[np.float64]: ...
+    @property
+    def yaw_rad(self) -> npt.NDArray[np.float64]: ...
+    @property
+    def cov_en_m2(self) -> npt.NDArray[np.float64]: ...
+    def __len__(self) -> int: ...
+
+
 @dataclass(frozen=True, slots=True)
 class TrackArrays:
     """A run of poses as arrays, for :meth:`CoverageMap.record_track`.
@@ -136,6 +151,22 @@ class TrackArrays:
 
     def __len__(self) -> int:
         return int(self.east_m.shape[0])
+
+
+@dataclass(frozen=True, slots=True)
+class CellMask:
+    """A set of a map's stored cells (:meth:`CoverageMap.cell_mask`).
+
+    Attributes:
+        cells: (stored box x, stored box y) 1 where the cell is in the set.
+        tiles: (tiles x, tiles y) 1 where a tile holds a cell of the set.
+    """
+
+    cells: npt.NDArray[np.uint8]
+    tiles: npt.NDArray[np.uint8]
+
+    def count(self) -> int:
+        return int(np.count_nonzero(self.cells))
 
 
 class CoverageMap:
@@ -167,10 +198,13 @@ class CoverageMap:
             dtype=np.int64,
         )
         self._index: I32Array = np.full((ntx, nty), -1, dtype=np.int32)
-        self._blocks: TypedList = TypedList.empty_list(types.Array(types.uint16, 4, "C"))
-        self._owned = np.zeros(0, dtype=np.uint8)
-        self._free = np.zeros(0, dtype=np.int32)
-        self._nfree = np.zeros(1, dtype=np.int64)
+        # The live map and one snapshot can hold a different copy of every tile; more (several snapshots
+        # alive, rewritten) grows the pool.
+        cap = 2 * ntx * nty + 8
+        self._pool: U16Array = np.zeros((cap, t, t, self._kp), dtype=np.uint16)
+        self._owned = np.zeros(cap, dtype=np.uint8)
+        self._free = np.arange(cap - 1, -1, -1, dtype=np.int32)  # a stack: the lowest slots on top
+        self._nfree = np.array([cap], dtype=np.int64)
         self._snapshots: weakref.WeakSet[MapSnapshot] = weakref.WeakSet()
         self._mean: F32Array = np.full((nx, ny), 0.5, dtype=np.float32)
         self._mean_w = np.ascontiguousarray(self.levels.mean_weights[: self._kp], dtype=np.float64)
@@ -178,8 +212,10 @@ class CoverageMap:
         q = np.arange(65536, dtype=np.float64)
         first = int(np.searchsorted((q * (1.0 / _Q)).astype(np.float32) >= np.float32(cfg.p2 - 0.5 / _Q), True))
         self._covered_q: int | None = first if first <= 65535 else None
+        self._no_mask = CellMask(np.zeros((1, 1), dtype=np.uint8), np.zeros((1, 1), dtype=np.uint8))
         self._carry_m = cfg.sample_step_m
         self.updates = 0  # cell-updates applied, for benchmarks
+
 
     # ------------------------------------------------------------------------------------ readings
 
@@ -197,11 +233,40 @@ class CoverageMap:
             return self.record_track(TrackArrays.from_beliefs(beliefs))
         return sum(self._record_samples(a, b) for a, b in itertools.pairwise(beliefs))
 
-    def record_track(self, track: TrackArrays, recorded: npt.NDArray[np.bool_] | None = None) -> int:
+    def record_track(
+        self, track: TrackLike, recorded: npt.NDArray[np.bool_] | None = None, *, only: CellMask | None = None
+    ) -> int:
         """Per-pass crediting of the segments (i, i + 1) of ``track`` where ``recorded[i]`` (default all).
 
-        The same result as :meth:`record_segment` on each recorded segment in order, in one compiled sweep.
+        The same result as :meth:`record_segment` on each recorded segment in order, in one compiled sweep;
+        with ``only``, applied to the cells it holds and no others.
         """
+        if only is None:
+            return self._sweep_track(track, recorded, _SWEEP_ALL, self._no_mask)
+        return self._sweep_track(track, recorded, _SWEEP_MASKED, only)
+
+    def mark_track(self, track: TrackLike, recorded: npt.NDArray[np.bool_] | None, into: CellMask) -> int:
+        """Add the cells the recorded segments of ``track`` sweep (per-pass) to ``into``; returns how many."""
+        return self._sweep_track(track, recorded, _SWEEP_MARK, into)
+
+    def cell_mask(self) -> CellMask:
+        """An empty set of this map's stored cells."""
+        return CellMask(
+            np.zeros((self._hi[0] - self._lo[0], self._hi[1] - self._lo[1]), dtype=np.uint8),
+            np.zeros(self._index.shape, dtype=np.uint8),
+        )
+
+    def restore_cells(self, snap: MapSnapshot, cells: CellMask) -> int:
+        """Return the cells in ``cells`` (only those) to their state in ``snap``; returns how many."""
+        self._reserve(int(np.count_nonzero(cells.tiles)))
+        return int(_restore_cells(
+            cells.cells, cells.tiles, snap.index, snap.mean, self._pool, self._index, self._owned,
+            self._free, self._nfree, self._mean, self._geo,
+        ))
+
+    def _sweep_track(
+        self, track: TrackLike, recorded: npt.NDArray[np.bool_] | None, mode: int, mask: CellMask
+    ) -> int:
         if self.cfg.pass_credit != "per-pass":
             raise ValueError("record_track is per-pass crediting; per-sample steps along the track")
         m = len(track)
@@ -216,8 +281,8 @@ class CoverageMap:
             start, got, need, slice_code = _sweep(
                 e, n, y, cov, rec, start, self.model.max_range_m, self.cfg.cell_m,
                 tabs.flat, tabs.offset, tabs.rows, tabs.step_m, tabs.sigma_min_m, tabs.log_ratio, tabs.n_sigma,
-                self._blocks, self._index, self._owned, self._free, self._nfree,
-                self._mean, self._mean_w, self._geo,
+                self._pool, self._index, self._owned, self._free, self._nfree,
+                self._mean, self._mean_w, self._geo, mode, mask.cells, mask.tiles,
             )
             done += got
             if start < 0:
@@ -227,6 +292,8 @@ class CoverageMap:
             if slice_code >= 0:
                 tabs = self.model.kernel_tables([slice_code - 1])
             self._reserve(need)
+        if mode == _SWEEP_MARK:
+            return done
         self.updates += done
         return done
 
@@ -277,7 +344,7 @@ class CoverageMap:
         self._reserve(max(tx1 - tx0 + 1, 0) * max(ty1 - ty0 + 1, 0))
         done = int(_apply_cells(
             ix, iy, mu, j, s, tabs.flat, tabs.offset, tabs.rows, tabs.step_m,
-            self._blocks, self._index, self._owned, self._free, self._nfree,
+            self._pool, self._index, self._owned, self._free, self._nfree,
             self._mean, self._mean_w, self._geo,
         ))
         self.updates += done
@@ -290,28 +357,33 @@ class CoverageMap:
         if int(self._nfree[0]) >= count:
             return
         self._collect()
-        while int(self._nfree[0]) < count:  # grow by whole blocks, as few as will do
-            base = len(self._blocks) * _BLOCK_TILES
-            self._blocks.append(np.zeros((_BLOCK_TILES, self.tile, self.tile, self._kp), dtype=np.uint16))
-            self._owned = np.concatenate((self._owned, np.zeros(_BLOCK_TILES, dtype=np.uint8)))
-            nf = int(self._nfree[0])
-            free = np.empty(self._owned.size, dtype=np.int32)
-            free[:nf] = self._free[:nf]
-            free[nf : nf + _BLOCK_TILES] = np.arange(base + _BLOCK_TILES - 1, base - 1, -1, dtype=np.int32)
-            self._free = free
-            self._nfree[0] = nf + _BLOCK_TILES
+        if int(self._nfree[0]) >= count:
+            return
+        old = self._pool.shape[0]
+        cap = max(old + count, old + old // 2)
+        pool = np.zeros((cap, *self._pool.shape[1:]), dtype=np.uint16)
+        pool[:old] = self._pool
+        self._pool = pool
+        self._owned = np.concatenate((self._owned, np.zeros(cap - old, dtype=np.uint8)))
+        nf = int(self._nfree[0])
+        free = np.empty(cap, dtype=np.int32)
+        free[: cap - old] = np.arange(cap - 1, old - 1, -1, dtype=np.int32)
+        free[cap - old : cap - old + nf] = self._free[:nf]
+        self._free = free
+        self._nfree[0] = nf + cap - old
 
     def _collect(self) -> None:
         used = np.zeros(self._owned.size, dtype=np.bool_)
-        for idx in [self._index, *(s.index for s in self._snapshots)]:
+        for idx in [self._index, *(snap.index for snap in self._snapshots)]:
             used[idx[idx >= 0]] = True
-        free = np.flatnonzero(~used).astype(np.int32)[::-1]
+        free = np.flatnonzero(~used).astype(np.int32)[::-1]  # the lowest slots on top
         self._free = np.zeros(self._owned.size, dtype=np.int32)
         self._free[: free.size] = free
         self._nfree[0] = free.size
 
     def _tile(self, slot: int) -> U16Array:
-        return self._blocks[slot >> _BLOCK_SHIFT][slot & (_BLOCK_TILES - 1)]
+        tile: U16Array = self._pool[slot]
+        return tile
 
     # ------------------------------------------------------------------------------------ state
 
@@ -346,8 +418,8 @@ class CoverageMap:
     def _p_th_q(self) -> U16Array:
         """(nx, ny) P(W >= w_th) scaled by 65535, gathered from the tiles."""
         out = np.zeros(self.workspace.shape, dtype=np.uint16)
-        if self.levels.th_index < self._kp and len(self._blocks):
-            _gather_level(self._blocks, self._index, self._geo, self.levels.th_index, out)
+        if self.levels.th_index < self._kp:
+            _gather_level(self._pool, self._index, self._geo, self.levels.th_index, out)
         return out
 
     @property
@@ -387,20 +459,43 @@ class CoverageMap:
         return per_tile * self.tile_count + self._mean.nbytes
 
     def pool_bytes(self) -> int:
-        """Bytes of the tile pool (the map's tiles, those only snapshots hold, and free slots)."""
-        return sum(int(b.nbytes) for b in self._blocks)
+        """Bytes of the pool's slots the map or a live snapshot holds (the memory the tiles commit)."""
+        used = np.zeros(self._owned.size, dtype=np.bool_)
+        for idx in [self._index, *(snap.index for snap in self._snapshots)]:
+            used[idx[idx >= 0]] = True
+        return int(np.count_nonzero(used)) * int(self._pool[0].nbytes)
 
 
 # ---------------------------------------------------------------------------------------- kernels
-
 
 def offset_missing(tabs: KernelTables, j: int) -> bool:
     """Whether blend j (:func:`slice_index`) reads a slice ``tabs`` lacks."""
     return bool(tabs.offset[j + 1] < 0 or (j >= 0 and tabs.offset[j + 2] < 0))
 
 
+def _load_kernels() -> None:
+    """Run each kernel once on a small map, so that a process loads the compiled code (and numba's
+    compiler its runtime, about a second) when it imports this module, not at its first keyframe: a vehicle
+    agent that starts late against a fast simulator would fall behind."""
+    from vehicle_agent.sensor_curve import SensorCurve
+
+    curve = SensorCurve(y_m=np.array([0.0, 2.0, 6.0]), confidence=np.array([0.9, 0.99, 0.5]), name="load")
+    model = SingleReadingModel(curve, ConfidenceLevels(16, 0.95))
+    ws = Workspace.from_polygon(((0.0, 0.0), (16.0, 0.0), (16.0, 16.0), (0.0, 16.0)), 1.0)
+    cmap = CoverageMap(model, ws, CoverageConfig(levels=16, tile_cells=8))
+    track = TrackArrays(np.array([8.0, 8.0]), np.array([6.0, 7.0]), np.full(2, math.pi / 2), np.tile([0.3, 0.0, 0.3], (2, 1)))
+    snap = cmap.snapshot()
+    cmap.record_track(track)
+    cells = cmap.cell_mask()
+    cmap.mark_track(track, None, cells)
+    cmap.restore_cells(snap, cells)
+    cmap.record_track(track, only=cells)
+    cmap.apply(CellReadings(np.array([8]), np.array([8]), np.array([1.0]), 0.3))
+    cmap.metrics()
+
+
 @njit(cache=True, nogil=True)
-def _gather_level(blocks: TypedList, index: I32Array, geo: npt.NDArray[np.int64], level: int, out: U16Array) -> None:
+def _gather_level(pool: U16Array, index: I32Array, geo: npt.NDArray[np.int64], level: int, out: U16Array) -> None:
     """``out`` (nx, ny) ← stored level ``level`` of every workspace-box cell that has a tile."""
     t = geo[_G_TILE]
     for gx in range(geo[_G_NX]):
@@ -412,7 +507,7 @@ def _gather_level(blocks: TypedList, index: I32Array, geo: npt.NDArray[np.int64]
             ty = iy // t
             slot = index[tx - geo[_G_T0X], ty - geo[_G_T0Y]]
             if slot >= 0:
-                out[gx, gy] = blocks[slot >> _BLOCK_SHIFT][slot & (_BLOCK_TILES - 1), lx, iy - ty * t, level]
+                out[gx, gy] = pool[slot, lx, iy - ty * t, level]
 
 
 @njit(cache=True, nogil=True, fastmath={"reassoc", "nsz"})
@@ -426,7 +521,7 @@ def _weighted_sum(row: U16Array, w: npt.NDArray[np.float64]) -> float:
 
 @njit(cache=True, nogil=True)
 def _writable(
-    tx: int, ty: int, blocks: TypedList, index: I32Array, owned: npt.NDArray[np.uint8], free: I32Array,
+    tx: int, ty: int, pool: U16Array, index: I32Array, owned: npt.NDArray[np.uint8], free: I32Array,
     nfree: npt.NDArray[np.int64],
 ) -> U16Array:
     """The (T, T, K') tile at index (tx, ty), taken from the free slots (zeroed, or copied from the tile a
@@ -435,15 +530,15 @@ def _writable(
     if slot < 0 or owned[slot] == 0:
         nfree[0] -= 1
         new = free[nfree[0]]
-        dst = blocks[new >> _BLOCK_SHIFT][new & (_BLOCK_TILES - 1)]
+        dst = pool[new]
         if slot < 0:
             dst[:] = 0
         else:
-            dst[:] = blocks[slot >> _BLOCK_SHIFT][slot & (_BLOCK_TILES - 1)]
+            dst[:] = pool[slot]
         index[tx, ty] = new
         owned[new] = 1
         return dst
-    return blocks[slot >> _BLOCK_SHIFT][slot & (_BLOCK_TILES - 1)]
+    return pool[slot]
 
 
 @njit(cache=True, nogil=True)
@@ -491,7 +586,7 @@ def _blend_combine(
 def _apply_cells(
     ix: npt.NDArray[np.int64], iy: npt.NDArray[np.int64], mu: npt.NDArray[np.float64], j: int, s: float,
     flat: F32Array, offset: npt.NDArray[np.int64], rows: npt.NDArray[np.int64], step_m: npt.NDArray[np.float64],
-    blocks: TypedList, index: I32Array, owned: npt.NDArray[np.uint8], free: I32Array,
+    pool: U16Array, index: I32Array, owned: npt.NDArray[np.uint8], free: I32Array,
     nfree: npt.NDArray[np.int64], mean: F32Array, mean_w: npt.NDArray[np.float64],
     geo: npt.NDArray[np.int64],
 ) -> int:
@@ -505,9 +600,54 @@ def _apply_cells(
         if _gains(flat, at):
             t = geo[_G_TILE]
             tx, ty = cx // t, cy // t
-            tile = _writable(tx - geo[_G_T0X], ty - geo[_G_T0Y], blocks, index, owned, free, nfree)
+            tile = _writable(tx - geo[_G_T0X], ty - geo[_G_T0Y], pool, index, owned, free, nfree)
             _combine(tile, cx - tx * t, cy - ty * t, cx - geo[_G_WX0], cy - geo[_G_WY0], flat, at, mean, mean_w, geo)
             done += 1
+    return done
+
+
+@njit(cache=True, nogil=True)
+def _any_tile(tile_mask: npt.NDArray[np.uint8], tx0: int, tx1: int, ty0: int, ty1: int) -> bool:
+    for tx in range(tx0, tx1 + 1):
+        for ty in range(ty0, ty1 + 1):
+            if tile_mask[tx, ty]:
+                return True
+    return False
+
+
+@njit(cache=True, nogil=True)
+def _restore_cells(
+    mask: npt.NDArray[np.uint8], tile_mask: npt.NDArray[np.uint8], snap_index: I32Array, snap_mean: F32Array,
+    pool: U16Array, index: I32Array, owned: npt.NDArray[np.uint8], free: I32Array, nfree: npt.NDArray[np.int64],
+    mean: F32Array, geo: npt.NDArray[np.int64],
+) -> int:
+    """Every cell set in ``mask`` back to its value in a snapshot (index, mean grid); returns the cells."""
+    t = geo[_G_TILE]
+    lo0, lo1 = geo[_G_LO0], geo[_G_LO1]
+    done = 0
+    for tx in range(index.shape[0]):
+        for ty in range(index.shape[1]):
+            if not tile_mask[tx, ty] or index[tx, ty] < 0:
+                continue  # no dirty cell here, or no tile: the cells are at their start value in both
+            tile = _writable(tx, ty, pool, index, owned, free, nfree)
+            src = snap_index[tx, ty]
+            ix0, iy0 = (tx + geo[_G_T0X]) * t, (ty + geo[_G_T0Y]) * t
+            for lx in range(t):
+                mx = ix0 + lx - lo0
+                if mx < 0 or mx >= mask.shape[0]:
+                    continue
+                for ly in range(t):
+                    my = iy0 + ly - lo1
+                    if my < 0 or my >= mask.shape[1] or mask[mx, my] == 0:
+                        continue
+                    if src < 0:
+                        tile[lx, ly] = 0
+                    else:
+                        tile[lx, ly] = pool[src, lx, ly]
+                    gx, gy = ix0 + lx - geo[_G_WX0], iy0 + ly - geo[_G_WY0]
+                    if 0 <= gx < geo[_G_NX] and 0 <= gy < geo[_G_NY]:
+                        mean[gx, gy] = snap_mean[gx, gy]
+                    done += 1
     return done
 
 
@@ -517,15 +657,19 @@ def _sweep(
     cov: npt.NDArray[np.float64], rec: npt.NDArray[np.bool_], start: int, max_range_m: float, cell_m: float,
     flat: F32Array, offset: npt.NDArray[np.int64], rows: npt.NDArray[np.int64], step_m: npt.NDArray[np.float64],
     sigma_min_m: float, log_ratio: float, n_sigma: int,
-    blocks: TypedList, index: I32Array, owned: npt.NDArray[np.uint8], free: I32Array,
+    pool: U16Array, index: I32Array, owned: npt.NDArray[np.uint8], free: I32Array,
     nfree: npt.NDArray[np.int64], mean: F32Array, mean_w: npt.NDArray[np.float64],
-    geo: npt.NDArray[np.int64],
+    geo: npt.NDArray[np.int64], mode: int, mask: npt.NDArray[np.uint8], tile_mask: npt.NDArray[np.uint8],
 ) -> tuple[int, int, int, int]:
     """Per-pass crediting of segments ``start..`` (as :func:`vehicle_agent.swath.segment_cells` + apply).
 
-    Returns (the segment to resume at, else -1; cells updated; the free tiles that segment needs; the
-    table slice it needs built plus one, else -1). The kernel stops before a segment whose blend needs a slice not
-    built yet, or that could touch more tiles than the pool has free.
+    ``mode``: ``_SWEEP_ALL`` applies every cell; ``_SWEEP_MASKED`` only the cells set in ``mask`` (over the
+    stored box), skipping segments with no cell in a tile set in ``tile_mask``; ``_SWEEP_MARK`` applies
+    nothing and sets the swept cells in ``mask`` and their tiles in ``tile_mask``.
+
+    Returns (the segment to resume at, else -1; cells updated or marked; the free tiles that segment needs;
+    the table slice it needs built plus one, else -1). The kernel stops before a segment whose blend needs
+    a slice not built yet, or that could touch more tiles than the pool has free.
     """
     done = 0
     t = geo[_G_TILE]
@@ -550,14 +694,16 @@ def _sweep(
         by1 = min(math.floor(max(max(ya, yb), max(yc, yd)) / cell_m), hi1)
         if bx1 < bx0 or by1 < by0:
             continue
-        need = (bx1 // t - bx0 // t + 1) * (by1 // t - by0 // t + 1)
+        if mode == _SWEEP_MASKED and not _any_tile(tile_mask, bx0 // t - t0x, bx1 // t - t0x, by0 // t - t0y, by1 // t - t0y):
+            continue
+        need = 0 if mode == _SWEEP_MARK else (bx1 // t - bx0 // t + 1) * (by1 // t - by0 // t + 1)
         j, s = slice_index(cross_track_sigma_nb(c00, c01, c11, y0 + 0.5 * dyaw), sigma_min_m, log_ratio, n_sigma)
-        if offset[j + 1] < 0 or (j >= 0 and offset[j + 2] < 0):
+        if mode != _SWEEP_MARK and (offset[j + 1] < 0 or (j >= 0 and offset[j + 2] < 0)):
             return i, done, need, j + 1
         if nfree[0] < need:
             return i, done, need, -1
-        blend = table_blend(offset, rows, step_m, j, s)
-        tile = blocks[0][0]  # the tile of the last cell written, while the next ones stay in it
+        blend = table_blend(offset, rows, step_m, -1 if mode == _SWEEP_MARK else j, s)  # marking reads no table
+        tile = pool[0]  # the tile of the last cell written, while the next ones stay in it
         tile_x, tile_y = -1, -1
         de, dn = e1 - e0, n1 - n0
         # On a straight segment yaw = y0 + f * 0 is y0 exactly: its sine and cosine once, not per cell.
@@ -593,12 +739,22 @@ def _sweep(
                 mu = -sy * (ce - (e0 + f * de)) + cy_ * (cn - (n0 + f * dn))
                 if abs(mu) > reach:
                     continue
+                if mode == _SWEEP_MARK:
+                    mask[cx - lo0, cy - lo1] = 1
+                    tile_mask[tx, ty] = 1
+                    done += 1
+                    continue
+                if mode == _SWEEP_MASKED and mask[cx - lo0, cy - lo1] == 0:
+                    continue
                 at = table_at(blend, abs(mu))
                 if not _gains(flat, at):
                     continue
                 if tx != tile_x or ty != tile_y:
-                    tile = _writable(tx, ty, blocks, index, owned, free, nfree)
+                    tile = _writable(tx, ty, pool, index, owned, free, nfree)
                     tile_x, tile_y = tx, ty
                 _combine(tile, lx, ly, gx, cy - wy0, flat, at, mean, mean_w, geo)
                 done += 1
     return -1, done, 0, -1
+
+
+_load_kernels()
