@@ -5,8 +5,8 @@ reading with P(W̆ >= w_k) = Ğ_k combines by MAX: the CDFs multiply, so
 G_k ← 1 − (1 − G_k)(1 − Ğ_k), which never lowers G (paper, eq. 33).
 
 Storage: square tiles of ``tile_cells`` × ``tile_cells`` cells × K' levels of uint16 (G scaled by 65535),
-allocated on first touch from one pool (reserved at twice the tiles of the box: zero pages the system
-commits only when a tile is first written, so a map holds the memory of the tiles it touched); cells outside the workspace's bounding box (plus a
+allocated on first touch from one pool (reserved for every tile of the box: zero pages the system commits
+only when a tile is first written, so a map holds the memory of the tiles it touched); cells outside the workspace's bounding box (plus a
 margin) are not stored, nor are the levels above the sensor curve's maximum (no reading can raise them,
 :attr:`SingleReadingModel.stored_levels`). Alongside, a dense float32 grid over the workspace box keeps each
 cell's mean confidence, so metrics and pictures never decode all levels; P(W >= w_th) is one stored level,
@@ -198,9 +198,9 @@ class CoverageMap:
             dtype=np.int64,
         )
         self._index: I32Array = np.full((ntx, nty), -1, dtype=np.int32)
-        # The live map and one snapshot can hold a different copy of every tile; more (several snapshots
-        # alive, rewritten) grows the pool.
-        cap = 2 * ntx * nty + 8
+        # Room for every tile of the box once; copies a snapshot keeps of tiles rewritten since grow the pool
+        # (by half, rarely: a window rewrites a few tiles).
+        cap = ntx * nty + 8
         self._pool: U16Array = np.zeros((cap, t, t, self._kp), dtype=np.uint16)
         self._owned = np.zeros(cap, dtype=np.uint8)
         self._free = np.arange(cap - 1, -1, -1, dtype=np.int32)  # a stack: the lowest slots on top
