@@ -108,10 +108,16 @@ class CoverageConfig:
     pass_credit: PassCredit = "per-pass"
     sample_step_m: float = 0.5
     tile_cells: int = 32
+    # After a global update (per-pass crediting), recompute only the cells of segments whose poses moved
+    # (position, or yaw at the swath edge) or whose position sigma changed by more than this (m); 0 = every
+    # change counts (the same map as a full recompute).
+    recompute_tolerance_m: float = 0.0
 
     def problems(self) -> Iterator[tuple[str, Any, str]]:
         if not self.cell_m > 0:
             yield "cell_m", self.cell_m, "a cell size > 0"
+        if not 0.0 <= self.recompute_tolerance_m <= 1.0:
+            yield "recompute_tolerance_m", self.recompute_tolerance_m, "a distance in [0, 1] m"
         if not 16 <= self.levels <= 1024:
             yield "levels", self.levels, "an integer in [16, 1024]"
         if not 0.5 < self.w_th <= 1.0:
@@ -168,10 +174,15 @@ class EstimatorConfig:
     prior_sigma_deg: float = 2.0
     full_batch: bool = False
     max_contact_age_s: float = 300.0
+    # The most keyframes the window holds, whatever the channel does (none of its contact points, no GPS):
+    # beyond it the oldest are marginalised, an eighth of the cap at a time. Ignored with full_batch.
+    max_window_keyframes: int = 1800
 
     def problems(self) -> Iterator[tuple[str, Any, str]]:
         if not self.max_contact_age_s > 0:
             yield "max_contact_age_s", self.max_contact_age_s, "a duration > 0"
+        if not (isinstance(self.max_window_keyframes, int) and self.max_window_keyframes >= 16):
+            yield "max_window_keyframes", self.max_window_keyframes, "an integer >= 16"
         if not 0.05 <= self.keyframe_s <= 60:
             yield "keyframe_s", self.keyframe_s, "a keyframe interval in [0.05, 60] s"
         if not self.window_epsilon_nats > 0:
