@@ -78,7 +78,7 @@ class Dashboard:
 
         from shoreside.feed import TelemetryFeed
         from shoreside.state import FleetState
-        from shoreside.ui.app import DashboardApp, frame_table
+        from shoreside.ui import DashboardApp, DashboardSettings, frame_table
         from vehicle_agent.sensor_curve import SensorCurve
         from vehicle_agent.workspace import Workspace
 
@@ -116,10 +116,12 @@ class Dashboard:
                 publish=self.publish_fault,
                 workspaces=workspaces,
                 frame_bytes=frame_table(),
-                title=cfg.mission.name,
-                w_th=cfg.coverage.w_th,
-                map_rate_hz=cfg.runtime.map_rate_hz,
-                catch_up=self._catch_up,
+                settings=DashboardSettings(
+                    title=cfg.mission.name,
+                    w_th=cfg.coverage.w_th,
+                    map_rate_hz=cfg.runtime.map_rate_hz,
+                    catch_up=self._catch_up,
+                ),
             ).start()
             self._token = self.transport.declare_liveliness(self.keys.alive("dashboard", f"dashboard-{os.getpid()}"))
         except BaseException:

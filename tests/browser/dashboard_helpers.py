@@ -25,7 +25,7 @@ import pytest
 
 from fleet.config import Config, load_config
 from shoreside.colormap import palette_values
-from shoreside.ui.app import scene_bounds
+from shoreside.ui.drawing import scene_bounds
 from shoreside.view import TopView, top_view
 from vehicle_agent.workspace import Workspace
 

@@ -30,7 +30,7 @@ from dashboard_helpers import (
 )
 
 from shoreside.colormap import palette_values
-from shoreside.ui.app import LAYER_MEAN, LAYER_P
+from shoreside.ui.drawing import LAYER_MEAN, LAYER_P
 from simulation.synthetic_fleet import SyntheticFleet
 from vehicle_agent.runtime import telemetry
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from shoreside.ui.app import LAYERS, legend_for, plan_parts
+from shoreside.ui.drawing import LAYERS, legend_for, plan_parts
 
 
 def _plan() -> tuple[np.ndarray, np.ndarray]:
