@@ -145,9 +145,11 @@ def workspace_pixels(shot: np.ndarray, view: TopView, ws: Workspace, inset_px: i
 
 
 def screenshot(page: Any, path: Path | None = None) -> np.ndarray:
+    """The page as ``(h, w, 3)`` uint8 RGB (also saved as ``path``)."""
     from PIL import Image
 
-    data = page.screenshot(path=str(path) if path else None)
+    # a software-rendered page on a busy machine can take longer than playwright's default 30 s
+    data = page.screenshot(path=str(path) if path else None, timeout=START_TIMEOUT_S * 1000)
     return np.asarray(Image.open(io.BytesIO(data)).convert("RGB"))
 
 
@@ -223,10 +225,94 @@ def stop_fleet_at(fleet: Any, t_s: float, timeout_s: float = 90.0) -> None:
     assert fleet.failure is None, f"the synthetic fleet failed: {fleet.failure}"
 
 
-def open_page(browser: Any, url: str, timeout_s: float = 90.0) -> tuple[Any, Any]:
-    """A new browser context at the test viewport and its page on ``url`` (toasts hidden)."""
-    ctx = browser.new_context(viewport=VIEWPORT)
+class SceneWire:
+    """The scene as the dashboard sent it to one page: each node's latest properties, read off the websocket.
+
+    What the test asserts is then what the dashboard drew, not how the browser's rasteriser anti-aliased
+    it. viser (1.1.1) sends frames of ``[8 B msgpack size][8 B its zstd size][zstd msgpack][binary
+    buffers, each at an 8-byte aligned offset]``; the msgpack holds ``messages`` and ``binaryBufferLengths``,
+    each numpy array a ``{"__binary_index", "dtype"}`` placeholder. Attach before the page loads
+    (:func:`open_page`): a node is known from the message that created it.
+    """
+
+    def __init__(self) -> None:
+        self.nodes: dict[str, dict[str, Any]] = {}
+
+    def attach(self, page: Any) -> None:
+        page.on("websocket", lambda ws: ws.on("framereceived", self._on_frame))
+
+    def _on_frame(self, payload: Any) -> None:
+        if not isinstance(payload, bytes) or len(payload) < 16:
+            return
+        import msgspec
+        import zstandard
+
+        size, csize = int.from_bytes(payload[0:8], "little"), int.from_bytes(payload[8:16], "little")
+        inner = msgspec.msgpack.decode(zstandard.ZstdDecompressor().decompress(payload[16 : 16 + csize], max_output_size=size))
+        buffers, offset = [], 16 + csize
+        for n in inner.get("binaryBufferLengths", ()):
+            offset += (8 - offset % 8) % 8
+            buffers.append(payload[offset : offset + n])
+            offset += n
+        for msg in inner.get("messages", ()):
+            self._apply(_with_arrays(msg, buffers))
+
+    def _apply(self, msg: dict[str, Any]) -> None:
+        kind, name = msg.get("type", ""), msg.get("name")
+        if not isinstance(name, str):
+            return  # not a scene node (the panel's elements are read from the page)
+        if kind == "RemoveSceneNodeMessage":
+            self.nodes.pop(name, None)
+        elif kind == "SetSceneNodeVisibilityMessage" and name in self.nodes:
+            self.nodes[name]["visible"] = msg["visible"]
+        elif kind == "SceneNodeUpdateMessage" and name in self.nodes:
+            self.nodes[name].update(msg["updates"])
+        elif isinstance(msg.get("props"), dict):
+            self.nodes[name] = {"type": kind, "visible": True, **msg["props"]}
+
+    def snapshot(self, exclude: tuple[str, ...] = ()) -> dict[str, dict[str, Any]]:
+        """Every node's properties now (arrays as bytes, so two snapshots compare with ``==``)."""
+        return {
+            name: {k: v.tobytes() if isinstance(v, np.ndarray) else v for k, v in node.items()}
+            for name, node in self.nodes.items() if name not in exclude
+        }
+
+    def segments(self, name: str) -> np.ndarray:
+        """The ``(k, 2, 3)`` segments a line-segments node shows now (none when hidden or absent)."""
+        node = self.nodes.get(name)
+        if node is None or not node.get("visible", True):
+            return np.zeros((0, 2, 3), np.float32)
+        return np.asarray(node["points"], np.float32).reshape(-1, 2, 3)
+
+
+def _with_arrays(obj: Any, buffers: list[bytes]) -> Any:
+    """``obj`` with every binary placeholder replaced by its numpy array (1-D, as sent)."""
+    if isinstance(obj, dict):
+        if "__binary_index" in obj and "dtype" in obj:
+            return np.frombuffer(buffers[obj["__binary_index"]], dtype=np.dtype(obj["dtype"]))
+        return {k: _with_arrays(v, buffers) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_with_arrays(v, buffers) for v in obj]
+    return obj
+
+
+def open_page(
+    browser: Any, url: str, timeout_s: float = 90.0, *, wire: SceneWire | None = None,
+    viewport: dict[str, int] | None = None,
+) -> tuple[Any, Any]:
+    """A new browser context at the test viewport and its page on ``url`` (toasts hidden).
+
+    Args:
+        browser: The session's chromium.
+        url: The dashboard's address.
+        timeout_s: For the page to load.
+        wire: Records the scene the dashboard sends to this page.
+        viewport: Instead of :data:`VIEWPORT`.
+    """
+    ctx = browser.new_context(viewport=viewport or VIEWPORT)
     page = ctx.new_page()
+    if wire is not None:
+        wire.attach(page)
     page.goto(url, timeout=timeout_s * 1000)
     hide_notifications(page)
     return ctx, page

@@ -64,7 +64,7 @@ def test_page_shows_both_coverage_maps_and_the_colour_scale(fleet_and_page: tupl
     scale = page.locator(".fleet-colour-scale")
     assert scale.is_visible()
     assert "P(W ≥ w_th)" in scale.inner_text()
-    bar = screenshot_of(scale)
+    bar = screenshot_of(page, scale)
     assert len(np.unique(bar.reshape(-1, 3), axis=0)) > 50, "the colour bar is not a gradient"
 
     def both_drawn() -> dict[str, tuple[float, float]] | None:
@@ -75,12 +75,17 @@ def test_page_shows_both_coverage_maps_and_the_colour_scale(fleet_and_page: tupl
     assert set(fr) == set(cfg.vehicles)
 
 
-def screenshot_of(locator: Any) -> np.ndarray:
-    import io
+def screenshot_of(page: Any, locator: Any) -> np.ndarray:
+    """The pixels of one element, cut from a screenshot of the page.
 
-    from PIL import Image
-
-    return np.asarray(Image.open(io.BytesIO(locator.screenshot())).convert("RGB"))
+    An element's own screenshot first scrolls it into view and waits for it to hold still, which on a
+    loaded machine took longer than the test allows; a cut from the page's screenshot needs neither.
+    """
+    box = locator.bounding_box()
+    assert box is not None, "the element is not on the page"
+    shot = screenshot(page)
+    x0, y0 = max(int(box["x"]), 0), max(int(box["y"]), 0)
+    return shot[y0 : int(box["y"] + box["height"]), x0 : int(box["x"] + box["width"])]
 
 
 def test_covered_area_grows_between_two_screenshots(fleet_and_page: tuple[Any, Any, Any]) -> None:
