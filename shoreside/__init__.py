@@ -8,6 +8,6 @@
 from shoreside.feed import TelemetryFeed
 from shoreside.scenarios import Scenario, scenarios
 from shoreside.state import FleetState
-from shoreside.view import TopView, top_view
+from shoreside.view import TopView, fit_view, top_view
 
-__all__ = ["FleetState", "Scenario", "TelemetryFeed", "TopView", "scenarios", "top_view"]
+__all__ = ["FleetState", "Scenario", "TelemetryFeed", "TopView", "fit_view", "scenarios", "top_view"]

@@ -6,7 +6,8 @@ what it got, and updates the viser scene and panel, each part at its own bounded
 rings and icons at ``render_hz``). viser queues what it sends per browser and drops superseded updates
 of the same node, so a slow browser costs memory bounded by the scene, never time on the Zenoh side.
 GUI callbacks run on viser's threads: they publish fault commands (reliable) and push what they asked
-onto the fault console's queue (a ``queue.SimpleQueue``) for the render thread to log.
+onto the fault console's queue (a ``queue.SimpleQueue``) for the render thread to log; a browser's
+connect callback fits that browser's camera to its canvas (``camera``) from the workspaces' fixed bounds.
 
 Scene frame: viser world = the fleet's local frame, x east, y north, z up (``set_up_direction("+z")``);
 headings are counter-clockwise from east, so a heading is a rotation about +z.
@@ -14,7 +15,8 @@ headings are counter-clockwise from east, so a heading is a rotation about +z.
 :class:`DashboardApp` composes the parts, each in its own module: the coverage layers
 (``coverage_layers``), the vehicles and their plans (``vehicles_view``), the acoustic traffic
 (``acoustic_traffic``), the pose graph (``pose_graph_view``), the plots (``time_plot``), the HTML panels
-(``panels``) and the fault console (``fault_console``), drawing with ``drawing`` and ``line_set``.
+(``panels``), the fault console (``fault_console``) and the camera (``camera``), drawing with ``drawing``
+and ``line_set``.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ from fleet.wire.messages import FaultCommand
 from shoreside.feed import TelemetryFeed
 from shoreside.state import FleetState
 from shoreside.ui.acoustic_traffic import draw_traffic
+from shoreside.ui.camera import CameraFit
 from shoreside.ui.coverage_layers import CoverageLayers
 from shoreside.ui.drawing import LAYER_P, LAYERS, VehicleColours, legend_for, scene_bounds
 from shoreside.ui.fault_console import FaultConsole
@@ -39,7 +42,6 @@ from shoreside.ui.panels import HtmlPanel, applied_html, events_html, links_html
 from shoreside.ui.pose_graph_view import PoseGraphView
 from shoreside.ui.time_plot import TimePlot
 from shoreside.ui.vehicles_view import VehiclesView, add_workspaces
-from shoreside.view import TopView, top_view
 from vehicle_agent.workspace import Workspace
 
 __all__ = ["DashboardApp", "DashboardSettings"]
@@ -129,7 +131,7 @@ class DashboardApp:
         self.graph = PoseGraphView(self.lines, self.colours)
         self.console = FaultConsole(publish, self._wake.set)
         self._layer_shown = LAYER_P
-        self.view: TopView = top_view(scene_bounds(self.workspaces))
+        self.camera = CameraFit(scene_bounds(self.workspaces))
 
     # ------------------------------------------------------------------------------------ lifecycle
 
@@ -164,13 +166,9 @@ class DashboardApp:
     def _build(self) -> None:
         s = self.server
         s.scene.set_up_direction("+z")
+        # the panel's width is what the camera sets aside for it (camera.PANEL_WIDTH_PX)
         s.gui.configure_theme(control_width="large", show_share_button=False, dark_mode=False)
-        v = self.view
-        s.initial_camera.position = v.position
-        s.initial_camera.look_at = v.look_at
-        s.initial_camera.up = (0.0, 1.0, 0.0)
-        s.initial_camera.fov = v.fov_rad
-        s.initial_camera.far = v.height_m * 4.0
+        self.camera.attach(s)
         for name in self.state.vehicles:
             self.colours.of(name)
         add_workspaces(s, self.workspaces, self.colours)

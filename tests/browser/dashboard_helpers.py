@@ -25,8 +25,9 @@ import pytest
 
 from fleet.config import Config, load_config
 from shoreside.colormap import palette_values
+from shoreside.ui.camera import view_for_canvas
 from shoreside.ui.drawing import scene_bounds
-from shoreside.view import TopView, top_view
+from shoreside.view import TopView
 from vehicle_agent.workspace import Workspace
 
 REPO = Path(__file__).resolve().parents[2]
@@ -127,9 +128,10 @@ def workspaces(cfg: Config) -> dict[str, Workspace]:
     return {n: Workspace.from_polygon(v.polygon, cfg.coverage.cell_m) for n, v in cfg.vehicles.items()}
 
 
-def dashboard_view(cfg: Config) -> TopView:
-    """The camera the dashboard opens with (``shoreside.ui.app``), for the viewport of these tests."""
-    return top_view(scene_bounds(workspaces(cfg)), aspect=VIEWPORT["width"] / VIEWPORT["height"])
+def dashboard_view(cfg: Config, viewport: dict[str, int] | None = None) -> TopView:
+    """The camera the dashboard fits to a browser of ``viewport`` (default :data:`VIEWPORT`) when it connects."""
+    vp = viewport or VIEWPORT
+    return view_for_canvas(scene_bounds(workspaces(cfg)), vp["width"], vp["height"])
 
 
 def workspace_pixels(shot: np.ndarray, view: TopView, ws: Workspace, inset_px: int = 4) -> np.ndarray:

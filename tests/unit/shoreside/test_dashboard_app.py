@@ -94,9 +94,30 @@ class Gui:
 class Server:
     def __init__(self) -> None:
         self.scene, self.gui, self.initial_camera = Scene(), Gui(), Node()
+        self.on_connect: list[Callable[[Any], None]] = []
+        self.on_disconnect: list[Callable[[Any], None]] = []
+
+    def on_client_connect(self, cb: Callable[[Any], None]) -> None:
+        self.on_connect.append(cb)
+
+    def on_client_disconnect(self, cb: Callable[[Any], None]) -> None:
+        self.on_disconnect.append(cb)
 
     def stop(self) -> None:
         pass
+
+
+class Client:
+    """A browser whose canvas is ``w`` x ``h`` px (0 x 0 before its first camera message with a size)."""
+
+    def __init__(self, w: int, h: int, client_id: int = 1) -> None:
+        self.client_id = client_id
+        self.camera = Node(image_width=w, image_height=h, client=self)
+        self.camera.on_update = self.camera.on_click  # type: ignore[method-assign]
+
+    @contextlib.contextmanager
+    def atomic(self) -> Iterator[None]:
+        yield
 
 
 class Feed:
@@ -199,3 +220,38 @@ def test_a_timed_scenario_is_cleared_its_duration_after_the_emulator_applied_it(
     feed.items = [("telemetry", Status(vehicle="auv1", t_s=341.0, mode="leg", east_m=140.0, north_m=-100.0, heading_rad=0.0))]
     app.step(102.0)
     assert len(sent) == 2 and sent[1].action == "clear" and sent[1].request_id.startswith("timed")
+
+
+def _on_screen(camera: Node, w: float, h: float) -> bool:
+    """Every workspace corner projects left of the panel for a straight-down camera where this one is."""
+    from shoreside.ui.camera import PANEL_WIDTH_PX
+    from shoreside.view import TopView
+
+    (e, n, height), look = camera.position, camera.look_at
+    up = getattr(camera, "up_direction", None) or camera.up  # a client's camera, or the initial one
+    assert (look[0], look[1]) == (e, n) and look[2] == 0.0 and up == (0.0, 1.0, 0.0)
+    v = TopView(center_east_m=e, center_north_m=n, height_m=height, fov_rad=camera.fov)
+    pts = [v.project(x, y, w, h) for ws in _workspaces().values() for x, y in ws.polygon]
+    return all(0 < x < w - PANEL_WIDTH_PX and 0 < y < h for x, y in pts)
+
+
+def test_each_browser_gets_a_camera_fitted_to_its_canvas() -> None:
+    _, server, _, _ = _app()
+    assert _on_screen(server.initial_camera, 1280, 960)
+    for i, (w, h) in enumerate(((1600, 1000), (1024, 768), (2560, 1080))):
+        client = Client(w, h, client_id=i)
+        for cb in server.on_connect:
+            cb(client)
+        assert _on_screen(client.camera, w, h), (w, h)
+
+
+def test_a_browser_without_a_canvas_size_yet_is_fitted_on_its_first_camera_message_with_one() -> None:
+    _, server, _, _ = _app()
+    client = Client(0, 0)
+    for cb in server.on_connect:
+        cb(client)
+    assert not hasattr(client.camera, "position") and client.camera.callbacks
+    client.camera.image_width, client.camera.image_height = 1600, 1000
+    for cb in client.camera.callbacks:
+        cb(client.camera)
+    assert _on_screen(client.camera, 1600, 1000)
