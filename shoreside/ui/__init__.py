@@ -3,10 +3,12 @@
 ``app`` composes the parts; ``drawing`` holds the colours, heights, layers and segment builders;
 ``line_set`` the viser line-set wrapper; ``scene_paths`` every scene node's path; ``coverage_layers``,
 ``vehicles_view``, ``acoustic_traffic`` and ``pose_graph_view`` draw the scene; ``time_plot`` and ``panels``
-the panel; ``fault_console`` the operator's controls over the channel.
+the panel; ``fault_console`` the operator's controls over the channel; ``camera`` fits each browser's
+first view to its canvas.
 """
 
 from shoreside.ui.app import DashboardApp, DashboardSettings
+from shoreside.ui.camera import PANEL_WIDTH_PX, CameraFit, view_for_canvas
 from shoreside.ui.drawing import (
     LAYER_BOTH,
     LAYER_MEAN,
@@ -29,6 +31,8 @@ __all__ = [
     "LAYER_MEAN",
     "LAYER_P",
     "LAYER_TRUTH",
+    "PANEL_WIDTH_PX",
+    "CameraFit",
     "DashboardApp",
     "DashboardSettings",
     "FaultConsole",
@@ -40,4 +44,5 @@ __all__ = [
     "legend_for",
     "plan_parts",
     "scene_bounds",
+    "view_for_canvas",
 ]

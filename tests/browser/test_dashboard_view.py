@@ -56,30 +56,31 @@ def _side_drawn(band: np.ndarray) -> float:
     return float(band.any(axis=1).mean()) if band.size else 0.0
 
 
-def outlines_on_screen(shot: np.ndarray, panel_left_px: float, n: int) -> dict[str, Any]:
-    """Per vehicle, from the colours on the screen: its outline's box ``(x0, x1, y0, y1)`` px and the share
-    of each side drawn (None when no side of it is on the screen).
+def outlines_on_screen(shot: np.ndarray, panel_left_px: float, names: list[str]) -> dict[str, Any]:
+    """Per vehicle (in the config's order, which hands out the colours), from the colours on the screen:
+    its outline's box ``(x0, x1, y0, y1)`` px and the share of each side drawn (None when no side of it
+    is on the screen).
 
     The north and south sides are the rows where the vehicle's colour runs furthest; the box spans them.
     A side shared with the neighbouring workspace may be drawn in either colour.
     """
     h = shot.shape[0]
-    near = [np.linalg.norm(shot.astype(np.float64) - VEHICLE_RGB[i], axis=2) < 45.0 for i in range(n)]
+    near = [np.linalg.norm(shot.astype(np.float64) - VEHICLE_RGB[i], axis=2) < 45.0 for i in range(len(names))]
     for mask in near:
         mask[:, int(panel_left_px) :] = False  # the panel's own swatches of the colours
         mask[h - GIZMO_PX :, :GIZMO_PX] = False
     outline = np.logical_or.reduce(near)
     out: dict[str, Any] = {}
-    for i, mask in enumerate(near):
+    for name, mask in zip(names, near, strict=True):
         runs = mask.sum(axis=1)
         rows = np.nonzero(runs >= 0.5 * runs.max())[0] if runs.max() >= 20 else []
         if len(rows) == 0:
-            out[f"auv{i + 1}"] = None
+            out[name] = None
             continue
         y0, y1 = int(rows.min()), int(rows.max())
         xs = np.nonzero(mask[rows].any(axis=0))[0]
         x0, x1 = int(xs.min()), int(xs.max())
-        out[f"auv{i + 1}"] = {"box": (x0, x1, y0, y1), "sides": {
+        out[name] = {"box": (x0, x1, y0, y1), "sides": {
             "north": _side_drawn(outline[max(y0 - 1, 0) : y0 + 2, x0 + 3 : x1 - 2].T),
             "south": _side_drawn(outline[y1 - 1 : y1 + 2, x0 + 3 : x1 - 2].T),
             "west": _side_drawn(outline[y0 + 3 : y1 - 2, max(x0 - 1, 0) : x0 + 2]),
@@ -102,13 +103,14 @@ def test_first_view_frames_both_workspaces_at_16_by_10(empty_dashboard: tuple[An
     seen: list[dict[str, Any]] = []
 
     def framed() -> bool:
-        seen.append(outlines_on_screen(screenshot(page), box["x"], len(names)))
+        seen.append(outlines_on_screen(screenshot(page), box["x"], names))
         for o in seen[-1].values():
             if o is None:
                 return False
             x0, x1, y0, y1 = o["box"]
             inside = x0 >= 3 and y0 >= 3 and x1 <= box["x"] - 3 and y1 <= h - 4
-            if not inside or min(o["sides"].values()) < 0.9:
+            # the vehicle's name, at the north-west corner, hides a little of the north side
+            if not inside or min(o["sides"].values()) < 0.85:
                 return False
         return True
 
