@@ -7,6 +7,7 @@ with a message saying what to install. Everything listens on loopback, on free p
 
 from __future__ import annotations
 
+import contextlib
 import io
 import os
 import queue
@@ -150,9 +151,14 @@ def screenshot(page: Any, path: Path | None = None) -> np.ndarray:
     """The page as ``(h, w, 3)`` uint8 RGB (also saved as ``path``)."""
     from PIL import Image
 
-    # a software-rendered page on a busy machine can take longer than playwright's default 30 s
-    data = page.screenshot(path=str(path) if path else None, timeout=START_TIMEOUT_S * 1000)
+    data = page.screenshot(path=str(path) if path else None)
     return np.asarray(Image.open(io.BytesIO(data)).convert("RGB"))
+
+
+def slow_page_timeouts(page: Any) -> None:
+    """Give the page's actions and screenshots :data:`START_TIMEOUT_S` (playwright's default is 30 s): a
+    software-rendered page on a busy machine can take longer than that to answer."""
+    page.set_default_timeout(START_TIMEOUT_S * 1000)
 
 
 def hide_notifications(page: Any) -> None:
@@ -176,7 +182,8 @@ def wait_for(page: Any, what: str, pred: Callable[[], Any], timeout_s: float = 9
             return value
         if time.monotonic() > deadline:
             ARTEFACTS.mkdir(parents=True, exist_ok=True)
-            page.screenshot(path=str(ARTEFACTS / f"timeout-{'-'.join(what.split())}.png"))
+            with contextlib.suppress(Exception):  # the artefact must not hide why the wait failed
+                page.screenshot(path=str(ARTEFACTS / f"timeout-{'-'.join(what.split())}.png"))
             raise AssertionError(f"timed out waiting for {what}")
         page.wait_for_timeout(250)
 
@@ -313,6 +320,7 @@ def open_page(
     """
     ctx = browser.new_context(viewport=viewport or VIEWPORT)
     page = ctx.new_page()
+    slow_page_timeouts(page)
     if wire is not None:
         wire.attach(page)
     page.goto(url, timeout=timeout_s * 1000)

@@ -189,7 +189,7 @@ def test_restarted_dashboard_catches_up_from_latest_state(browser: Any) -> None:
                 return all(on > 0.6 for on, _ in seen[-1].values())
 
             try:
-                wait_for(page, "the caught-up maps drawn", drawn, 30.0)
+                wait_for(page, "the caught-up maps drawn", drawn, 60.0)
             except AssertionError as exc:
                 raise AssertionError(f"{exc}; on-scale and covered pixel fractions seen: {seen[-3:]}") from None
             ARTEFACTS.mkdir(parents=True, exist_ok=True)

@@ -19,7 +19,6 @@ import numpy as np
 import pytest
 from dashboard_helpers import (
     ARTEFACTS,
-    START_TIMEOUT_S,
     TWO_VEHICLES,
     DashboardProcess,
     SceneWire,
@@ -71,9 +70,8 @@ def still_fleet(browser: Any) -> Iterator[tuple[SyntheticFleet, Any, SceneWire]]
 
 def choose(page: Any, label: str, option: str) -> None:
     """Pick ``option`` in the panel's dropdown ``label`` as an operator would."""
-    # a software-rendered page on a busy machine can take longer than playwright's default 30 s to answer
-    page.get_by_label(label, exact=True).click(timeout=START_TIMEOUT_S * 1000)
-    page.get_by_role("option", name=option, exact=True).click(timeout=START_TIMEOUT_S * 1000)
+    page.get_by_label(label, exact=True).click()
+    page.get_by_role("option", name=option, exact=True).click()
 
 
 def cell_samples(shot: np.ndarray, fleet: SyntheticFleet, name: str, step: int = 4) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

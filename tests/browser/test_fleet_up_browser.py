@@ -36,6 +36,7 @@ from dashboard_helpers import (
     map_times,
     mission_time,
     screenshot,
+    slow_page_timeouts,
     wait_for,
 )
 
@@ -97,6 +98,7 @@ def fleet_page(browser: Any, tmp_path_factory: pytest.TempPathFactory) -> Iterat
         url = fleet.url()
         ctx = browser.new_context(viewport=VIEWPORT)
         page = ctx.new_page()
+        slow_page_timeouts(page)
         page.goto(url, timeout=90_000)
         hide_notifications(page)
         yield page
