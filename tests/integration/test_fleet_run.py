@@ -68,7 +68,7 @@ def test_nonfinite_readings_are_rejected_counted_and_the_mission_continues(monke
     run.sim.inject_nonfinite("gps", 2)
     while not run.done:
         run.step()
-    s = run.summary()
+    s = run.result().as_dict()
     assert s["rejected"] == {"compass_nonfinite": 3, "dvl_nonfinite": 5, "gps_nonfinite": 2}
     b = run.estimator.belief()
     assert np.isfinite([b.east_m, b.north_m, b.yaw_rad]).all() and np.isfinite(b.cov_en_m2).all()
