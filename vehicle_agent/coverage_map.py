@@ -17,10 +17,10 @@ Crediting: ``per-pass`` (default) applies each swept segment once (cells tile th
 see :mod:`vehicle_agent.swath`), so a cell is credited once per pass. ``per-sample`` steps along the track
 every ``sample_step_m`` and updates the cells on the beam line at each step, as the authors' code did.
 
-Speed: the work is done by compiled kernels (numba) that sweep a whole run of segments at once, look the
-readings up in the flat Lemma 1 tables and combine them into the tiles in place, cell by cell in segment
-order, so a run gives exactly what applying its segments one at a time does
-(``tests/unit/vehicle_agent/test_coverage_engine.py`` holds the per-segment reference).
+Speed: the work is done by compiled kernels (numba, :mod:`vehicle_agent.coverage_kernels`) that sweep a
+whole run of segments at once, look the readings up in the flat Lemma 1 tables and combine them into the
+tiles in place, cell by cell in segment order, so a run gives exactly what applying its segments one at a
+time does (``tests/unit/vehicle_agent/test_coverage_engine.py`` holds the per-segment reference).
 """
 
 from __future__ import annotations
@@ -34,38 +34,36 @@ from typing import Protocol
 
 import numpy as np
 import numpy.typing as npt
-from numba import njit
 
 from fleet.config import CoverageConfig
 from vehicle_agent.beliefs import PoseBelief, wrap_angle
-from vehicle_agent.reading_model import (
-    ConfidenceLevels,
-    KernelTables,
-    SingleReadingModel,
-    slice_index,
-    table_at,
-    table_blend,
-    table_rows,
+from vehicle_agent.coverage_kernels import (
+    G_T0X,
+    G_T0Y,
+    SWEEP_ALL,
+    SWEEP_MARK,
+    SWEEP_MASKED,
+    Q,
+    apply_cells,
+    gather_level,
+    restore_cells,
+    sweep,
 )
+from vehicle_agent.reading_model import ConfidenceLevels, KernelTables, SingleReadingModel, slice_index
 from vehicle_agent.swath import (
     CellReadings,
     beam_line_cells,
-    column_range,
     cross_track_sigma,
-    cross_track_sigma_nb,
 )
 from vehicle_agent.workspace import Workspace
 
 __all__ = ["CellMask", "CoverageMap", "CoverageMetrics", "MapSnapshot", "TrackArrays", "TrackLike"]
 
-_Q = 65535.0
+_Q = Q
 F32Array = npt.NDArray[np.float32]
 U16Array = npt.NDArray[np.uint16]
 I32Array = npt.NDArray[np.int32]
 
-_SWEEP_ALL, _SWEEP_MASKED, _SWEEP_MARK = 0, 1, 2  # what the sweep kernel does with each swept cell
-# Integer geometry handed to the kernels, by index.
-_G_LO0, _G_LO1, _G_HI0, _G_HI1, _G_T0X, _G_T0Y, _G_WX0, _G_WY0, _G_NX, _G_NY, _G_TILE, _G_TH = range(12)
 
 
 @dataclass(frozen=True, slots=True)
@@ -242,12 +240,12 @@ class CoverageMap:
         with ``only``, applied to the cells it holds and no others.
         """
         if only is None:
-            return self._sweep_track(track, recorded, _SWEEP_ALL, self._no_mask)
-        return self._sweep_track(track, recorded, _SWEEP_MASKED, only)
+            return self._sweep_track(track, recorded, SWEEP_ALL, self._no_mask)
+        return self._sweep_track(track, recorded, SWEEP_MASKED, only)
 
     def mark_track(self, track: TrackLike, recorded: npt.NDArray[np.bool_] | None, into: CellMask) -> int:
         """Add the cells the recorded segments of ``track`` sweep (per-pass) to ``into``; returns how many."""
-        return self._sweep_track(track, recorded, _SWEEP_MARK, into)
+        return self._sweep_track(track, recorded, SWEEP_MARK, into)
 
     def cell_mask(self) -> CellMask:
         """An empty set of this map's stored cells."""
@@ -259,7 +257,7 @@ class CoverageMap:
     def restore_cells(self, snap: MapSnapshot, cells: CellMask) -> int:
         """Return the cells in ``cells`` (only those) to their state in ``snap``; returns how many."""
         self._reserve(int(np.count_nonzero(cells.tiles)))
-        return int(_restore_cells(
+        return int(restore_cells(
             cells.cells, cells.tiles, snap.index, snap.mean, self._pool, self._index, self._owned,
             self._free, self._nfree, self._mean, self._geo,
         ))
@@ -278,7 +276,7 @@ class CoverageMap:
         tabs = self.model.kernel_tables()
         done, start = 0, 0
         while True:
-            start, got, need, slice_code = _sweep(
+            start, got, need, slice_code = sweep(
                 e, n, y, cov, rec, start, self.model.max_range_m, self.cfg.cell_m,
                 tabs.flat, tabs.offset, tabs.rows, tabs.step_m, tabs.sigma_min_m, tabs.log_ratio, tabs.n_sigma,
                 self._pool, self._index, self._owned, self._free, self._nfree,
@@ -292,7 +290,7 @@ class CoverageMap:
             if slice_code >= 0:
                 tabs = self.model.kernel_tables([slice_code - 1])
             self._reserve(need)
-        if mode == _SWEEP_MARK:
+        if mode == SWEEP_MARK:
             return done
         self.updates += done
         return done
@@ -342,7 +340,7 @@ class CoverageMap:
         tx0, tx1 = max(int(ix.min()), self._lo[0]) // t, min(int(ix.max()), self._hi[0] - 1) // t
         ty0, ty1 = max(int(iy.min()), self._lo[1]) // t, min(int(iy.max()), self._hi[1] - 1) // t
         self._reserve(max(tx1 - tx0 + 1, 0) * max(ty1 - ty0 + 1, 0))
-        done = int(_apply_cells(
+        done = int(apply_cells(
             ix, iy, mu, j, s, tabs.flat, tabs.offset, tabs.rows, tabs.step_m,
             self._pool, self._index, self._owned, self._free, self._nfree,
             self._mean, self._mean_w, self._geo,
@@ -409,7 +407,7 @@ class CoverageMap:
         t = self.tile
         if not (self._lo[0] <= ix < self._hi[0] and self._lo[1] <= iy < self._hi[1]):
             return out
-        slot = int(self._index[ix // t - self._geo[_G_T0X], iy // t - self._geo[_G_T0Y]])
+        slot = int(self._index[ix // t - self._geo[G_T0X], iy // t - self._geo[G_T0Y]])
         if slot < 0:
             return out
         out[: self._kp] = self._tile(slot)[ix % t, iy % t].astype(np.float64) / _Q
@@ -419,7 +417,7 @@ class CoverageMap:
         """(nx, ny) P(W >= w_th) scaled by 65535, gathered from the tiles."""
         out = np.zeros(self.workspace.shape, dtype=np.uint16)
         if self.levels.th_index < self._kp:
-            _gather_level(self._pool, self._index, self._geo, self.levels.th_index, out)
+            gather_level(self._pool, self._index, self._geo, self.levels.th_index, out)
         return out
 
     @property
@@ -466,7 +464,7 @@ class CoverageMap:
         return int(np.count_nonzero(used)) * int(self._pool[0].nbytes)
 
 
-# ---------------------------------------------------------------------------------------- kernels
+# ---------------------------------------------------------------------------------------- helpers
 
 def offset_missing(tabs: KernelTables, j: int) -> bool:
     """Whether blend j (:func:`slice_index`) reads a slice ``tabs`` lacks."""
@@ -492,269 +490,6 @@ def _load_kernels() -> None:
     cmap.record_track(track, only=cells)
     cmap.apply(CellReadings(np.array([8]), np.array([8]), np.array([1.0]), 0.3))
     cmap.metrics()
-
-
-@njit(cache=True, nogil=True)
-def _gather_level(pool: U16Array, index: I32Array, geo: npt.NDArray[np.int64], level: int, out: U16Array) -> None:
-    """``out`` (nx, ny) ← stored level ``level`` of every workspace-box cell that has a tile."""
-    t = geo[_G_TILE]
-    for gx in range(geo[_G_NX]):
-        ix = gx + geo[_G_WX0]
-        tx = ix // t
-        lx = ix - tx * t
-        for gy in range(geo[_G_NY]):
-            iy = gy + geo[_G_WY0]
-            ty = iy // t
-            slot = index[tx - geo[_G_T0X], ty - geo[_G_T0Y]]
-            if slot >= 0:
-                out[gx, gy] = pool[slot, lx, iy - ty * t, level]
-
-
-@njit(cache=True, nogil=True, fastmath={"reassoc", "nsz"})
-def _weighted_sum(row: U16Array, w: npt.NDArray[np.float64]) -> float:
-    """sum_k (row_k / 65535) w_k, in float64; summed in any order (as BLAS does), so it vectorises."""
-    acc = 0.0
-    for k in range(row.shape[0]):
-        acc += (np.float64(row[k]) * (1.0 / _Q)) * w[k]
-    return acc
-
-
-@njit(cache=True, nogil=True)
-def _writable(
-    tx: int, ty: int, pool: U16Array, index: I32Array, owned: npt.NDArray[np.uint8], free: I32Array,
-    nfree: npt.NDArray[np.int64],
-) -> U16Array:
-    """The (T, T, K') tile at index (tx, ty), taken from the free slots (zeroed, or copied from the tile a
-    snapshot shares) unless the map owns it already."""
-    slot = index[tx, ty]
-    if slot < 0 or owned[slot] == 0:
-        nfree[0] -= 1
-        new = free[nfree[0]]
-        dst = pool[new]
-        if slot < 0:
-            dst[:] = 0
-        else:
-            dst[:] = pool[slot]
-        index[tx, ty] = new
-        owned[new] = 1
-        return dst
-    return pool[slot]
-
-
-@njit(cache=True, nogil=True)
-def _gains(flat: F32Array, at: tuple[bool, int, int, int, int, np.float32, np.float32, np.float32]) -> bool:
-    """Whether the reading located by ``at`` (:func:`table_rows`) raises the lowest level at all."""
-    ok, pr, qr, rr, tr, a, b, f = at
-    if not ok:
-        return False
-    lo0 = a * flat[pr, 0] + b * flat[rr, 0]
-    return bool(lo0 + (a * flat[qr, 0] + b * flat[tr, 0] - lo0) * f > 0.0)
-
-
-@njit(cache=True, nogil=True)
-def _combine(
-    tile: U16Array, lx: int, ly: int, gx: int, gy: int, flat: F32Array,
-    at: tuple[bool, int, int, int, int, np.float32, np.float32, np.float32],
-    mean: F32Array, mean_w: npt.NDArray[np.float64], geo: npt.NDArray[np.int64],
-) -> None:
-    """G ← 1 − (1 − G)(1 − Ğ) in cell (lx, ly) of its ``tile``, and the mean grid at workspace cell (gx, gy)."""
-    _, pr, qr, rr, tr, a, b, f = at
-    row = tile[lx, ly]
-    _blend_combine(flat[pr], flat[qr], flat[rr], flat[tr], a, b, f, row)
-    if 0 <= gx < geo[_G_NX] and 0 <= gy < geo[_G_NY]:
-        mean[gx, gy] = np.float32(0.5 + _weighted_sum(row, mean_w))
-
-
-@njit(cache=True, nogil=True)
-def _blend_combine(
-    p: F32Array, q_: F32Array, r: F32Array, t: F32Array, a: np.float32, b: np.float32, f: np.float32, row: U16Array
-) -> None:
-    """row_k ← max(row_k, rint(65535 (G + Ğ − G Ğ))), Ğ_k as :func:`blend_rows`, G_k = row_k / 65535."""
-    inv_q = np.float32(1.0 / _Q)
-    qq = np.float32(_Q)
-    for k in range(row.shape[0]):
-        lo = a * p[k] + b * r[k]
-        hi = a * q_[k] + b * t[k]
-        gs = lo + (hi - lo) * f
-        old = np.float32(row[k])
-        og = old * inv_q
-        v = np.rint((og + gs - og * gs) * qq)
-        row[k] = np.uint16(v if v > old else old)
-
-
-@njit(cache=True, nogil=True)
-def _apply_cells(
-    ix: npt.NDArray[np.int64], iy: npt.NDArray[np.int64], mu: npt.NDArray[np.float64], j: int, s: float,
-    flat: F32Array, offset: npt.NDArray[np.int64], rows: npt.NDArray[np.int64], step_m: npt.NDArray[np.float64],
-    pool: U16Array, index: I32Array, owned: npt.NDArray[np.uint8], free: I32Array,
-    nfree: npt.NDArray[np.int64], mean: F32Array, mean_w: npt.NDArray[np.float64],
-    geo: npt.NDArray[np.int64],
-) -> int:
-    """One reading (one sigma) into its cells; returns the cells updated."""
-    done = 0
-    for i in range(ix.shape[0]):
-        cx, cy = ix[i], iy[i]
-        if not (geo[_G_LO0] <= cx < geo[_G_HI0] and geo[_G_LO1] <= cy < geo[_G_HI1]):
-            continue
-        at = table_rows(offset, rows, step_m, j, s, abs(mu[i]))
-        if _gains(flat, at):
-            t = geo[_G_TILE]
-            tx, ty = cx // t, cy // t
-            tile = _writable(tx - geo[_G_T0X], ty - geo[_G_T0Y], pool, index, owned, free, nfree)
-            _combine(tile, cx - tx * t, cy - ty * t, cx - geo[_G_WX0], cy - geo[_G_WY0], flat, at, mean, mean_w, geo)
-            done += 1
-    return done
-
-
-@njit(cache=True, nogil=True)
-def _any_tile(tile_mask: npt.NDArray[np.uint8], tx0: int, tx1: int, ty0: int, ty1: int) -> bool:
-    for tx in range(tx0, tx1 + 1):
-        for ty in range(ty0, ty1 + 1):
-            if tile_mask[tx, ty]:
-                return True
-    return False
-
-
-@njit(cache=True, nogil=True)
-def _restore_cells(
-    mask: npt.NDArray[np.uint8], tile_mask: npt.NDArray[np.uint8], snap_index: I32Array, snap_mean: F32Array,
-    pool: U16Array, index: I32Array, owned: npt.NDArray[np.uint8], free: I32Array, nfree: npt.NDArray[np.int64],
-    mean: F32Array, geo: npt.NDArray[np.int64],
-) -> int:
-    """Every cell set in ``mask`` back to its value in a snapshot (index, mean grid); returns the cells."""
-    t = geo[_G_TILE]
-    lo0, lo1 = geo[_G_LO0], geo[_G_LO1]
-    done = 0
-    for tx in range(index.shape[0]):
-        for ty in range(index.shape[1]):
-            if not tile_mask[tx, ty] or index[tx, ty] < 0:
-                continue  # no dirty cell here, or no tile: the cells are at their start value in both
-            tile = _writable(tx, ty, pool, index, owned, free, nfree)
-            src = snap_index[tx, ty]
-            ix0, iy0 = (tx + geo[_G_T0X]) * t, (ty + geo[_G_T0Y]) * t
-            for lx in range(t):
-                mx = ix0 + lx - lo0
-                if mx < 0 or mx >= mask.shape[0]:
-                    continue
-                for ly in range(t):
-                    my = iy0 + ly - lo1
-                    if my < 0 or my >= mask.shape[1] or mask[mx, my] == 0:
-                        continue
-                    if src < 0:
-                        tile[lx, ly] = 0
-                    else:
-                        tile[lx, ly] = pool[src, lx, ly]
-                    gx, gy = ix0 + lx - geo[_G_WX0], iy0 + ly - geo[_G_WY0]
-                    if 0 <= gx < geo[_G_NX] and 0 <= gy < geo[_G_NY]:
-                        mean[gx, gy] = snap_mean[gx, gy]
-                    done += 1
-    return done
-
-
-@njit(cache=True, nogil=True)
-def _sweep(
-    e: npt.NDArray[np.float64], n: npt.NDArray[np.float64], y: npt.NDArray[np.float64],
-    cov: npt.NDArray[np.float64], rec: npt.NDArray[np.bool_], start: int, max_range_m: float, cell_m: float,
-    flat: F32Array, offset: npt.NDArray[np.int64], rows: npt.NDArray[np.int64], step_m: npt.NDArray[np.float64],
-    sigma_min_m: float, log_ratio: float, n_sigma: int,
-    pool: U16Array, index: I32Array, owned: npt.NDArray[np.uint8], free: I32Array,
-    nfree: npt.NDArray[np.int64], mean: F32Array, mean_w: npt.NDArray[np.float64],
-    geo: npt.NDArray[np.int64], mode: int, mask: npt.NDArray[np.uint8], tile_mask: npt.NDArray[np.uint8],
-) -> tuple[int, int, int, int]:
-    """Per-pass crediting of segments ``start..`` (as :func:`vehicle_agent.swath.segment_cells` + apply).
-
-    ``mode``: ``_SWEEP_ALL`` applies every cell; ``_SWEEP_MASKED`` only the cells set in ``mask`` (over the
-    stored box), skipping segments with no cell in a tile set in ``tile_mask``; ``_SWEEP_MARK`` applies
-    nothing and sets the swept cells in ``mask`` and their tiles in ``tile_mask``.
-
-    Returns (the segment to resume at, else -1; cells updated or marked; the free tiles that segment needs;
-    the table slice it needs built plus one, else -1). The kernel stops before a segment whose blend needs
-    a slice not built yet, or that could touch more tiles than the pool has free.
-    """
-    done = 0
-    t = geo[_G_TILE]
-    lo0, lo1, hi0, hi1 = geo[_G_LO0], geo[_G_LO1], geo[_G_HI0] - 1, geo[_G_HI1] - 1
-    t0x, t0y, wx0, wy0 = geo[_G_T0X], geo[_G_T0Y], geo[_G_WX0], geo[_G_WY0]
-    for i in range(start, rec.shape[0]):
-        if not rec[i]:
-            continue
-        e0, n0, y0, e1, n1, y1 = e[i], n[i], y[i], e[i + 1], n[i + 1], y[i + 1]
-        c00 = 0.5 * (cov[i, 0] + cov[i + 1, 0])
-        c01 = 0.5 * (cov[i, 1] + cov[i + 1, 1])
-        c11 = 0.5 * (cov[i, 2] + cov[i + 1, 2])
-        reach = max_range_m + 5.0 * max(cross_track_sigma_nb(c00, c01, c11, y0), 0.0) + 1.0
-        dyaw = (y1 - y0 + math.pi) % (2.0 * math.pi) - math.pi
-        a0x, a0y = math.cos(y0), math.sin(y0)
-        a1x, a1y = math.cos(y1), math.sin(y1)
-        xa, xb, xc, xd = e0 - reach * a0y, e0 + reach * a0y, e1 - reach * a1y, e1 + reach * a1y
-        ya, yb, yc, yd = n0 + reach * a0x, n0 - reach * a0x, n1 + reach * a1x, n1 - reach * a1x
-        bx0 = max(math.floor(min(min(xa, xb), min(xc, xd)) / cell_m), lo0)
-        bx1 = min(math.floor(max(max(xa, xb), max(xc, xd)) / cell_m), hi0)
-        by0 = max(math.floor(min(min(ya, yb), min(yc, yd)) / cell_m), lo1)
-        by1 = min(math.floor(max(max(ya, yb), max(yc, yd)) / cell_m), hi1)
-        if bx1 < bx0 or by1 < by0:
-            continue
-        if mode == _SWEEP_MASKED and not _any_tile(tile_mask, bx0 // t - t0x, bx1 // t - t0x, by0 // t - t0y, by1 // t - t0y):
-            continue
-        need = 0 if mode == _SWEEP_MARK else (bx1 // t - bx0 // t + 1) * (by1 // t - by0 // t + 1)
-        j, s = slice_index(cross_track_sigma_nb(c00, c01, c11, y0 + 0.5 * dyaw), sigma_min_m, log_ratio, n_sigma)
-        if mode != _SWEEP_MARK and (offset[j + 1] < 0 or (j >= 0 and offset[j + 2] < 0)):
-            return i, done, need, j + 1
-        if nfree[0] < need:
-            return i, done, need, -1
-        blend = table_blend(offset, rows, step_m, -1 if mode == _SWEEP_MARK else j, s)  # marking reads no table
-        tile = pool[0]  # the tile of the last cell written, while the next ones stay in it
-        tile_x, tile_y = -1, -1
-        de, dn = e1 - e0, n1 - n0
-        # On a straight segment yaw = y0 + f * 0 is y0 exactly: its sine and cosine once, not per cell.
-        straight = dyaw == 0.0
-        sy0, cy0 = math.sin(y0), math.cos(y0)
-        for cx in range(bx0, bx1 + 1):
-            ce = (cx + 0.5) * cell_m
-            r0, r1 = column_range(ce, e0, n0, a0x, a0y, e1, n1, a1x, a1y, by0, by1, cell_m)
-            if r1 < r0:
-                continue
-            tx = cx // t
-            lx, gx = cx - tx * t, cx - wx0
-            tx -= t0x
-            ty = r0 // t
-            ly = r0 - ty * t - 1
-            ty -= t0y
-            for cy in range(r0, r1 + 1):
-                ly += 1
-                if ly == t:
-                    ly = 0
-                    ty += 1
-                cn = (cy + 0.5) * cell_m
-                u0 = a0x * (ce - e0) + a0y * (cn - n0)
-                u1 = a1x * (ce - e1) + a1y * (cn - n1)
-                if not (u0 >= 0.0 and u1 < 0.0):
-                    continue
-                f = u0 / (u0 - u1)
-                if straight:
-                    sy, cy_ = sy0, cy0
-                else:
-                    yaw = y0 + f * dyaw
-                    sy, cy_ = math.sin(yaw), math.cos(yaw)
-                mu = -sy * (ce - (e0 + f * de)) + cy_ * (cn - (n0 + f * dn))
-                if abs(mu) > reach:
-                    continue
-                if mode == _SWEEP_MARK:
-                    mask[cx - lo0, cy - lo1] = 1
-                    tile_mask[tx, ty] = 1
-                    done += 1
-                    continue
-                if mode == _SWEEP_MASKED and mask[cx - lo0, cy - lo1] == 0:
-                    continue
-                at = table_at(blend, abs(mu))
-                if not _gains(flat, at):
-                    continue
-                if tx != tile_x or ty != tile_y:
-                    tile = _writable(tx, ty, pool, index, owned, free, nfree)
-                    tile_x, tile_y = tx, ty
-                _combine(tile, lx, ly, gx, cy - wy0, flat, at, mean, mean_w, geo)
-                done += 1
-    return -1, done, 0, -1
 
 
 _load_kernels()

@@ -126,3 +126,14 @@ def test_the_purity_check_catches_an_io_import() -> None:
     """The check itself can fail: the MAVLink codec (an adapter) loads pymavlink."""
     loaded, _ = _loaded_after_import("fleet.mavlink.codec")
     assert "pymavlink" in loaded
+
+
+def test_no_function_in_the_packages_is_over_80_lines() -> None:
+    long = []
+    for mod, path in modules().items():
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+                n = node.end_lineno - node.lineno + 1 if node.end_lineno else 0
+                if n > 80:
+                    long.append(f"{mod}.{node.name}: {n} lines")
+    assert long == []

@@ -114,11 +114,11 @@ def test_duplicate_and_late_packets_add_nothing() -> None:
     core = fleet.by_name["auv2"].core
     coop = core.coop
     assert coop is not None
-    n_factors = len(core.estimator.smoother._factors)
+    n_factors = len(core.estimator.smoother._graph.factors)
     n_nodes = len(core.estimator.smoother.foreign_nodes())
     for rx in (got[-1], got[-1], got[-3], got[0]):
         core.on_arrival(rx)
-    assert len(core.estimator.smoother._factors) == n_factors
+    assert len(core.estimator.smoother._graph.factors) == n_factors
     assert len(core.estimator.smoother.foreign_nodes()) == n_nodes
     assert coop.stats["duplicate"] == 4  # each of these slots was used once already
 
@@ -140,10 +140,10 @@ def test_a_packet_overtaken_by_a_newer_one_is_stale() -> None:
     core.on_arrival = hold_the_second  # type: ignore[method-assign]
     while coop.stats["packets_used"] < 3:
         fleet.step()
-    n_factors = len(core.estimator.smoother._factors)
+    n_factors = len(core.estimator.smoother._graph.factors)
     original(held[0])
     assert coop.stats["stale"] == 1
-    assert len(core.estimator.smoother._factors) == n_factors
+    assert len(core.estimator.smoother._graph.factors) == n_factors
     # The team still converges on the newer packets: the next ones are used.
     used = coop.stats["packets_used"]
     while coop.stats["packets_used"] == used:

@@ -393,7 +393,7 @@ def test_a_diverging_chain_solve_is_an_estimator_error(monkeypatch: pytest.Monke
 
     sm, truth = _dead_reckoned(20)
     sm.add_position_fix(20, _fix(np.random.default_rng(1), 20, truth[20]))
-    monkeypatch.setattr(smoother_module, "_chain_solve", lambda *args: -1)
+    monkeypatch.setattr(smoother_module, "chain_solve", lambda *args: -1)
     with pytest.raises(EstimatorError, match="diverged"):
         sm.optimize()
     assert sm.global_update_pending and sm.window_size == 21
