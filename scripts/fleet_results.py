@@ -32,6 +32,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from scripts.nees_reference import consistent_reference  # noqa: E402
 from simulation.experiments import complete_in_truth, run_cases, summarize_by_label, tune_lawnmower  # noqa: E402
 
 CONFIG = str(REPO / "configs" / "two_vehicles.toml")
@@ -246,6 +247,31 @@ def consistency(seeds: list[int]) -> tuple[str, list[dict[str, Any]]]:
             f"| {label} | {len(vs)} | {100 * _nees_inside(vs):.1f} % | {np.mean([v['nees']['mean'] for v in vs]):.2f} "
             f"| {100 * min(v['nees']['inside_95'] for v in vs):.1f} % |"
         )
+    n = len(vs)
+    means = {label: float(np.mean([v["nees"]["mean"] for r in results if r["label"] == label for v in r["vehicles"].values()]))
+             for label in ("0%", "50%")}
+    ref = consistent_reference(duration_s=int(np.mean([v["nees"]["keyframes"] for v in vs])))
+    rng = np.random.default_rng(2)
+    worst = ref.expected_worst(n, rng)
+    q95 = ref.mean_nees_quantile(n, 0.95, rng)
+    high = [label for label, m in means.items() if m > q95]
+    verdict = (
+        f"the cooperative estimate's mean NEES is above that bound at {' and '.join(high)} loss, so it is overconfident there."
+        if high else f"the cooperative estimate's mean NEES ({', '.join(f'{m:.2f}' for m in means.values())}) is within that bound."
+    )
+    lines += [
+        f"| reference: an exactly consistent estimator | {len(ref.inside)} | {100 * ref.inside.mean():.1f} % "
+        f"| {ref.mean_nees.mean():.2f} | {100 * worst:.1f} % (expected worst of {n}) |",
+        "",
+        "The reference row is a linear dead-reckoning model of one vehicle on the same boustrophedon with the mission's "
+        "own noise (DVL, heading random walk, the estimator's prior), whose errors are drawn from the model its "
+        "covariance is propagated with (`scripts/nees_reference.py`): consistent by construction. Even so, one mission's "
+        f"fraction inside the band is below 80 % in {100 * float(np.mean(ref.inside < 0.8)):.1f} % of its missions, and the "
+        f"lowest of {n} missions is {100 * worst:.0f} % on average; the mean NEES over {n} of its missions exceeds "
+        f"{q95:.2f} one time in twenty. A mission's keyframes are not independent: the error is a random walk and stays "
+        "large for long stretches once it is large. So the worst vehicle-mission is not a test of consistency; the "
+        "overall fraction inside and the mean NEES over missions are: " + verdict,
+    ]
     return "\n".join(lines), results
 
 

@@ -40,7 +40,7 @@ def main() -> None:
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     t_all = time.perf_counter()
     t = time.perf_counter()
-    res = compare_planners(args.config, seeds)
+    res = compare_planners(args.config, seeds, workers=2)
     wall = time.perf_counter() - t
     summ = summarize(res)
     docs = Path(args.docs)
