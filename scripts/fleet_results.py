@@ -33,7 +33,14 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from scripts.nees_reference import consistent_reference  # noqa: E402
-from simulation.experiments import complete_in_truth, run_cases, summarize_by_label, tune_lawnmower  # noqa: E402
+from simulation.experiments import (  # noqa: E402
+    Case,
+    _cache_key,  # where run_cases keeps a mission: --cached-only reads only those
+    complete_in_truth,
+    run_cases,
+    summarize_by_label,
+    tune_lawnmower,
+)
 
 CONFIG = str(REPO / "configs" / "two_vehicles.toml")
 PAPER_CONFIG = str(REPO / "configs" / "paper_table1.toml")
@@ -77,10 +84,27 @@ TABLE1 = {
 LOSSES = (0.0, 0.2, 0.5, 0.8, 1.0)
 EXTRA: list[str] = []  # overrides for every mission
 CACHE: list[Path] = []  # --resume: where finished missions are kept (see simulation.experiments.run_cases)
+CACHED_ONLY: list[bool] = []  # --cached-only: build the section from the kept missions, run none
+OMITTED: list[str] = []  # with --cached-only: what was left out, per part
 
 
 def _cache() -> Path | None:
     return CACHE[0] if CACHE else None
+
+
+def _run(part: str, cases: list[Case], *, history: bool = False, workers: int = 2) -> list[dict[str, Any]]:
+    """``run_cases`` on 2 workers with the cache; with ``--cached-only``, only the cases already kept there."""
+    cache = _cache()
+    if CACHED_ONLY and cache is not None:
+        keep = [c for c in cases if (cache / f"{_cache_key(c, history)}.json").exists()]
+        if len(keep) < len(cases):
+            OMITTED.append(f"{part}: {len(cases) - len(keep)} of {len(cases)} missions")
+        cases = keep
+    return run_cases(cases, history=history, workers=workers, cache_dir=cache) if cases else []
+
+
+def _not_run(part: str) -> str:
+    return f"Not in this generation ({part}: none of its missions were run; `make results` runs them)."
 
 
 def _nees_inside(vs: list[dict[str, Any]]) -> float:
@@ -109,46 +133,107 @@ def _strict_row(label: str, results: list[dict[str, Any]], paper: str) -> str:
     )
 
 
+def _tuned_case(seed: int, sigma: float) -> Case:
+    """A mission of the oracle search at ``sigma``, exactly as ``tune_lawnmower`` runs it."""
+    ov = ("channel.comms=true", *EXTRA, 'mission.planner="worst-case"', f"planner.worst_case_sigma_m={sigma}")
+    return (TUNED, CONFIG, seed, ov)
+
+
+def _oracle_bracket(seeds: list[int], derived: float) -> tuple[float, float, list[dict[str, Any]], list[str]]:
+    """With --cached-only: the oracle's bisection steps as far as the kept missions settle them.
+
+    Returns the bracket (lo, hi] that holds the oracle's sigma, the missions at lo (one failed), and each step.
+    """
+    lo, hi, lo_runs, steps = 0.0, derived, [], []
+    while hi - lo > 0.5:
+        mid = round(0.5 * (lo + hi) / 0.5) * 0.5
+        if mid <= lo or mid >= hi:
+            break
+        rs = _run("oracle search", [_tuned_case(sd, mid) for sd in seeds])
+        bad = [int(r["seed"]) for r in rs if not complete_in_truth(r)]
+        if bad:
+            lo, lo_runs = mid, rs
+            steps.append(f"{mid:.2f} m fails (seed {', '.join(map(str, bad))}; {len(rs)} seeds run)")
+        elif len(rs) == len(seeds):
+            hi = mid
+            steps.append(f"{mid:.2f} m passes ({len(rs)} seeds run)")
+        else:
+            steps.append(f"{mid:.2f} m not settled ({len(rs)} of {len(seeds)} seeds run, none failed)" if rs else f"{mid:.2f} m not run")
+            break
+    return lo, hi, lo_runs, steps
+
+
+def _tuned_bound_row(lo: float, hi: float, lo_runs: list[dict[str, Any]]) -> tuple[str, float]:
+    """The oracle's row when only its bracket is known; returns it and the lower bound of its path."""
+    path = float(np.mean([v["path_length_m"] for r in lo_runs for v in r["vehicles"].values()])) if lo_runs else float("nan")
+    cell = f"≥ {path:.0f} (the lawnmower at {lo:.2f} m)" if lo_runs else "–"
+    return f"| {TUNED} | in ({lo:.2f}, {hi:.2f}] | {cell} | – | – | – | – | – | – |", path
+
+
 def strict_table(seeds: list[int], out: Path) -> tuple[str, list[dict[str, Any]], float]:
     """Table (a) and the picture of paths by seed; returns the text, every run and the oracle search's wall time."""
-    cases = [(label, CONFIG, s, (*ov, *EXTRA)) for label, ov in STRICT for s in seeds]
-    results = run_cases(cases, workers=2, cache_dir=_cache())
-    derived = max(v["planner_sigma_m"] for v in _vehicles(results, WORST))
+    results = _run("strict table", [(label, CONFIG, s, (*ov, *EXTRA)) for label, ov in STRICT for s in seeds])
+    labels = [label for label, _ in STRICT if any(r["label"] == label for r in results)]
+    if not labels:
+        return _not_run("strict table"), [], 0.0
+    derived = max((v["planner_sigma_m"] for v in _vehicles(results, WORST)), default=float("nan"))
     t0 = time.time()
-    tuned = tune_lawnmower(
-        CONFIG, seeds, hi_m=derived, overrides=("channel.comms=true", *EXTRA), tol_m=0.5, label=TUNED, cache_dir=_cache()
-    )
-    tune_s = time.time() - t0
-    results += tuned.runs
     paper_cells = {COOP: "1920 / 1958", ALONE: "2279 / 2278", ZERO: "1363 / 1387", WORST: "2565 / 2563", TUNED: "–"}
     lines = [
         "| planner | planning sigma (m) | path per vehicle (m) | truth covered (mean, min) | complete in truth "
         "| complete by own estimate | GPS fixes per vehicle | NEES inside 95 % band | paper, Table 1 (m) |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
-    for label in (COOP, ALONE, ZERO, WORST, TUNED):
-        lines.append(_strict_row(label, results, paper_cells[label]))
-    path = {label: float(np.mean([v["path_length_m"] for v in _vehicles(results, label)])) for label in (COOP, ALONE, WORST, TUNED)}
-    tried = "; ".join(f"{s:.2f} m {'passes' if ok else 'fails'} ({len(run)} seeds run)" for s, ok, run in tuned.evaluations)
-    if not np.isfinite(tuned.sigma_m):
-        tried += f"; no sigma up to {derived:.1f} m completes on every seed: the tuned row shows the missions at {derived:.1f} m"
-    lines += [
-        "",
-        f"Adaptive + cooperative against the worst-case lawnmower: {path[COOP] / path[WORST]:.2f} of its path; against the "
-        f"tuned lawnmower: {path[COOP] / path[TUNED]:.2f}. Cooperation against no communication: "
-        f"{100 * (path[COOP] - path[ALONE]) / path[ALONE]:+.1f} % of the path (the paper's trial: −16 %).",
-        "",
-        f"The worst-case lawnmower's sigma is derived from the mission ({derived:.1f} m: the surfacing bound, "
-        "`planner.surface_above_sigma_m`; the lawnmower surfaces on demand like the adaptive planner, so no leg "
-        "is flown with more). The tuned lawnmower is an oracle: the smallest constant sigma whose lawnmower "
-        f"completes in truth on every one of these {len(seeds)} seeds, found with the truth of every seed "
-        f"(bisection to 0.5 m; tried: {tried}; {tune_s / 60:.0f} min). It is the best this fixed plan can do with "
-        "hindsight, which no vehicle has.",
-        "",
-        "![path per vehicle against seed, each planner](results/fleet_path_by_seed.png)",
-    ]
-    _path_plot(results, seeds, out)
+    lines += [_strict_row(label, results, paper_cells[label]) for label in labels]
+    path = {label: float(np.mean([v["path_length_m"] for v in _vehicles(results, label)])) for label in labels}
+    if CACHED_ONLY and np.isfinite(derived):
+        lo, hi, lo_runs, steps = _oracle_bracket(seeds, derived)
+        row, path[TUNED] = _tuned_bound_row(lo, hi, lo_runs)
+        lines.append(row)
+        results += lo_runs
+        tried = "; ".join(steps) or "no step run"
+        against = (f"at most {path[COOP] / path[TUNED]:.2f} (its path is at least the lawnmower's at {lo:.2f} m)" if lo_runs
+                   else "not measured in this generation")
+        search = f"bisection to 0.5 m, as far as it was run here: {tried}; its sigma lies in ({lo:.2f}, {hi:.2f}] m"
+    elif np.isfinite(derived):
+        tuned = tune_lawnmower(
+            CONFIG, seeds, hi_m=derived, overrides=("channel.comms=true", *EXTRA), tol_m=0.5, label=TUNED, cache_dir=_cache()
+        )
+        results += tuned.runs
+        lines.append(_strict_row(TUNED, results, paper_cells[TUNED]))
+        path[TUNED] = float(np.mean([v["path_length_m"] for v in _vehicles(results, TUNED)]))
+        tried = "; ".join(f"{s:.2f} m {'passes' if ok else 'fails'} ({len(run)} seeds run)" for s, ok, run in tuned.evaluations)
+        if not np.isfinite(tuned.sigma_m):
+            tried += f"; no sigma up to {derived:.1f} m completes on every seed: the tuned row shows the missions at {derived:.1f} m"
+        against = f"{path[COOP] / path[TUNED]:.2f}"
+        search = f"bisection to 0.5 m; tried: {tried}"
+    tune_s = time.time() - t0
+    lines += ["", _strict_summary(path, derived, against if np.isfinite(derived) else "", search if np.isfinite(derived) else "",
+                                  len(seeds), tune_s)]
+    lines += ["", "![path per vehicle against seed, each planner](results/fleet_path_by_seed.png)"]
+    _path_plot([r for r in results if not (CACHED_ONLY and r["label"] == TUNED)], seeds, out)
     return "\n".join(lines), results, tune_s
+
+
+def _strict_summary(path: dict[str, float], derived: float, against: str, search: str, n_seeds: int, tune_s: float) -> str:
+    """The paragraph under the strict table: the ratios the issue asks for, and what each baseline is."""
+    out = []
+    if COOP in path and WORST in path:
+        out.append(f"Adaptive + cooperative against the worst-case lawnmower: {path[COOP] / path[WORST]:.2f} of its path.")
+    if against:
+        out.append(f"Against the tuned lawnmower: {against}.")
+    if COOP in path and ALONE in path:
+        out.append(f"Cooperation against no communication: {100 * (path[COOP] - path[ALONE]) / path[ALONE]:+.1f} % of the "
+                   "path (the paper's trial: −16 %).")
+    if np.isfinite(derived):
+        out.append(
+            f"The worst-case lawnmower's sigma is derived from the mission ({derived:.1f} m: the surfacing bound, "
+            "`planner.surface_above_sigma_m`; the lawnmower surfaces on demand like the adaptive planner, so no leg "
+            "is flown with more). The tuned lawnmower is an oracle: the smallest constant sigma whose lawnmower "
+            f"completes in truth on every one of these {n_seeds} seeds, found with the truth of every seed "
+            f"({search}; {tune_s / 60:.0f} min). It is the best this fixed plan can do with hindsight, which no vehicle has."
+        )
+    return " ".join(out)
 
 
 def _path_plot(results: list[dict[str, Any]], seeds: list[int], out: Path) -> None:
@@ -192,14 +277,16 @@ def paper_table(seeds: list[int]) -> tuple[str, list[dict[str, Any]]]:
     """Table (b): paper mode against Table 1, and the strict criterion in the same workspaces."""
     cases = [(label, PAPER_CONFIG, s, (*ov, *EXTRA)) for label, ov in PAPER for s in seeds]
     cases += [(f"strict: {label}", PAPER_CONFIG, s, (*ov, *PAPER_STRICT, *EXTRA)) for label, ov in PAPER for s in seeds]
-    results = run_cases(cases, workers=2, cache_dir=_cache())
+    results = _run("paper table", cases)
+    if not any(r["label"] == label for r in results for label, _ in PAPER):
+        return _not_run("paper table"), results
     lines = [
         "| case | V1 path (m) | V2 path (m) | Table 1 path V1 / V2 (m) | V1 mean confidence (%) | V2 mean confidence (%) "
         "| Table 1 coverage V1 / V2 (%) | cells at w_th in truth, V1 / V2 (%) | strict criterion: V1 / V2 path (m) "
         "| strict: complete in truth |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
-    order = []
+    order, near = [], []
     for label, _ in PAPER:
         (p1, c1), (p2, c2) = TABLE1[label]
         a = [_per_vehicle(results, label, n, "path") for n in ("auv1", "auv2")]
@@ -208,69 +295,78 @@ def paper_table(seeds: list[int]) -> tuple[str, list[dict[str, Any]]]:
         sa = [_per_vehicle(results, sl, n, "path") for n in ("auv1", "auv2")]
         svs = _vehicles(results, sl)
         done = sum(v["truth"]["fraction_covered"] > 0.99 for v in svs)
+        strict_cells = f"{sa[0][0]:.0f} / {sa[1][0]:.0f} | {done}/{len(svs)}" if svs else "– | –"
         order.append((0.5 * (a[0][0] + a[1][0]), label))
+        near += [(abs(a[i][0] - (p1, p2)[i]) <= 0.15 * (p1, p2)[i], abs(c[i][0] - (c1, c2)[i]) <= 1.0) for i in (0, 1)]
         frac = [100.0 * np.mean([r["vehicles"][n]["truth"]["fraction_covered"] for r in results if r["label"] == label]) for n in ("auv1", "auv2")]
         lines.append(
             f"| {label} | {a[0][0]:.0f} ± {a[0][1]:.0f} | {a[1][0]:.0f} ± {a[1][1]:.0f} | {p1} / {p2} "
             f"| {c[0][0]:.2f} ± {c[0][1]:.2f} | {c[1][0]:.2f} ± {c[1][1]:.2f} | {c1} / {c2} "
-            f"| {frac[0]:.1f} / {frac[1]:.1f} | {sa[0][0]:.0f} / {sa[1][0]:.0f} | {done}/{len(svs)} |"
+            f"| {frac[0]:.1f} / {frac[1]:.1f} | {strict_cells} |"
         )
     ranked = " < ".join(label for _, label in sorted(order))
     coop = np.mean([v["path_length_m"] for v in _vehicles(results, COOP)])
     alone = np.mean([v["path_length_m"] for v in _vehicles(results, ALONE)])
-    s_all = np.mean([v["path_length_m"] for label, _ in PAPER for v in _vehicles(results, f"strict: {label}")])
+    strict = [v["path_length_m"] for label, _ in PAPER for v in _vehicles(results, f"strict: {label}")]
     p_all = np.mean([v["path_length_m"] for label, _ in PAPER for v in _vehicles(results, label)])
+    cost = f" Over the four cases the strict criterion costs {100 * (np.mean(strict) - p_all) / p_all:+.0f} % of path." if strict else ""
     lines += [
         "",
         f"By path: {ranked} (Table 1: zero-error < adaptive + cooperative < adaptive, no communication < worst-case). "
-        f"Cooperation: {100 * (coop - alone) / alone:+.1f} % of the path (Table 1: −16 %). Over the four cases the strict "
-        f"criterion costs {100 * (s_all - p_all) / p_all:+.0f} % of path.",
+        f"Cooperation: {100 * (coop - alone) / alone:+.1f} % of the path (Table 1: −16 %). Of the eight mean paths, "
+        f"{sum(x for x, _ in near)} are within 15 % of Table 1's; of the eight mean confidences, {sum(y for _, y in near)} "
+        f"are within one point of Table 1's.{cost}",
     ]
     return "\n".join(lines), results
 
 
-def consistency(seeds: list[int]) -> tuple[str, list[dict[str, Any]]]:
-    """NEES of both vehicles over every seed at 0 % and 50 % loss, on the zero-error lawnmower path."""
+def consistency(seeds: list[int], strict_runs: list[dict[str, Any]]) -> tuple[str, list[dict[str, Any]]]:
+    """NEES of both vehicles over every seed at 0 % and 50 % loss on the zero-error lawnmower path, and of the
+    strict table's adaptive + cooperative runs, against an exactly consistent estimator's."""
     cases = [
         (f"{p:.0%}", CONFIG, s, ('mission.planner="zero-error"', "channel.comms=true", f"channel.loss_probability={p}", *EXTRA))
         for p in (0.0, 0.5) for s in seeds
     ]
-    results = run_cases(cases, workers=2, cache_dir=_cache())
+    results = _run("consistency", cases)
+    groups = {f"lawnmower path, {label} loss": [v for r in results if r["label"] == label for v in r["vehicles"].values()]
+              for label in ("0%", "50%")}
+    groups[f"{COOP} (strict table)"] = _vehicles(strict_runs, COOP)
+    groups = {k: vs for k, vs in groups.items() if vs}
+    if not groups:
+        return _not_run("consistency"), results
     lines = [
-        "| packet loss | vehicle-missions | keyframes with NEES inside the 95 % band | mean NEES (2 is consistent) "
-        "| worst vehicle-mission inside |",
-        "|---|---|---|---|---|",
+        "| estimate | vehicle-missions | keyframes with NEES inside the 95 % band | mean NEES (2 is consistent) "
+        "| worst vehicle-mission inside | a consistent estimator: expected worst of as many, mean NEES bound (95 %) |",
+        "|---|---|---|---|---|---|",
     ]
-    for label in ("0%", "50%"):
-        vs = [v for r in results if r["label"] == label for v in r["vehicles"].values()]
-        lines.append(
-            f"| {label} | {len(vs)} | {100 * _nees_inside(vs):.1f} % | {np.mean([v['nees']['mean'] for v in vs]):.2f} "
-            f"| {100 * min(v['nees']['inside_95'] for v in vs):.1f} % |"
-        )
-    n = len(vs)
-    means = {label: float(np.mean([v["nees"]["mean"] for r in results if r["label"] == label for v in r["vehicles"].values()]))
-             for label in ("0%", "50%")}
-    ref = consistent_reference(duration_s=int(np.mean([v["nees"]["keyframes"] for v in vs])))
     rng = np.random.default_rng(2)
-    worst = ref.expected_worst(n, rng)
-    q95 = ref.mean_nees_quantile(n, 0.95, rng)
-    high = [label for label, m in means.items() if m > q95]
-    verdict = (
-        f"the cooperative estimate's mean NEES is above that bound at {' and '.join(high)} loss, so it is overconfident there."
-        if high else f"the cooperative estimate's mean NEES ({', '.join(f'{m:.2f}' for m in means.values())}) is within that bound."
-    )
-    lines += [
+    keyframes = [v["nees"]["keyframes"] for vs in groups.values() for v in vs]
+    ref = consistent_reference(duration_s=int(np.mean(keyframes)))
+    high = []
+    for name, vs in groups.items():
+        m = float(np.mean([v["nees"]["mean"] for v in vs]))
+        q95 = ref.mean_nees_quantile(len(vs), 0.95, rng)
+        if m > q95:
+            high.append(name)
+        lines.append(
+            f"| {name} | {len(vs)} | {100 * _nees_inside(vs):.1f} % | {m:.2f} | {100 * min(v['nees']['inside_95'] for v in vs):.1f} % "
+            f"| {100 * ref.expected_worst(len(vs), rng):.1f} %, {q95:.2f} |"
+        )
+    lines.append(
         f"| reference: an exactly consistent estimator | {len(ref.inside)} | {100 * ref.inside.mean():.1f} % "
-        f"| {ref.mean_nees.mean():.2f} | {100 * worst:.1f} % (expected worst of {n}) |",
+        f"| {ref.mean_nees.mean():.2f} | {100 * ref.inside.min():.1f} % | |"
+    )
+    verdict = (f"the mean NEES is above a consistent estimator's bound for {', '.join(high)}: overconfident there."
+               if high else "every group's mean NEES is within a consistent estimator's bound.")
+    lines += [
         "",
-        "The reference row is a linear dead-reckoning model of one vehicle on the same boustrophedon with the mission's "
+        "The reference is a linear dead-reckoning model of one vehicle on the same boustrophedon with the mission's "
         "own noise (DVL, heading random walk, the estimator's prior), whose errors are drawn from the model its "
         "covariance is propagated with (`scripts/nees_reference.py`): consistent by construction. Even so, one mission's "
-        f"fraction inside the band is below 80 % in {100 * float(np.mean(ref.inside < 0.8)):.1f} % of its missions, and the "
-        f"lowest of {n} missions is {100 * worst:.0f} % on average; the mean NEES over {n} of its missions exceeds "
-        f"{q95:.2f} one time in twenty. A mission's keyframes are not independent: the error is a random walk and stays "
-        "large for long stretches once it is large. So the worst vehicle-mission is not a test of consistency; the "
-        "overall fraction inside and the mean NEES over missions are: " + verdict,
+        f"fraction inside the band is below 80 % in {100 * float(np.mean(ref.inside < 0.8)):.1f} % of its missions. A "
+        "mission's keyframes are not independent: the error is a random walk and stays large for long stretches once "
+        "it is large. So the worst vehicle-mission is not a test of consistency; the fraction inside over many missions "
+        "and the mean NEES over missions are: " + verdict,
     ]
     return "\n".join(lines), results
 
@@ -292,7 +388,9 @@ def loss_sweep(seeds: list[int], out: Path) -> tuple[str, list[dict[str, Any]]]:
         (f"{p:.0%}", CONFIG, s, ('mission.planner="zero-error"', "channel.comms=true", f"channel.loss_probability={p}", *EXTRA))
         for p in LOSSES for s in seeds
     ]
-    results = run_cases(cases, history=True, workers=2, cache_dir=_cache())
+    results = _run("packet loss", cases, history=True)
+    if len({r["label"] for r in results}) < len(LOSSES):
+        return _not_run("packet loss"), results
     fig, ax = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
     lines = ["| packet loss | packets used per vehicle | final smoothed trace (m²) | NEES inside 95 % band |", "|---|---|---|---|"]
     finals = {}
@@ -336,7 +434,9 @@ def one_gps(seed: int, out: Path) -> tuple[str, list[dict[str, Any]]]:
 
     ov = ('mission.planner="zero-error"', "channel.comms=true", "planner.surface_every_tracks=1",
           "vehicles.auv2.gps=false")
-    results = run_cases([("one GPS", CONFIG, seed, (*ov, *EXTRA))], history=True, workers=1, cache_dir=_cache())
+    results = _run("one GPS", [("one GPS", CONFIG, seed, (*ov, *EXTRA))], history=True, workers=1)
+    if not results:
+        return _not_run("one GPS"), results
     r = results[0]
     v1, v2 = r["vehicles"]["auv1"], r["vehicles"]["auv2"]
     t = np.array(v2["history"]["t_s"])
@@ -403,9 +503,10 @@ def criteria(paper_results: list[dict[str, Any]]) -> str:
         "(the NEES figures below). **Paper** (`coverage.criterion = \"paper\"`, what the trial's code did): the grid "
         "mean of each cell's mean confidence reaches the completion value 0.99. Tracks are placed at the effective "
         "range, which leaves the nadir out, and the survey stops once the next track would lie beyond the far edge. "
-        "It guarantees an average, not cells: in the paper-mode runs above, the adaptive surveys reach a mean "
-        f"confidence of {np.mean(mean):.1f} % (the trial's ground truth) while only {np.mean(frac):.1f} % of their cells "
-        f"(min {min(frac):.1f} %) reach w_th in truth; the strict criterion asks for more than 99 % of them."
+        "It guarantees an average, not cells"
+        + (f": in the paper-mode runs above, the adaptive surveys reach a mean confidence of {np.mean(mean):.1f} % (the "
+           f"trial's ground truth) while only {np.mean(frac):.1f} % of their cells (min {min(frac):.1f} %) reach w_th in "
+           "truth; the strict criterion asks for more than 99 % of them." if adaptive else ".")
     )
 
 
@@ -418,7 +519,7 @@ def fleet_section(seeds: int, paper_seeds: int, out: Path) -> str:
     p, rp = paper_table(list(range(1, paper_seeds + 1)))
     t_p = time.time() - t1
     s10 = s[: min(10, seeds)]
-    n, rn = consistency(s10)
+    n, rn = consistency(s10, ra)
     b, rb = loss_sweep(s10[: max(2, min(3, len(s10)))], out)
     c, rc = one_gps(1, out)
     took = time.time() - t0
@@ -430,7 +531,9 @@ def fleet_section(seeds: int, paper_seeds: int, out: Path) -> str:
         "## Two vehicles: cooperative coverage (the paper's Table 1, Figs. 23 and 24)",
         "",
         f"`python scripts/fleet_results.py --seeds {seeds} --paper-seeds {paper_seeds}` (in-process runner; "
-        f"{len(ra) + len(rp) + len(rn) + len(rb) + len(rc)} missions in {took / 60:.0f} min on 2 worker processes).",
+        f"{len(ra) + len(rp) + len(rn) + len(rb) + len(rc)} missions in {took / 60:.0f} min on 2 worker processes)."
+        + (f" Built with `--cached-only` from the missions kept by an earlier run in `--resume`'s directory (their own "
+           f"wall time is not in this figure); left out: {'; '.join(OMITTED) or 'nothing'}." if CACHED_ONLY else ""),
         "",
         f"### Strict criterion: path length and ground-truth coverage (mean ± std over vehicles and seeds 1 to {seeds})",
         "",
@@ -459,7 +562,8 @@ def fleet_section(seeds: int, paper_seeds: int, out: Path) -> str:
         "",
         criteria(rp),
         "",
-        f"### Consistency of the cooperative estimate (zero-error lawnmower path, seeds 1 to {len(s10)})",
+        f"### Consistency of the cooperative estimate (zero-error lawnmower path at two loss rates, seeds 1 to {len(s10)}; "
+        f"the strict table's adaptive + cooperative runs, seeds 1 to {seeds})",
         "",
         n,
         "",
@@ -481,9 +585,12 @@ def main() -> None:
     ap.add_argument("--out", default=str(REPO / "docs"))
     ap.add_argument("--max-duration", type=float, help="cut every mission short (s), for a quick check")
     ap.add_argument("--resume", metavar="DIR", help="keep finished missions in DIR and reuse them (an interrupted run resumes)")
+    ap.add_argument("--cached-only", action="store_true", help="with --resume: build from the missions in DIR, run none")
     args = ap.parse_args()
     if args.resume:
         CACHE.append(Path(args.resume))
+        if args.cached_only:
+            CACHED_ONLY.append(True)
     if args.max_duration is not None:
         EXTRA.append(f"mission.max_duration_s={args.max_duration}")
     out = Path(args.out)

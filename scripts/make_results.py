@@ -36,6 +36,8 @@ def main() -> None:
     ap.add_argument("--config", default=str(REPO / "configs" / "single_auv.toml"))
     ap.add_argument("--no-fleet", action="store_true", help="reuse DOCS/fleet_results.md instead of re-running it")
     ap.add_argument("--resume", metavar="DIR", help="keep finished two-vehicle missions in DIR and reuse them")
+    ap.add_argument("--cached-only", action="store_true",
+                    help="with --resume: build the two-vehicle section from the missions in DIR, run none of its own")
     args = ap.parse_args()
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     t_all = time.perf_counter()
@@ -121,10 +123,12 @@ def main() -> None:
     lines += ["Per-run figures: `docs/results/planners.json`.", ""]
     fleet_md = docs / "fleet_results.md"
     if not args.no_fleet:
-        from scripts.fleet_results import CACHE, fleet_section
+        from scripts.fleet_results import CACHE, CACHED_ONLY, fleet_section
 
         if args.resume:
             CACHE.append(Path(args.resume))
+            if args.cached_only:
+                CACHED_ONLY.append(True)
         fleet_md.write_text(fleet_section(args.fleet_seeds, args.paper_seeds, docs))
     if fleet_md.exists():
         lines += [fleet_md.read_text()]
@@ -134,7 +138,8 @@ def main() -> None:
         f"Machine: {platform.platform()}, Python {platform.python_version()}, {os.cpu_count()} cores, shared with other "
         f"work; the whole run (`make results`) took {total / 60:.0f} min wall time on 2 worker processes, the "
         f"single-vehicle section {len(res)} missions in {wall:.0f} s"
-        + (" (the two-vehicle section was kept from an earlier run)." if args.no_fleet else ".")
+        + (" (the two-vehicle section was kept from an earlier run)." if args.no_fleet else
+           " (the two-vehicle section was built from missions kept by an earlier run; see there)." if args.cached_only else ".")
     )
     (docs / "results.md").write_text("\n".join(lines))
     print("\n".join(lines[:20 + len(PLANNERS)]))
