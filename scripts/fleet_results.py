@@ -139,12 +139,15 @@ def _tuned_case(seed: int, sigma: float) -> Case:
     return (TUNED, CONFIG, seed, ov)
 
 
-def _oracle_bracket(seeds: list[int], derived: float) -> tuple[float, float, list[dict[str, Any]], list[str]]:
+def _oracle_bracket(
+    seeds: list[int], derived: float, worst: list[dict[str, Any]]
+) -> tuple[float, float, list[dict[str, Any]], list[dict[str, Any]], list[str]]:
     """With --cached-only: the oracle's bisection steps as far as the kept missions settle them.
 
-    Returns the bracket (lo, hi] that holds the oracle's sigma, the missions at lo (one failed), and each step.
+    Returns the bracket (lo, hi] that holds the oracle's sigma, the missions at lo (one failed) and at hi (all
+    passed; at first the worst-case lawnmower's, which plans with the derived sigma), and each step.
     """
-    lo, hi, lo_runs, steps = 0.0, derived, [], []
+    lo, hi, lo_runs, hi_runs, steps = 0.0, derived, [], worst, []
     while hi - lo > 0.5:
         mid = round(0.5 * (lo + hi) / 0.5) * 0.5
         if mid <= lo or mid >= hi:
@@ -155,19 +158,23 @@ def _oracle_bracket(seeds: list[int], derived: float) -> tuple[float, float, lis
             lo, lo_runs = mid, rs
             steps.append(f"{mid:.2f} m fails (seed {', '.join(map(str, bad))}; {len(rs)} seeds run)")
         elif len(rs) == len(seeds):
-            hi = mid
+            hi, hi_runs = mid, rs
             steps.append(f"{mid:.2f} m passes ({len(rs)} seeds run)")
         else:
             steps.append(f"{mid:.2f} m not settled ({len(rs)} of {len(seeds)} seeds run, none failed)" if rs else f"{mid:.2f} m not run")
             break
-    return lo, hi, lo_runs, steps
+    return lo, hi, lo_runs, hi_runs, steps
 
 
-def _tuned_bound_row(lo: float, hi: float, lo_runs: list[dict[str, Any]]) -> tuple[str, float]:
-    """The oracle's row when only its bracket is known; returns it and the lower bound of its path."""
-    path = float(np.mean([v["path_length_m"] for r in lo_runs for v in r["vehicles"].values()])) if lo_runs else float("nan")
-    cell = f"≥ {path:.0f} (the lawnmower at {lo:.2f} m)" if lo_runs else "–"
-    return f"| {TUNED} | in ({lo:.2f}, {hi:.2f}] | {cell} | – | – | – | – | – | – |", path
+def _mean_path(runs: list[dict[str, Any]]) -> float:
+    return float(np.mean([v["path_length_m"] for r in runs for v in r["vehicles"].values()])) if runs else float("nan")
+
+
+def _tuned_bound_row(lo: float, hi: float, lo_runs: list[dict[str, Any]], hi_runs: list[dict[str, Any]]) -> str:
+    """The oracle's row when only its bracket is known: its path lies between the lawnmowers' at lo and hi."""
+    cells = [f"≥ {_mean_path(lo_runs):.0f} (at {lo:.2f} m)"] if lo_runs else []
+    cells += [f"≤ {_mean_path(hi_runs):.0f} (at {hi:.2f} m)"] if hi_runs else []
+    return f"| {TUNED} | in ({lo:.2f}, {hi:.2f}] | {', '.join(cells) or '–'} | – | – | – | – | – | – |"
 
 
 def strict_table(seeds: list[int], out: Path) -> tuple[str, list[dict[str, Any]], float]:
@@ -187,13 +194,13 @@ def strict_table(seeds: list[int], out: Path) -> tuple[str, list[dict[str, Any]]
     lines += [_strict_row(label, results, paper_cells[label]) for label in labels]
     path = {label: float(np.mean([v["path_length_m"] for v in _vehicles(results, label)])) for label in labels}
     if CACHED_ONLY and np.isfinite(derived):
-        lo, hi, lo_runs, steps = _oracle_bracket(seeds, derived)
-        row, path[TUNED] = _tuned_bound_row(lo, hi, lo_runs)
-        lines.append(row)
-        results += lo_runs
+        lo, hi, lo_runs, hi_runs, steps = _oracle_bracket(seeds, derived, [r for r in results if r["label"] == WORST])
+        lines.append(_tuned_bound_row(lo, hi, lo_runs, hi_runs))
+        results += lo_runs + [r for r in hi_runs if r["label"] == TUNED]
         tried = "; ".join(steps) or "no step run"
-        against = (f"at most {path[COOP] / path[TUNED]:.2f} (its path is at least the lawnmower's at {lo:.2f} m)" if lo_runs
-                   else "not measured in this generation")
+        bounds = [f"at least {path[COOP] / _mean_path(hi_runs):.2f} (its path is at most the lawnmower's at {hi:.2f} m)"] if hi_runs else []
+        bounds += [f"at most {path[COOP] / _mean_path(lo_runs):.2f} (its path is at least the lawnmower's at {lo:.2f} m)"] if lo_runs else []
+        against = "; ".join(bounds) + (", the bisection not finished" if hi - lo > 0.5 else "")
         search = f"bisection to 0.5 m, as far as it was run here: {tried}; its sigma lies in ({lo:.2f}, {hi:.2f}] m"
     elif np.isfinite(derived):
         tuned = tune_lawnmower(
