@@ -92,12 +92,13 @@ def _cache() -> Path | None:
     return CACHE[0] if CACHE else None
 
 
-def _run(part: str, cases: list[Case], *, history: bool = False, workers: int = 2) -> list[dict[str, Any]]:
-    """``run_cases`` on 2 workers with the cache; with ``--cached-only``, only the cases already kept there."""
+def _run(part: str, cases: list[Case], *, history: bool = False, workers: int = 2, note: bool = True) -> list[dict[str, Any]]:
+    """``run_cases`` on 2 workers with the cache; with ``--cached-only``, only the cases already kept there
+    (``note``: name what was left out)."""
     cache = _cache()
     if CACHED_ONLY and cache is not None:
         keep = [c for c in cases if (cache / f"{_cache_key(c, history)}.json").exists()]
-        if len(keep) < len(cases):
+        if note and len(keep) < len(cases):
             OMITTED.append(f"{part}: {len(cases) - len(keep)} of {len(cases)} missions")
         cases = keep
     return run_cases(cases, history=history, workers=workers, cache_dir=cache) if cases else []
@@ -152,7 +153,7 @@ def _oracle_bracket(
         mid = round(0.5 * (lo + hi) / 0.5) * 0.5
         if mid <= lo or mid >= hi:
             break
-        rs = _run("oracle search", [_tuned_case(sd, mid) for sd in seeds])
+        rs = _run("oracle search", [_tuned_case(sd, mid) for sd in seeds], note=False)  # a failing step stops early
         bad = [int(r["seed"]) for r in rs if not complete_in_truth(r)]
         if bad:
             lo, lo_runs = mid, rs
@@ -195,12 +196,18 @@ def strict_table(seeds: list[int], out: Path) -> tuple[str, list[dict[str, Any]]
     path = {label: float(np.mean([v["path_length_m"] for v in _vehicles(results, label)])) for label in labels}
     if CACHED_ONLY and np.isfinite(derived):
         lo, hi, lo_runs, hi_runs, steps = _oracle_bracket(seeds, derived, [r for r in results if r["label"] == WORST])
-        lines.append(_tuned_bound_row(lo, hi, lo_runs, hi_runs))
-        results += lo_runs + [r for r in hi_runs if r["label"] == TUNED]
         tried = "; ".join(steps) or "no step run"
-        bounds = [f"at least {path[COOP] / _mean_path(hi_runs):.2f} (its path is at most the lawnmower's at {hi:.2f} m)"] if hi_runs else []
-        bounds += [f"at most {path[COOP] / _mean_path(lo_runs):.2f} (its path is at least the lawnmower's at {lo:.2f} m)"] if lo_runs else []
-        against = "; ".join(bounds) + (", the bisection not finished" if hi - lo > 0.5 else "")
+        if hi - lo <= 0.5 and hi_runs and hi_runs[0]["label"] == TUNED:  # settled: the oracle's own missions
+            results += hi_runs
+            lines.append(_strict_row(TUNED, results, paper_cells[TUNED]))
+            path[TUNED] = _mean_path(hi_runs)
+            against = f"{path[COOP] / path[TUNED]:.2f}"
+        else:
+            lines.append(_tuned_bound_row(lo, hi, lo_runs, hi_runs))
+            results += lo_runs + [r for r in hi_runs if r["label"] == TUNED]
+            bounds = [f"at least {path[COOP] / _mean_path(hi_runs):.2f} (its path is at most the lawnmower's at {hi:.2f} m)"] if hi_runs else []
+            bounds += [f"at most {path[COOP] / _mean_path(lo_runs):.2f} (its path is at least the lawnmower's at {lo:.2f} m)"] if lo_runs else []
+            against = "; ".join(bounds) + ", the bisection not finished"
         search = f"bisection to 0.5 m, as far as it was run here: {tried}; its sigma lies in ({lo:.2f}, {hi:.2f}] m"
     elif np.isfinite(derived):
         tuned = tune_lawnmower(
