@@ -181,7 +181,9 @@ def _tuned_bound_row(lo: float, hi: float, lo_runs: list[dict[str, Any]], hi_run
 def strict_table(seeds: list[int], out: Path) -> tuple[str, list[dict[str, Any]], float]:
     """Table (a) and the picture of paths by seed; returns the text, every run and the oracle search's wall time."""
     results = _run("strict table", [(label, CONFIG, s, (*ov, *EXTRA)) for label, ov in STRICT for s in seeds])
-    labels = [label for label, _ in STRICT if any(r["label"] == label for r in results)]
+    # A row is over every seed or not shown (with --cached-only a planner may have only some of its missions).
+    labels = [label for label, _ in STRICT if sum(r["label"] == label for r in results) == len(seeds)]
+    results = [r for r in results if r["label"] in labels]
     if not labels:
         return _not_run("strict table"), [], 0.0
     derived = max((v["planner_sigma_m"] for v in _vehicles(results, WORST)), default=float("nan"))
