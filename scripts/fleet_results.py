@@ -196,6 +196,7 @@ def strict_table(seeds: list[int], out: Path) -> tuple[str, list[dict[str, Any]]
     ]
     lines += [_strict_row(label, results, paper_cells[label]) for label in labels]
     path = {label: float(np.mean([v["path_length_m"] for v in _vehicles(results, label)])) for label in labels}
+    plot_tuned = False  # the oracle's missions are drawn once its sigma is found (not a bracket's probes)
     if CACHED_ONLY and np.isfinite(derived):
         lo, hi, lo_runs, hi_runs, steps = _oracle_bracket(seeds, derived, [r for r in results if r["label"] == WORST])
         tried = "; ".join(steps) or "no step run"
@@ -203,7 +204,7 @@ def strict_table(seeds: list[int], out: Path) -> tuple[str, list[dict[str, Any]]
             results += hi_runs
             lines.append(_strict_row(TUNED, results, paper_cells[TUNED]))
             path[TUNED] = _mean_path(hi_runs)
-            against = f"{path[COOP] / path[TUNED]:.2f}"
+            against, plot_tuned = f"{path[COOP] / path[TUNED]:.2f}", True
         else:
             lines.append(_tuned_bound_row(lo, hi, lo_runs, hi_runs))
             results += lo_runs + [r for r in hi_runs if r["label"] == TUNED]
@@ -216,6 +217,7 @@ def strict_table(seeds: list[int], out: Path) -> tuple[str, list[dict[str, Any]]
             CONFIG, seeds, hi_m=derived, overrides=("channel.comms=true", *EXTRA), tol_m=0.5, label=TUNED, cache_dir=_cache()
         )
         results += tuned.runs
+        plot_tuned = True
         lines.append(_strict_row(TUNED, results, paper_cells[TUNED]))
         path[TUNED] = float(np.mean([v["path_length_m"] for v in _vehicles(results, TUNED)]))
         tried = "; ".join(f"{s:.2f} m {'passes' if ok else 'fails'} ({len(run)} seeds run)" for s, ok, run in tuned.evaluations)
@@ -227,7 +229,7 @@ def strict_table(seeds: list[int], out: Path) -> tuple[str, list[dict[str, Any]]
     lines += ["", _strict_summary(path, derived, against if np.isfinite(derived) else "", search if np.isfinite(derived) else "",
                                   len(seeds), tune_s)]
     lines += ["", "![path per vehicle against seed, each planner](results/fleet_path_by_seed.png)"]
-    _path_plot([r for r in results if not (CACHED_ONLY and r["label"] == TUNED)], seeds, out)
+    _path_plot([r for r in results if r["label"] != TUNED or plot_tuned], seeds, out)
     return "\n".join(lines), results, tune_s
 
 
