@@ -3,8 +3,10 @@ PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 OUT    ?= runs/latest
+# The code the benchmarks compare against (make bench): the engine before its speed work.
+BASELINE ?= 50e4cc9
 
-.PHONY: run survey test check bench results clean
+.PHONY: run survey test check bench bench-all results clean
 
 $(BIN)/fleet: pyproject.toml
 	@test -n "$(PYTHON)" || { echo "error: no python3.11 on PATH; set PYTHON=/path/to/python3.11"; exit 1; }
@@ -31,8 +33,12 @@ check: $(BIN)/fleet
 	$(BIN)/ruff check fleet vehicle_agent channel_emulator shoreside simulation commands tests bench scripts
 	$(BIN)/mypy fleet vehicle_agent channel_emulator shoreside simulation commands
 
-## bench: speed and memory benchmarks, JSON under bench/out
+## bench: the speed goals before ($(BASELINE), checked out under bench/out) and after, in one run; JSON under bench/out
 bench: $(BIN)/fleet
+	$(BIN)/python -m bench.before_after --baseline $(BASELINE)
+
+## bench-all: every benchmark of the current code in turn (the dashboard's needs chromium), JSON under bench/out
+bench-all: $(BIN)/fleet
 	$(BIN)/python -m bench.run_all
 
 ## results: regenerate docs/results.md

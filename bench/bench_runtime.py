@@ -1,9 +1,10 @@
 """The distributed runtime against the clock: missed deadlines, arrival lateness and CPU per process.
 
-For teams of 2 and 4 (``configs/two_vehicles.toml`` widened to N side by side, as
+For teams of 2, 4 and 8 (``configs/two_vehicles.toml`` widened to N side by side, as
 :func:`bench.bench_fleet.team_config` builds it: each vehicle its own 200 m x 250 m workspace, 15 s slots
-beyond two), ``fleet up --no-dashboard`` runs a short mission (``DURATION_S`` of mission time) at
-increasing time scales, each piece its own OS process through the real Zenoh router. Per scale:
+beyond two, modem rate 3 beyond four), ``fleet up --no-dashboard`` runs a short mission (``DURATION_S`` of
+mission time) at increasing time scales, each piece its own OS process through the real Zenoh router. Per
+scale:
 
 * late setpoints: the simulator's ``late_guidance`` over its keyframes, all vehicles (a setpoint computed
   for an earlier keyframe than the one being stepped), and the simulator's measure of the agents'
@@ -22,7 +23,7 @@ the arrival time's wall time) and as the emulator itself reports it.
 
 The machines are shared and noisy: each row records the load average it ran under.
 
-Run from the repository root: ``python -m bench.bench_runtime [--teams 2 4] [--scales 5 10 20 40 80]
+Run from the repository root: ``python -m bench.bench_runtime [--teams 2 4 8] [--scales 5 10 20 40 80]
 [--duration 600] [--dashboard]``. Prints a table and writes ``bench/out/runtime.json``.
 """
 
@@ -53,7 +54,7 @@ from bench.common import machine_info  # noqa: E402
 from fleet.config import Config, load_config  # noqa: E402
 from vehicle_agent.sensor_curve import find_curve  # noqa: E402
 
-TEAMS = (2, 4)
+TEAMS = (2, 4, 8)
 SCALES = (5.0, 10.0, 20.0, 40.0, 80.0)
 DURATION_S = 600.0
 START_DELAY_S = 6.0

@@ -39,7 +39,7 @@ if str(_ROOT) not in sys.path:
 import gtsam  # noqa: E402
 
 from bench.common import machine_info  # noqa: E402
-from fleet.config import EstimatorConfig, load_config  # noqa: E402
+from fleet.config import EstimatorConfig  # noqa: E402
 from simulation.runner import FleetRun  # noqa: E402
 from vehicle_agent.beliefs import Odometry, PositionFix  # noqa: E402
 from vehicle_agent.smoother import TrajectorySmoother  # noqa: E402
@@ -112,25 +112,9 @@ def _run(window: int, rng: np.random.Generator) -> dict[str, Any]:
 
 def loss_rows(loss: float = 1.0, seed: int = 3) -> dict[str, Any]:
     """The two-vehicle mission in process with ``loss`` of the packets lost: slowest keyframe, largest window."""
-    cfg = load_config(_ROOT / "configs" / "two_vehicles.toml", [f"channel.loss_probability={loss}", f"mission.seed={seed}"])
-    fleet = FleetRun(cfg)
-    step_ms: list[float] = []
-    window = 0
-    while not fleet.done:
-        t0 = time.perf_counter_ns()
-        fleet.step()
-        step_ms.append((time.perf_counter_ns() - t0) / 1e6)
-        window = max(window, *(r.core.estimator.smoother.window_size for r in fleet.runs))
-    ms = np.array(step_ms)
-    return {
-        "loss": loss,
-        "keyframes": int(ms.size),
-        "max_window_keyframes": int(window),
-        "window_cap": cfg.estimator.max_window_keyframes,
-        "step_median_ms": float(np.median(ms)),
-        "step_p99_ms": float(np.percentile(ms, 99)),
-        "step_max_ms": float(ms.max()),
-    }
+    from bench.before_after import loss_mission
+
+    return loss_mission(FleetRun, _ROOT, loss, seed)
 
 
 def main() -> None:
