@@ -41,9 +41,9 @@ bench: $(BIN)/fleet
 bench-all: $(BIN)/fleet
 	$(BIN)/python -m bench.run_all
 
-## results: regenerate docs/results.md
+## results: regenerate docs/results.md (SCHEDULER=tcp://HOST:8786: the missions on that running Dask cluster)
 results: $(BIN)/fleet
-	$(BIN)/python scripts/make_results.py
+	$(BIN)/python scripts/make_results.py $(if $(SCHEDULER),--scheduler $(SCHEDULER))
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .mypy_cache .ruff_cache

@@ -19,6 +19,7 @@ import argparse
 import json
 import sys
 import time
+from concurrent.futures import Executor
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +28,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from simulation.executors import open_executor  # noqa: E402
 from simulation.experiments import run_cases, summarize_by_label  # noqa: E402
 
 CONFIG = str(REPO / "configs" / "two_vehicles.toml")
@@ -38,6 +40,7 @@ TABLE1 = (
 )
 LOSSES = (0.0, 0.2, 0.5, 0.8, 1.0)
 EXTRA: list[str] = []  # overrides for every mission
+EXECUTOR: Executor | None = None  # where the missions run (simulation.executors); None: local worker processes
 
 
 def _nees_inside(vs: list[dict[str, Any]]) -> float:
@@ -48,7 +51,7 @@ def _nees_inside(vs: list[dict[str, Any]]) -> float:
 
 def table1(seeds: list[int]) -> tuple[str, list[dict[str, Any]]]:
     cases = [(label, CONFIG, s, (*ov, *EXTRA)) for label, ov in TABLE1 for s in seeds]
-    results = run_cases(cases)
+    results = run_cases(cases, executor=EXECUTOR)
     summ = summarize_by_label(results)
     lines = [
         "| planner | path per vehicle (m) | truth covered | truth mean confidence | complete in truth "
@@ -82,7 +85,7 @@ def consistency(seeds: list[int]) -> tuple[str, list[dict[str, Any]]]:
         (f"{p:.0%}", CONFIG, s, ('mission.planner="zero-error"', "channel.comms=true", f"channel.loss_probability={p}", *EXTRA))
         for p in (0.0, 0.5) for s in seeds
     ]
-    results = run_cases(cases)
+    results = run_cases(cases, executor=EXECUTOR)
     lines = [
         "| packet loss | vehicle-missions | keyframes with NEES inside the 95 % band | mean NEES (2 is consistent) "
         "| worst vehicle-mission inside |",
@@ -114,7 +117,7 @@ def loss_sweep(seeds: list[int], out: Path) -> tuple[str, list[dict[str, Any]]]:
         (f"{p:.0%}", CONFIG, s, ('mission.planner="zero-error"', "channel.comms=true", f"channel.loss_probability={p}", *EXTRA))
         for p in LOSSES for s in seeds
     ]
-    results = run_cases(cases, history=True)
+    results = run_cases(cases, history=True, executor=EXECUTOR)
     fig, ax = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
     lines = ["| packet loss | packets used per vehicle | final smoothed trace (m²) | NEES inside 95 % band |", "|---|---|---|---|"]
     finals = {}
@@ -255,11 +258,17 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--out", default=str(REPO / "docs"))
     ap.add_argument("--max-duration", type=float, help="cut every mission short (s), for a quick check")
+    ap.add_argument("--scheduler", help="run the missions on this Dask scheduler (tcp://HOST:PORT), not locally")
     args = ap.parse_args()
     if args.max_duration is not None:
         EXTRA.append(f"mission.max_duration_s={args.max_duration}")
     out = Path(args.out)
-    text = fleet_section(args.seeds, out)
+    if args.scheduler:
+        global EXECUTOR
+        with open_executor(args.scheduler) as EXECUTOR:
+            text = fleet_section(args.seeds, out)
+    else:
+        text = fleet_section(args.seeds, out)
     (out / "fleet_results.md").write_text(text)
     print(text)
 

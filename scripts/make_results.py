@@ -1,7 +1,9 @@
 """Generate docs/results.md: the planners compared by ground truth on the same seeds, one vehicle and two.
 
-Run: ``python scripts/make_results.py [--seeds 10] [--first-seed 1] [--docs DIR] [--no-fleet]`` (from the
-repository root, or ``make results``). ``--first-seed 11 --docs OUT`` writes the same report for seeds 11-20
+Run: ``python scripts/make_results.py [--seeds 10] [--first-seed 1] [--docs DIR] [--no-fleet]
+[--scheduler tcp://HOST:8786]`` (from the repository root, or ``make results [SCHEDULER=tcp://HOST:8786]``).
+The missions run in local worker processes, or on the running Dask cluster whose scheduler is given
+(``simulation.executors``). ``--first-seed 11 --docs OUT`` writes the same report for seeds 11-20
 to OUT instead. The two-vehicle section comes from ``scripts/fleet_results.py`` (seeds 1 to ``--seeds``);
 ``--no-fleet`` keeps the section already in ``DOCS/fleet_results.md``.
 """
@@ -13,6 +15,8 @@ import json
 import platform
 import sys
 import time
+from concurrent.futures import Executor
+from contextlib import nullcontext
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
@@ -20,6 +24,7 @@ sys.path.insert(0, str(REPO))
 
 from commands.run import run_and_write  # noqa: E402
 from fleet.config import load_config  # noqa: E402
+from simulation.executors import open_executor  # noqa: E402
 from simulation.experiments import PLANNERS, compare_planners, summarize  # noqa: E402
 
 
@@ -30,10 +35,17 @@ def main() -> None:
     ap.add_argument("--docs", default=str(REPO / "docs"), help="where results.md and results/ are written")
     ap.add_argument("--config", default=str(REPO / "configs" / "single_auv.toml"))
     ap.add_argument("--no-fleet", action="store_true", help="reuse DOCS/fleet_results.md instead of re-running it")
+    ap.add_argument("--scheduler", help="run the missions on this Dask scheduler (tcp://HOST:PORT), not locally")
     args = ap.parse_args()
+    with open_executor(args.scheduler) if args.scheduler else nullcontext() as executor:
+        report(args, executor)
+
+
+def report(args: argparse.Namespace, executor: Executor | None) -> None:
+    """Run the missions (through ``executor``, or local worker processes) and write the report."""
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     t = time.perf_counter()
-    res = compare_planners(args.config, seeds)
+    res = compare_planners(args.config, seeds, executor=executor)
     wall = time.perf_counter() - t
     summ = summarize(res)
     docs = Path(args.docs)
@@ -114,9 +126,10 @@ def main() -> None:
     lines += ["Per-run figures: `docs/results/planners.json`.", ""]
     fleet_md = docs / "fleet_results.md"
     if not args.no_fleet:
-        from scripts.fleet_results import fleet_section
+        from scripts import fleet_results
 
-        fleet_md.write_text(fleet_section(args.seeds, docs))
+        fleet_results.EXECUTOR = executor
+        fleet_md.write_text(fleet_results.fleet_section(args.seeds, docs))
     if fleet_md.exists():
         lines += [fleet_md.read_text()]
     (docs / "results.md").write_text("\n".join(lines))

@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import math
-import os
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Executor
 from pathlib import Path
 from typing import Any
 
 from fleet.config import load_config
+from simulation.executors import map_jobs
 from simulation.runner import run_mission
 
 __all__ = ["compare_planners", "run_cases", "summarize", "summarize_by_label"]
@@ -30,14 +30,14 @@ def compare_planners(
     planners: Sequence[str] = PLANNERS,
     overrides: Sequence[str] = (),
     workers: int | None = None,
+    executor: Executor | None = None,
 ) -> list[dict[str, Any]]:
-    """Every planner on every seed; one result dict (as ``run_mission`` returns) per run."""
+    """Every planner on every seed; one result dict (as ``run_mission`` returns) per run.
+
+    ``executor``: where the runs go (:mod:`simulation.executors`); default a local pool of ``workers``.
+    """
     jobs = [(str(config), p, s, tuple(overrides)) for p in planners for s in seeds]
-    n = workers or min(len(jobs), os.cpu_count() or 1)
-    if n <= 1:
-        return [_one(j) for j in jobs]
-    with ProcessPoolExecutor(max_workers=n) as pool:
-        return list(pool.map(_one, jobs))
+    return map_jobs(_one, jobs, executor=executor, workers=workers)
 
 
 def _mean_std(xs: list[float]) -> tuple[float, float]:
@@ -77,14 +77,11 @@ def _case(args: tuple[Case, bool]) -> dict[str, Any]:
     return result
 
 
-def run_cases(cases: Sequence[Case], *, history: bool = False, workers: int | None = None) -> list[dict[str, Any]]:
+def run_cases(cases: Sequence[Case], *, history: bool = False, workers: int | None = None,
+              executor: Executor | None = None) -> list[dict[str, Any]]:
     """Run labelled missions (config, seed, overrides) in worker processes; results carry their ``label``."""
     jobs = [(c, history) for c in cases]
-    n = workers or min(len(jobs), os.cpu_count() or 1)
-    if n <= 1:
-        return [_case(j) for j in jobs]
-    with ProcessPoolExecutor(max_workers=n) as pool:
-        return list(pool.map(_case, jobs))
+    return map_jobs(_case, jobs, executor=executor, workers=workers)
 
 
 def summarize_by_label(results: list[dict[str, Any]]) -> dict[str, dict[str, tuple[float, float]]]:
