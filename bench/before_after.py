@@ -48,6 +48,10 @@ TEAMS = (2, 4, 8)
 # Scales per team for the distributed rows: the goal (40x, 20x, 10x) and the steps below it.
 RUNTIME_SCALES: dict[int, tuple[float, ...]] = {2: (10.0, 20.0, 40.0), 4: (10.0, 20.0), 8: (5.0, 10.0)}
 RUNTIME_DURATION_S = 300.0
+# Mission start after launch per team (the emulator's epoch): every agent imports GTSAM and loads its compiled
+# kernels at once, eight of them on two cores take longer than bench_runtime's 6 s, and a fleet that has not
+# started by its epoch counts its first keyframes late. The same for both trees.
+RUNTIME_START_DELAY_S: dict[int, float] = {2: 6.0, 4: 11.0, 8: 21.0}
 _MARK = "@@before_after@@ "
 
 
@@ -110,9 +114,12 @@ def _probe_loss() -> dict[str, Any]:
 def _probe_runtime() -> dict[str, Any]:
     from bench import bench_runtime as br
 
+    sweeps = []
     with tempfile.TemporaryDirectory() as d:
-        sweeps = [br.sweep(n, RUNTIME_SCALES[n], RUNTIME_DURATION_S, Path(d), dashboard=False) for n in TEAMS]
-    return {"duration_s": RUNTIME_DURATION_S, "sweeps": sweeps}
+        for n in TEAMS:
+            br.START_DELAY_S = RUNTIME_START_DELAY_S[n]  # read by run_up at each call
+            sweeps.append(br.sweep(n, RUNTIME_SCALES[n], RUNTIME_DURATION_S, Path(d), dashboard=False))
+    return {"duration_s": RUNTIME_DURATION_S, "start_delay_s": RUNTIME_START_DELAY_S, "sweeps": sweeps}
 
 
 PROBES = {"coverage": _probe_coverage, "smoother": _probe_smoother, "fleet": _probe_fleet,
@@ -199,7 +206,9 @@ def table_rows(side: dict[str, Any]) -> dict[str, str]:
         cells["smoother1000"] = f"median {rows[1000]['global_median_ms']:.1f} ms, p99 {rows[1000]['global_p99_ms']:.1f} ms"
         cells["smoother3000"] = f"median {rows[3000]['global_median_ms']:.1f} ms, p99 {rows[3000]['global_p99_ms']:.1f} ms"
     if "fleet" in side:
-        cells["fleet"] = " / ".join(f"{r['sim_s_per_wall_s']:.0f}" for r in side["fleet"]["figures"]["rows"])
+        rows = side["fleet"]["figures"]["rows"]
+        cells["fleet"] = (" / ".join(f"{r['sim_s_per_wall_s']:.0f}" for r in rows) + " (per CPU s: "
+                          + " / ".join(f"{r['sim_s'] / r['cpu_s']:.0f}" for r in rows) + ")")
     if "runtime" in side:
         cells["runtime"] = "; ".join(f"N={s['vehicles']}: {_held(s)}" for s in side["runtime"]["figures"]["sweeps"])
     if "loss" in side:
@@ -224,11 +233,10 @@ LABELS = {
 def print_table(before: dict[str, Any], after: dict[str, Any], rev: str) -> None:
     b = table_rows({g: m for g, m in before.items() if m["figures"] is not None})
     a = table_rows({g: m for g, m in after.items() if m["figures"] is not None})
-    print(f"\n{'what':<66} | {'before (' + rev + ')':<48} | {'after':<48} | goal")
-    print("-" * 200)
+    print(f"\nthe speed goals, before ({rev}) and after, one run on this machine")
     for key, (label, goal) in LABELS.items():
         if key in b or key in a:
-            print(f"{label:<66} | {b.get(key, '-'):<48} | {a.get(key, '-'):<48} | {goal}")
+            print(f"\n{label}\n  before: {b.get(key, '-')}\n  after:  {a.get(key, '-')}\n  goal:   {goal}")
 
 
 def write_json(before: dict[str, Any], after: dict[str, Any], rev: str, commit: str) -> None:
@@ -255,6 +263,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--baseline", default=DEFAULT_BASELINE, help="git revision of the old code (default %(default)s)")
     p.add_argument("--baseline-python", default=sys.executable, help="interpreter for the old tree")
     p.add_argument("--groups", nargs="+", choices=GROUPS, default=list(GROUPS))
+    p.add_argument("--show", action="store_true", help="print the table of the last run (bench/out/before_after.json)")
     p.add_argument("--probe", choices=GROUPS, help=argparse.SUPPRESS)
     p.add_argument("--tree", type=Path, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
@@ -262,6 +271,10 @@ def main(argv: list[str] | None = None) -> None:
         probe(args.probe, args.tree.resolve())
         return
     sys.path.insert(0, str(_ROOT))
+    if args.show:
+        last = json.loads((OUT / "before_after.json").read_text())
+        print_table(last["before"], last["after_figures"], last["baseline"]["rev"])
+        return
     old = baseline_tree(args.baseline)
     before: dict[str, Any] = {}
     after: dict[str, Any] = {}
