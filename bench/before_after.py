@@ -48,9 +48,9 @@ TEAMS = (2, 4, 8)
 # Scales per team for the distributed rows: the goal (40x, 20x, 10x) and the steps below it.
 RUNTIME_SCALES: dict[int, tuple[float, ...]] = {2: (10.0, 20.0, 40.0), 4: (10.0, 20.0), 8: (5.0, 10.0)}
 RUNTIME_DURATION_S = 300.0
-# Mission start after launch per team (the emulator's epoch): every agent imports GTSAM and loads its compiled
-# kernels at once, eight of them on two cores take longer than bench_runtime's 6 s, and a fleet that has not
-# started by its epoch counts its first keyframes late. The same for both trees.
+# Mission start after launch per team, as bench_runtime.start_delay_s gives it (the old tree's bench_runtime
+# has one 6 s for every team: eight agents starting at once on two cores take longer, and a team not started
+# by its epoch counts its first keyframes late). The same for both trees.
 RUNTIME_START_DELAY_S: dict[int, float] = {2: 6.0, 4: 11.0, 8: 21.0}
 _MARK = "@@before_after@@ "
 
@@ -117,7 +117,10 @@ def _probe_runtime() -> dict[str, Any]:
     sweeps = []
     with tempfile.TemporaryDirectory() as d:
         for n in TEAMS:
-            br.START_DELAY_S = RUNTIME_START_DELAY_S[n]  # read by run_up at each call
+            if hasattr(br, "start_delay_s"):
+                assert br.start_delay_s(n) == RUNTIME_START_DELAY_S[n]
+            else:  # the old tree: its run_up reads this at each call
+                br.START_DELAY_S = RUNTIME_START_DELAY_S[n]
             sweeps.append(br.sweep(n, RUNTIME_SCALES[n], RUNTIME_DURATION_S, Path(d), dashboard=False))
     return {"duration_s": RUNTIME_DURATION_S, "start_delay_s": RUNTIME_START_DELAY_S, "sweeps": sweeps}
 
@@ -239,6 +242,16 @@ def print_table(before: dict[str, Any], after: dict[str, Any], rev: str) -> None
             print(f"\n{label}\n  before: {b.get(key, '-')}\n  after:  {a.get(key, '-')}\n  goal:   {goal}")
 
 
+def markdown_table(before: dict[str, Any], after: dict[str, Any], rev: str) -> str:
+    """The goal table of a run as Markdown (for docs/benchmarks.md)."""
+    b = table_rows({g: m for g, m in before.items() if m["figures"] is not None})
+    a = table_rows({g: m for g, m in after.items() if m["figures"] is not None})
+    lines = [f"| what | before ({rev}) | after | goal |", "|---|---|---|---|"]
+    lines += [f"| {label} | {b.get(key, '-')} | {a.get(key, '-')} | {goal} |"
+              for key, (label, goal) in LABELS.items() if key in b or key in a]
+    return "\n".join(lines)
+
+
 def write_json(before: dict[str, Any], after: dict[str, Any], rev: str, commit: str) -> None:
     from bench.common import machine_info
 
@@ -264,6 +277,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--baseline-python", default=sys.executable, help="interpreter for the old tree")
     p.add_argument("--groups", nargs="+", choices=GROUPS, default=list(GROUPS))
     p.add_argument("--show", action="store_true", help="print the table of the last run (bench/out/before_after.json)")
+    p.add_argument("--markdown", action="store_true", help="with --show: the table as Markdown")
     p.add_argument("--probe", choices=GROUPS, help=argparse.SUPPRESS)
     p.add_argument("--tree", type=Path, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
@@ -273,7 +287,10 @@ def main(argv: list[str] | None = None) -> None:
     sys.path.insert(0, str(_ROOT))
     if args.show:
         last = json.loads((OUT / "before_after.json").read_text())
-        print_table(last["before"], last["after_figures"], last["baseline"]["rev"])
+        if args.markdown:
+            print(markdown_table(last["before"], last["after_figures"], last["baseline"]["rev"]))
+        else:
+            print_table(last["before"], last["after_figures"], last["baseline"]["rev"])
         return
     old = baseline_tree(args.baseline)
     before: dict[str, Any] = {}

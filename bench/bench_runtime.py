@@ -58,6 +58,7 @@ TEAMS = (2, 4, 8)
 SCALES = (5.0, 10.0, 20.0, 40.0, 80.0)
 DURATION_S = 600.0
 START_DELAY_S = 6.0
+START_DELAY_PER_VEHICLE_S = 2.5  # beyond two: every agent imports GTSAM and loads its compiled kernels at once
 THROUGHPUT_SCALES = (100.0, 400.0, 1000.0)  # runtime.time_scale is at most 1000
 THROUGHPUT_WALL_S = 8.0
 OUT = _ROOT / "bench" / "out" / "runtime.json"
@@ -126,10 +127,19 @@ def write_config(cfg: Config, path: Path, **runtime: Any) -> Path:
 # ------------------------------------------------------------------------------------------- fleet up
 
 
-def run_up(cfg_path: Path, scale: float, out: Path, *, dashboard: bool, timeout_s: float) -> dict[str, Any]:
-    """One ``fleet up`` run; what it measured."""
+def start_delay_s(n: int) -> float:
+    """Launch to mission start for a team of ``n``: 6 s, and 2.5 s more per vehicle beyond two (eight agents
+    starting at once on two cores take about 20 s; a team not started by its epoch counts its first
+    keyframes late)."""
+    return START_DELAY_S + START_DELAY_PER_VEHICLE_S * max(0, n - 2)
+
+
+def run_up(cfg_path: Path, scale: float, out: Path, *, dashboard: bool, timeout_s: float,
+           start_delay: float = START_DELAY_S) -> dict[str, Any]:
+    """One ``fleet up`` run, the mission starting ``start_delay`` s after launch; what it measured."""
+    delay = start_delay + (4.0 if dashboard else 0.0)
     argv = [sys.executable, "-m", "commands.cli", "up", str(cfg_path), "--out", str(out), "--time-scale", repr(scale),
-            "--start-delay", repr(START_DELAY_S + (4.0 if dashboard else 0.0)), "--timeout", repr(timeout_s)]
+            "--start-delay", repr(delay), "--timeout", repr(timeout_s)]
     if not dashboard:
         argv.append("--no-dashboard")
     load0 = os.getloadavg()[0]
@@ -148,7 +158,7 @@ def run_up(cfg_path: Path, scale: float, out: Path, *, dashboard: bool, timeout_
 
     reader = threading.Thread(target=read, daemon=True)
     reader.start()
-    t_zero = t_launch + START_DELAY_S + (4.0 if dashboard else 0.0)
+    t_zero = t_launch + delay
     first: dict[str, tuple[float, float]] = {}
     last: dict[str, tuple[float, float]] = {}
     while proc.poll() is None:
@@ -223,7 +233,8 @@ def sweep(n: int, scales: tuple[float, ...], duration_s: float, tmp: Path, *, da
         path = write_config(cfg, tmp / f"team_{n}.toml", router_listen=f"tcp/127.0.0.1:{free_port()}",
                             dashboard_port=free_port(), fleet_id=f"bench{n}")
         timeout = 3.0 * duration_s / scale + 60.0
-        row = run_up(path, scale, tmp / f"up_{n}_{scale:g}", dashboard=dashboard, timeout_s=timeout)
+        row = run_up(path, scale, tmp / f"up_{n}_{scale:g}", dashboard=dashboard, timeout_s=timeout,
+                     start_delay=start_delay_s(n))
         row["vehicles"] = n
         rows.append(row)
         print(f"  N={n} {scale:g}x: late {row['late_pct']:.2f} %, emulator lateness p95 "
