@@ -6,6 +6,7 @@
 ``fleet up CONFIG``                 the whole fleet as separate processes: emulator, agents, simulator, dashboard
 ``fleet emulator|agent|sim|dashboard --config X``   one piece of the fleet, for deployment
 ``fleet faults set|clear|show``     change the acoustic channel of a running fleet
+``fleet keys init|issue|show``      the fleet's certificate authority and one certificate per identity
 
 Each subcommand after ``replay`` lives in its own module with its own ``main(argv)`` (:data:`_MODULES`).
 
@@ -40,6 +41,7 @@ _MODULES: dict[str, tuple[str, str]] = {
     "dashboard": ("shoreside.dashboard_process", "the shoreside dashboard in the browser"),
     "faults": ("commands.faults", "set, clear or show acoustic channel faults of a running fleet"),
     "mavsim": ("simulation.mavsim_process", "a simulated vehicle that speaks MAVLink"),
+    "keys": ("commands.keys", "the fleet's certificate authority and one certificate per identity (init, issue, show)"),
 }
 
 
@@ -214,7 +216,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _takes_verbose(command: str) -> bool:
-    return command != "mavsim"
+    return command not in ("mavsim", "keys")
 
 
 def _version() -> str:

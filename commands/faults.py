@@ -11,12 +11,17 @@ emulator applies a command between two transmissions, so from the next TDMA slot
     fleet faults clear --config X [--link auv1-auv2]
     fleet faults show --config X
 
+It acts as an operator identity (``--operator NAME``, env ``FLEET_OPERATOR``, default the first of
+``runtime.operators``), with that operator's certificate from ``--credentials DIR``: the router lets no
+other identity publish a fault command.
+
 Exit status: 0 when applied, 2 with a one-line error when the emulator refused it or did not answer.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import queue
 import sys
 import time
@@ -89,6 +94,8 @@ def _parser() -> argparse.ArgumentParser:
         s = sub.add_parser(action, help=text)
         process_kit.add_common_args(s)
         s.add_argument("--timeout", type=float, default=5.0, help="wall seconds to wait for the emulator (default 5)")
+        s.add_argument("--operator", default=os.environ.get("FLEET_OPERATOR") or None,
+                       help="the operator identity to act as (env FLEET_OPERATOR; default the first of runtime.operators)")
         if action in ("set", "clear"):
             s.add_argument("--link", help="two vehicles, A-B or A,B (default: every link)")
             s.add_argument("--one-way", action="store_true", help="only A -> B (default: both ways)")
@@ -187,11 +194,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     keys = FleetKeys(cfg.runtime.fleet_id)
     ep = process_kit.router_endpoint(cfg, args.router)
     cmd = _command(args, tuple(cfg.vehicles))
-    settings = tool_settings(router=ep, timeout_ms=int(min(args.timeout, 2.0) * 1000), shared_memory=False)
+    operator = args.operator or cfg.runtime.operators[0]
+    if operator not in cfg.runtime.operators:
+        raise ConfigError(f"--operator {operator!r} is not one of runtime.operators {list(cfg.runtime.operators)}")
+    credentials = process_kit.credentials_for(cfg, args.credentials, operator)
+    settings = tool_settings(router=ep, timeout_ms=int(min(args.timeout, 2.0) * 1000), shared_memory=False,
+                             credentials=credentials)
     try:
         msg = send(settings, keys, cmd, args.timeout)
     except TransportError as exc:
-        raise FleetError(f"no router answered at {ep} (is `fleet emulator` running there?)") from exc
+        trust = f", and does it trust {operator}'s certificate?" if credentials is not None else "?"
+        raise FleetError(f"no router answered at {ep} (is `fleet emulator` running there{trust})") from exc
     if not msg.ok:
         print(f"error: the emulator refused it: {msg.error}", file=sys.stderr)
         return 2

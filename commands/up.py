@@ -23,6 +23,12 @@ the pieces' own files (``traffic.json``, ``sim.json``, ``agent_<name>.json``, ``
 The ground truth of a vehicle run by ``fleet mavsim`` comes from its truth log and the recording intervals
 its agent's driver noted (:mod:`simulation.mavsim_truth`); a real vehicle has none.
 
+Security: with ``runtime.security = "mtls"`` (the default) every piece joins the router over mutual TLS
+as its own identity. Given no credentials (``--credentials``, ``FLEET_CREDENTIALS``,
+``runtime.credentials``), ``fleet up`` makes throwaway ones for this run in ``OUT/credentials`` (a new CA
+and one certificate per identity, :func:`throwaway_credentials`), so the one command is secure too; with
+``"none"`` it says that nothing is.
+
 Concurrency: one thread; it only starts, watches and signals processes and reads their files.
 """
 
@@ -48,7 +54,7 @@ from fleet.config import Config
 from fleet.errors import ConfigError, FleetError
 from fleet.mavlink.endpoint import parse_endpoint
 
-__all__ = ["main", "mavsim_args", "mavsim_vehicles"]
+__all__ = ["main", "mavsim_args", "mavsim_vehicles", "throwaway_credentials"]
 
 _AGENT_WRITE_GRACE_S = 30.0  # wall s an agent may still run after the emulator saw every survey finished
 
@@ -124,6 +130,7 @@ def _parser() -> argparse.ArgumentParser:
         help="wall seconds from launch to mission time 0 (default 4, or 8 with the dashboard, which starts slowly)",
     )
     p.add_argument("--timeout", type=float, help="stop the fleet after this many wall seconds")
+    process_kit.add_credentials_arg(p)
     p.add_argument("-v", "--verbose", action="store_true", help="pieces log at INFO level")
     return p
 
@@ -153,6 +160,7 @@ class _Launch:
     epoch: float
     verbose: bool
     env: dict[str, str]
+    credentials: str | None = None
 
     @property
     def logs(self) -> Path:
@@ -162,7 +170,11 @@ class _Launch:
         argv = ["--config", self.config_path, "--epoch", repr(self.epoch), "--out", str(self.out)]
         for o in self.overrides:
             argv += ["--set", o]
-        return [*argv, "-v"] if self.verbose else argv
+        return [*argv, *self.identity(), "-v"] if self.verbose else [*argv, *self.identity()]
+
+    def identity(self) -> list[str]:
+        """``--credentials DIR`` for a piece (each finds its own identity's files there)."""
+        return ["--credentials", self.credentials] if self.credentials else []
 
     def start(self, role: str, name: str, argv: list[str]) -> Child:
         return start_child(role, name, argv, self.logs, self.env)
@@ -172,7 +184,8 @@ def _start_mavsims(launch: _Launch, names: Sequence[str]) -> list[Child]:
     cfg, mavsims = launch.cfg, []
     for name in names:
         argv = ["mavsim", "--config", launch.config_path, "--epoch", repr(launch.epoch), *mavsim_args(cfg, name),
-                "--router", process_kit.router_endpoint(cfg, None), "--truth-log", str(launch.out / f"mavsim_{name}.csv")]
+                "--router", process_kit.router_endpoint(cfg, None), "--truth-log", str(launch.out / f"mavsim_{name}.csv"),
+                *launch.identity()]
         for o in launch.overrides:
             argv += ["--set", o]
         mavsims.append(launch.start("mavsim", name, argv))
@@ -190,7 +203,7 @@ def _start_dashboard(launch: _Launch) -> Child | None:
     if importlib.util.find_spec("shoreside.dashboard_process") is None:
         print("dashboard: not installed (shoreside.dashboard_process); running without it", flush=True)
         return None
-    argv = ["dashboard", "--config", launch.config_path]
+    argv = ["dashboard", "--config", launch.config_path, *launch.identity()]
     for o in launch.overrides:
         argv += ["--set", o]
     dash = launch.start("dashboard", "dashboard", argv)
@@ -296,7 +309,39 @@ def _prepare(args: argparse.Namespace) -> _Launch:
                   out / "result.json"]:
         stale.unlink(missing_ok=True)
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    return _Launch(cfg, str(args.config), tuple(overrides), out, time.time() + args.start_delay, args.verbose, env)
+    credentials = _credentials(cfg, args.credentials, out)
+    return _Launch(cfg, str(args.config), tuple(overrides), out, time.time() + args.start_delay, args.verbose, env,
+                   credentials)
+
+
+def throwaway_credentials(cfg: Config, folder: Path) -> Path:
+    """A new CA and one certificate per identity of ``cfg`` in ``folder`` (replacing what was there), naming
+    the hosts of the router's and the dashboard's endpoints; ``folder``."""
+    import shutil
+
+    from fleet.certificate_authority import IssueSettings, issue_fleet_credentials
+    from fleet.identities import fleet_identities
+
+    rt = cfg.runtime
+    hosts = {ep.split("/", 1)[1].rsplit(":", 1)[0] for ep in (rt.router_listen, rt.connect_endpoint)}
+    hosts.add(rt.dashboard_host)
+    hosts -= {"0.0.0.0", "::", ""}
+    shutil.rmtree(folder, ignore_errors=True)
+    names = [i.name for i in fleet_identities(cfg.vehicles, rt.operators)]
+    issue_fleet_credentials(folder, names, IssueSettings(hosts=tuple(sorted(hosts)), days=30))
+    return folder
+
+
+def _credentials(cfg: Config, given: str | None, out: Path) -> str | None:
+    """The credentials folder every piece is given (throwaway ones when none is); None without security."""
+    if cfg.runtime.security == "none":
+        print(process_kit.INSECURE_WARNING, flush=True)
+        return None
+    if given or cfg.runtime.credentials:
+        return given or str(cfg.resolve(cfg.runtime.credentials))
+    folder = throwaway_credentials(cfg, out / "credentials")
+    print(f"credentials: a throwaway fleet CA and one certificate per identity in {folder} (mutual TLS)", flush=True)
+    return str(folder)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

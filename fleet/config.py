@@ -43,6 +43,7 @@ PlannerKind = Literal["adaptive", "zero-error", "worst-case"]
 PassCredit = Literal["per-pass", "per-sample"]
 LossModelKind = Literal["none", "bernoulli", "gilbert", "field"]
 DriverKind = Literal["sim", "mavlink"]
+SecurityKind = Literal["mtls", "none"]
 
 
 def parse_polygon(text: str, *, key: str = "workspace") -> tuple[tuple[float, float], ...]:
@@ -289,10 +290,23 @@ class RuntimeConfig:
         dashboard_host, dashboard_port: where the dashboard serves the browser.
         map_rate_hz, graph_rate_hz, status_rate_hz: highest telemetry rates per vehicle, per wall second.
         shared_memory: Zenoh shared memory between processes on one machine.
+        security: ``"mtls"``: every Zenoh link is mutual TLS and the router's access control knows each
+            process by its certificate (docs/security.md); ``"none"``: plain TCP, anyone who reaches the
+            router may read and publish almost everything (asked for by name; every process warns).
+        credentials: folder of this host's credentials (``fleet keys init``), relative to the config
+            file; ``--credentials`` / ``FLEET_CREDENTIALS`` override it. Empty: ``fleet up`` makes
+            throwaway ones in its output folder.
+        operators: the operator identities: the only ones that may change the channel (fault commands).
+        revoked: identities whose certificates the router no longer honours (see docs/security.md).
+        dashboard_operator: the operator the dashboard's fault console acts as (default the first one).
+        dashboard_password: the operator's password for a dashboard bound to another address than
+            loopback (``FLEET_DASHBOARD_PASSWORD`` overrides it; empty: a token printed at start).
+        dashboard_certificate, dashboard_private_key: PEM files to serve the dashboard over HTTPS,
+            relative to the config file (both or neither).
     """
 
     fleet_id: str = "default"
-    router_listen: str = "tcp/127.0.0.1:7447"
+    router_listen: str = "tls/127.0.0.1:7447"
     router_connect: str = ""
     time_scale: float = 10.0
     dashboard_host: str = "127.0.0.1"
@@ -301,6 +315,19 @@ class RuntimeConfig:
     graph_rate_hz: float = 1.0
     status_rate_hz: float = 2.0
     shared_memory: bool = False
+    security: SecurityKind = "mtls"
+    credentials: str = ""
+    operators: tuple[str, ...] = ("operator",)
+    revoked: tuple[str, ...] = ()
+    dashboard_operator: str = ""
+    dashboard_password: str = ""
+    dashboard_certificate: str = ""
+    dashboard_private_key: str = ""
+
+    @property
+    def console_operator(self) -> str:
+        """The operator identity the dashboard's fault console acts as."""
+        return self.dashboard_operator or self.operators[0]
 
     @property
     def connect_endpoint(self) -> str:
@@ -311,10 +338,15 @@ class RuntimeConfig:
 
         if not re.match(r"^[A-Za-z0-9_-]{1,64}$", self.fleet_id):
             yield "fleet_id", self.fleet_id, "1-64 letters, digits, '_' or '-'"
+        scheme = "tls" if self.security == "mtls" else "tcp"
         for name in ("router_listen", "router_connect"):
             v = getattr(self, name)
             if (v or name == "router_listen") and not re.match(r"^(tcp|udp|tls|quic)/[^:/]+:[0-9]{1,5}$", v):
-                yield name, v, "a Zenoh endpoint such as tcp/127.0.0.1:7447"
+                yield name, v, f"a Zenoh endpoint such as {scheme}/127.0.0.1:7447"
+            elif v and (self.security == "mtls") != v.startswith("tls/"):
+                yield name, v, (f'a {scheme}/HOST:PORT endpoint with security = "{self.security}"'
+                                + (' (or security = "none" for plain TCP)' if self.security == "mtls" else ""))
+        yield from self._security_problems()
         if not 0 < self.time_scale <= 1000:
             yield "time_scale", self.time_scale, "a time scale in (0, 1000]"
         if not 0 <= self.dashboard_port <= 65535:
@@ -323,6 +355,19 @@ class RuntimeConfig:
             v = getattr(self, name)
             if not 0 < v <= 50:
                 yield name, v, "a rate in (0, 50] Hz"
+
+    def _security_problems(self) -> Iterator[tuple[str, Any, str]]:
+        name_re = r"^[A-Za-z0-9_-]{1,64}$"
+        if not self.operators:
+            yield "operators", list(self.operators), "at least one operator identity"
+        for name in ("operators", "revoked"):
+            for v in getattr(self, name):
+                if not re.match(name_re, v):
+                    yield name, v, "identities of 1-64 letters, digits, '_' or '-'"
+        if self.dashboard_operator and self.dashboard_operator not in self.operators:
+            yield "dashboard_operator", self.dashboard_operator, f"one of runtime.operators {list(self.operators)}"
+        if bool(self.dashboard_certificate) != bool(self.dashboard_private_key):
+            yield "dashboard_certificate", self.dashboard_certificate, "given together with dashboard_private_key"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -410,6 +455,10 @@ class Config:
                 yield f"vehicles.{name}", name, "a vehicle name of 1-64 letters, digits, '_' or '-'"
         if len(self.vehicles) > 32:
             yield "vehicles", len(self.vehicles), "at most 32 vehicles"
+        from fleet.identities import identity_problems
+
+        for problem in identity_problems(self.vehicles, self.runtime.operators):
+            yield "vehicles", list(self.vehicles), f"names distinct from the fleet's other identities: {problem}"
         ratio = self.channel.tdma_slot_s / self.estimator.keyframe_s
         if len(self.vehicles) > 1 and self.channel.comms and abs(ratio - round(ratio)) > 1e-9:
             yield "channel.tdma_slot_s", self.channel.tdma_slot_s, "a whole number of estimator.keyframe_s"
@@ -471,6 +520,11 @@ def _convert(tp: Any, value: Any, key: str) -> Any:
         if not isinstance(value, dict):
             raise ConfigError(f"{key} must be a table, got {value!r}")
         return {str(k): _convert(vt, v, f"{key}.{k}") for k, v in value.items()}
+    if origin is tuple:
+        (item, *rest) = typing.get_args(tp)
+        if rest != [Ellipsis] or not isinstance(value, list):
+            raise ConfigError(f"{key} must be a list, got {value!r}")
+        return tuple(_convert(item, v, f"{key}[{i}]") for i, v in enumerate(value))
     if origin is Literal:
         if value not in typing.get_args(tp):
             raise ConfigError(f"{key} must be {_describe(tp)}, got {value!r}")

@@ -14,7 +14,7 @@ Layout, under a fleet id (``fleet/<fleet>``)::
     emulator/events                     per-packet fates
     emulator/faults/set                 operator fault settings
     emulator/faults/applied             what the emulator applies
-    alive/<role>/<name>                 liveliness tokens
+    alive/<role>/<name>                 liveliness tokens (role: agent, emulator, sim, dashboard, recorder)
 """
 
 from __future__ import annotations
@@ -30,9 +30,9 @@ __all__ = [
 ]
 
 TelemetryTopic = Literal["map", "graph", "plan", "status"]
-Role = Literal["agent", "emulator", "sim", "dashboard"]
+Role = Literal["agent", "emulator", "sim", "dashboard", "recorder"]
 TELEMETRY_TOPICS: Final[tuple[str, ...]] = ("map", "graph", "plan", "status")
-ROLES: Final[tuple[str, ...]] = ("agent", "emulator", "sim", "dashboard")
+ROLES: Final[tuple[str, ...]] = ("agent", "emulator", "sim", "dashboard", "recorder")
 _NAME = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 
 
@@ -71,6 +71,10 @@ class FleetKeys:
     def all_telemetry(self) -> str:
         return f"{self.root}/vehicle/*/telemetry/*"
 
+    def vehicle_telemetry(self, name: str) -> str:
+        """Every telemetry topic of one vehicle."""
+        return f"{self._vehicle(name)}/telemetry/*"
+
     def state(self, name: str, topic: TelemetryTopic) -> str:
         if topic not in TELEMETRY_TOPICS:
             raise ValueError(f"state topic {topic!r} must be one of {TELEMETRY_TOPICS}")
@@ -79,6 +83,10 @@ class FleetKeys:
     @property
     def all_state(self) -> str:
         return f"{self.root}/vehicle/*/state/*"
+
+    def vehicle_state(self, name: str) -> str:
+        """Every latest-state topic of one vehicle."""
+        return f"{self._vehicle(name)}/state/*"
 
     def setpoint(self, name: str) -> str:
         return f"{self._vehicle(name)}/setpoint"
@@ -93,6 +101,14 @@ class FleetKeys:
 
     def sim_frames(self, name: str) -> str:
         return f"{self.root}/sim/frames/{validate_name(name, 'vehicle name')}"
+
+    @property
+    def all_sim_frames(self) -> str:
+        return f"{self.root}/sim/frames/*"
+
+    @property
+    def all_sim_history(self) -> str:
+        return f"{self.root}/sim/history/*/*"
 
     def sim_history(self, name: str, first_index: int) -> str:
         if isinstance(first_index, bool) or not isinstance(first_index, int) or first_index < 0:
@@ -143,6 +159,17 @@ class FleetKeys:
     @property
     def all_alive(self) -> str:
         return f"{self.root}/alive/**"
+
+    def alive_expr(self, role: Role) -> str:
+        """Every liveliness token of one role."""
+        if role not in ROLES:
+            raise ValueError(f"role {role!r} must be one of {ROLES}")
+        return f"{self.root}/alive/{role}/*"
+
+    @property
+    def everything(self) -> str:
+        """Every key of this fleet."""
+        return f"{self.root}/**"
 
     def parse_vehicle(self, key: str) -> str | None:
         """The vehicle name in a ``.../vehicle/<name>/...`` key of this fleet, or None."""

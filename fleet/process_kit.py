@@ -1,9 +1,13 @@
 """What every process of the distributed fleet shares: its command line, the mission clock, and stopping.
 
 * **Command line.** Every process takes ``--config FILE``, ``--set key=value`` (repeatable),
-  ``--router tcp/HOST:PORT`` (default ``runtime.connect_endpoint``), ``--epoch UNIX_S`` and ``--out DIR``.
-  Environment variables stand in for the options a container sets: ``FLEET_CONFIG``, ``FLEET_ROUTER``,
-  ``FLEET_EPOCH``, ``FLEET_OUT`` (and ``FLEET_VEHICLE`` for the agent).
+  ``--router tls/HOST:PORT`` (default ``runtime.connect_endpoint``), ``--epoch UNIX_S``, ``--out DIR`` and
+  ``--credentials DIR``. Environment variables stand in for the options a container sets:
+  ``FLEET_CONFIG``, ``FLEET_ROUTER``, ``FLEET_EPOCH``, ``FLEET_OUT``, ``FLEET_CREDENTIALS`` (and
+  ``FLEET_VEHICLE`` for the agent).
+* **Identity.** With ``runtime.security = "mtls"`` (the default) a process joins as one identity of the
+  fleet, its certificate in the credentials folder (:func:`credentials_for`); with ``"none"`` it joins
+  unauthenticated and says so (:data:`INSECURE_WARNING`).
 * **Mission clock.** Acoustic ranging is one-way travel time with synchronised clocks, so every process of
   a simulated fleet must agree on mission time 0 and the time scale: mission time =
   ``runtime.time_scale`` x (wall time - epoch). The epoch is ``--epoch`` / ``FLEET_EPOCH`` when given (the
@@ -36,6 +40,7 @@ from typing import Final, Self
 
 from fleet.clock import Clock, ScaledClock
 from fleet.config import Config, load_config
+from fleet.credentials import CredentialError, Credentials, load_credentials
 from fleet.errors import ConfigError, FleetError
 from fleet.keys import FleetKeys
 from fleet.transport.port import Transport, TransportError
@@ -43,12 +48,15 @@ from fleet.wire.codec import MessageDecoder
 from fleet.wire.messages import MissionClock
 
 __all__ = [
+    "INSECURE_WARNING",
     "TIME_PREFIX",
     "Durations",
     "StopOnSignal",
     "add_common_args",
+    "add_credentials_arg",
     "clock_from_epoch",
     "config_from_args",
+    "credentials_for",
     "fetch_clock",
     "out_dir",
     "parse_epoch",
@@ -71,8 +79,9 @@ def add_common_args(p: argparse.ArgumentParser, *, out_default: str | None = Non
     p.add_argument(
         "--router",
         default=os.environ.get("FLEET_ROUTER") or None,
-        help="the emulator's router endpoint, tcp/HOST:PORT (env FLEET_ROUTER; default runtime.router_connect)",
+        help="the emulator's router endpoint, tls/HOST:PORT (env FLEET_ROUTER; default runtime.router_connect)",
     )
+    add_credentials_arg(p)
     p.add_argument(
         "--epoch",
         default=os.environ.get("FLEET_EPOCH") or None,
@@ -82,6 +91,49 @@ def add_common_args(p: argparse.ArgumentParser, *, out_default: str | None = Non
         "--out", default=os.environ.get("FLEET_OUT") or out_default, help="folder for this process's results"
     )
     p.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
+
+
+def add_credentials_arg(p: argparse.ArgumentParser) -> None:
+    """``--credentials DIR`` (env ``FLEET_CREDENTIALS``): where this process's certificate and key are."""
+    p.add_argument(
+        "--credentials",
+        default=os.environ.get("FLEET_CREDENTIALS") or None,
+        help="folder with the fleet CA and this process's certificate and key, from `fleet keys init` "
+             "(env FLEET_CREDENTIALS; default runtime.credentials)",
+    )
+
+
+INSECURE_WARNING: Final = (
+    'warning: runtime.security = "none": Zenoh links are plain TCP with no identities; anyone who reaches '
+    "the router can read the fleet and publish on it (docs/security.md)"
+)
+_warned_insecure = False
+
+
+def credentials_for(cfg: Config, folder: str | None, identity: str) -> Credentials | None:
+    """The checked credential this process joins as, or None with ``runtime.security = "none"`` (warned once).
+
+    Args:
+        cfg: The mission.
+        folder: ``--credentials`` (None: ``runtime.credentials``, relative to the config file).
+        identity: Who this process is (a vehicle's name, ``emulator``, ``sim``, ``dashboard``, an operator).
+
+    Raises:
+        CredentialError: No folder, or the credential in it is missing, expired or not this identity's.
+    """
+    global _warned_insecure
+    if cfg.runtime.security == "none":
+        if not _warned_insecure:
+            _warned_insecure = True
+            say(INSECURE_WARNING)
+        return None
+    where = folder or (str(cfg.resolve(cfg.runtime.credentials)) if cfg.runtime.credentials else "")
+    if not where:
+        raise CredentialError(
+            f"{identity} needs its credential: give --credentials DIR (or FLEET_CREDENTIALS, or "
+            'runtime.credentials) made by `fleet keys init`, or ask for runtime.security = "none"'
+        )
+    return load_credentials(where, identity)
 
 
 TIME_PREFIX: Final = re.compile(r"^\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d\.\d{3}Z mission=\S+ ")
@@ -144,10 +196,18 @@ def config_from_args(args: argparse.Namespace) -> Config:
 
 
 def router_endpoint(cfg: Config, override: str | None) -> str:
-    """The router endpoint to connect to: ``--router`` when given, else the config's."""
+    """The router endpoint to connect to: ``--router`` when given, else the config's.
+
+    Raises:
+        ConfigError: Not an endpoint, or its scheme does not match ``runtime.security`` (``tls/`` with
+            ``mtls``, which is refused otherwise only by a silent retry).
+    """
     ep = override or cfg.runtime.connect_endpoint
+    scheme = "tls" if cfg.runtime.security == "mtls" else "tcp"
     if not ep.startswith(("tcp/", "udp/", "tls/", "quic/")) or ":" not in ep:
-        raise ConfigError(f"--router must look like tcp/HOST:PORT, got {ep!r}")
+        raise ConfigError(f"--router must look like {scheme}/HOST:PORT, got {ep!r}")
+    if (scheme == "tls") != ep.startswith("tls/"):
+        raise ConfigError(f'--router {ep!r} must be {scheme}/HOST:PORT with runtime.security = "{cfg.runtime.security}"')
     return ep
 
 

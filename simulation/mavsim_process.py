@@ -29,7 +29,7 @@ ArduSub-like autopilot, for an agent or a ground station, as ArduPilot's SITL wo
   and MISSION_ITEM_REACHED. Disarmed, the vehicle stops its thrusters and floats up (it is buoyant).
   Depth follows the simulator: a target shallower than 0.2 m surfaces, any other dives to
   ``vehicle.depth_m``.
-* **Truth.** With ``--router tcp/HOST:PORT`` the truth is published for the channel emulator and the
+* **Truth.** With ``--router tls/HOST:PORT`` (as the simulator's identity, ``sim``) the truth is published for the channel emulator and the
   dashboard, as the plain simulator does: a :class:`~fleet.wire.messages.Truth` on
   ``FleetKeys(runtime.fleet_id).truth(NAME)`` after every step (newest wins), from a Zenoh client
   (:func:`fleet.transport.zenoh_config.tool_config`) that keeps retrying while the router is away. Its ``t_s`` is
@@ -67,8 +67,10 @@ import numpy as np
 
 from fleet import process_kit
 from fleet.config import load_config
+from fleet.credentials import Credentials
 from fleet.errors import ConfigError, FleetError
 from fleet.geodetic import DEFAULT_SIM_ORIGIN_DEG
+from fleet.identities import SIMULATOR
 from fleet.mavlink.codec import MavlinkCodec
 from fleet.mavlink.endpoint import Endpoint, parse_endpoint
 from fleet.mavlink.links import ByteLink, open_link
@@ -94,19 +96,23 @@ class TruthPublisher:
     ``_lock`` guards the one-slot mailbox ``_latest`` and the counters.
 
     Args:
-        router: the router's Zenoh endpoint (``tcp/HOST:PORT``).
+        router: the router's Zenoh endpoint (``tls/HOST:PORT``).
         fleet_id: the fleet's key namespace (``runtime.fleet_id``).
         vehicle: the vehicle's name.
         retry_s: wall seconds between attempts to reach the router.
+        credentials: the simulator's identity (``sim``: the truth is the simulator's to publish), for ``tls/``.
     """
 
-    def __init__(self, router: str, fleet_id: str, vehicle: str, *, retry_s: float = 1.0) -> None:
+    def __init__(
+        self, router: str, fleet_id: str, vehicle: str, *, retry_s: float = 1.0, credentials: Credentials | None = None
+    ) -> None:
         from fleet.keys import FleetKeys
         from fleet.transport import zenoh_config
 
         self.key = FleetKeys(fleet_id).truth(vehicle)
         self.vehicle = vehicle
-        self._zenoh_cfg = zenoh_config.tool_settings(router=router, timeout_ms=1000, shared_memory=False)
+        self._zenoh_cfg = zenoh_config.tool_settings(router=router, timeout_ms=1000, shared_memory=False,
+                                                     credentials=credentials)
         self._retry_s = retry_s
         self._lock = threading.Lock()
         self._latest: Truth | None = None
@@ -342,7 +348,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--state-file", help="save truth and mission here; resume from it on restart")
     p.add_argument("--duration", type=float, help="stop after this many simulated seconds")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override")
-    p.add_argument("--router", help="publish the truth over Zenoh to the fleet's router, tcp/HOST:PORT")
+    p.add_argument("--router", help="publish the truth over Zenoh to the fleet's router, tls/HOST:PORT")
+    process_kit.add_credentials_arg(p)
     p.add_argument("--truth-log", help="append every step's truth to this CSV file")
     p.add_argument("--epoch", help="the fleet's mission epoch (Unix s): simulated time is mission time, from 0")
     return p
@@ -397,7 +404,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             links.append(open_link(ep, key="--send-to"))
         if not links:
             raise ConfigError("nothing to serve: give --listen tcp:HOST:PORT and/or --send-to udpout:HOST:PORT")
-        publisher = TruthPublisher(args.router, cfg.runtime.fleet_id, name) if args.router else None
+        publisher = None
+        if args.router:  # as the simulator's identity: only it may publish truth
+            publisher = TruthPublisher(process_kit.router_endpoint(cfg, args.router), cfg.runtime.fleet_id, name,
+                                       credentials=process_kit.credentials_for(cfg, args.credentials, SIMULATOR))
         truth_log = TruthLog(Path(args.truth_log)) if args.truth_log else None
     except (FleetError, OSError) as exc:
         for link in links:

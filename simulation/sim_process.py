@@ -47,13 +47,14 @@ from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 import numpy as np
 
 from fleet import process_kit
 from fleet.clock import Clock
 from fleet.config import Config
+from fleet.identities import SIMULATOR
 from fleet.keys import FleetKeys
 from fleet.rejections import RejectionCounter
 from fleet.seeds import vehicle_rngs
@@ -70,6 +71,10 @@ __all__ = ["FleetSimulator", "main"]
 _log = logging.getLogger(__name__)
 
 _HISTORY_BATCH = 256  # frames per history reply (a reply stays well under Zenoh's batch sizes)
+SEQ_SLACK: Final = 16
+"""How far beyond its keyframes a vehicle's setpoint ``seq`` may be: an agent sends one setpoint before its
+first keyframe, one per keyframe and one at the finish (a resend repeats its ``seq``), so a legitimate
+``seq`` is at most the keyframes stepped + 2. One far beyond would make every later real one look old."""
 
 
 @dataclass
@@ -209,11 +214,16 @@ class FleetSimulator:
             old = self._latest.get(name)
             if old is not None and (old.finished or msg.seq <= old.seq):
                 continue
-            if not all(math.isfinite(x) for x in (msg.yaw_rad, msg.speed_mps)) or not 0 <= msg.speed_mps <= 10:
+            if not all(math.isfinite(x) for x in (msg.yaw_rad, msg.speed_mps, msg.t_s)) or not 0 <= msg.speed_mps <= 10:
                 self.rejections.reject("guidance_out_of_range", f"{msg!r}")
                 continue
-            self._latest[name] = msg
             v = self.vehicles[name]
+            if msg.seq > v.index + SEQ_SLACK or msg.t_s > (v.index + 1) * self._dt_s + 1e-6:
+                self.rejections.reject(
+                    "guidance_from_the_future", f"seq {msg.seq} for t {msg.t_s:g} s at keyframe {v.index}"
+                )
+                continue
+            self._latest[name] = msg
             sent = v.published_wall.pop(round(msg.t_s / self._dt_s), None)
             if sent is not None and not msg.finished:
                 v.timing.add("response", received_wall - sent)
@@ -373,8 +383,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not names:
         process_kit.say("fleet sim: no vehicle of this config has driver = \"sim\"; nothing to simulate")
         return 0
+    credentials = process_kit.credentials_for(cfg, args.credentials, SIMULATOR)
     with process_kit.StopOnSignal() as sig, ZenohTransport(
-        shore_config(router=ep, name="sim", shared_memory=cfg.runtime.shared_memory), name="sim"
+        shore_config(router=ep, name="sim", shared_memory=cfg.runtime.shared_memory, credentials=credentials),
+        name="sim",
     ) as transport:
         if epoch is None:
             process_kit.say(f"sim: waiting for the mission clock from the emulator at {ep}")

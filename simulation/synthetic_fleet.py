@@ -15,6 +15,10 @@ callbacks only push onto the bounded ``_arrivals`` queue, drained by the steppin
 stops it.
 When the CPU cannot keep up with the time scale, mission time runs slower than the clock and the
 transmissions' send times are those of the clock (the emulator stamps them).
+
+With ``runtime.security = "mtls"`` (the default) every session is mutual TLS with its own identity, from
+throwaway credentials made at start in :attr:`SyntheticFleet.credentials` (removed at close), which a
+dashboard joining the fleet is given too.
 """
 
 from __future__ import annotations
@@ -23,16 +27,22 @@ import dataclasses
 import logging
 import math
 import queue
+import shutil
 import socket
+import tempfile
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
 from channel_emulator.channel_model import ChannelModel
 from channel_emulator.params import channel_params
 from channel_emulator.runtime.router import ChannelRouter, RouterSettings
+from fleet.certificate_authority import issue_fleet_credentials
 from fleet.clock import ScaledClock
 from fleet.config import Config
+from fleet.credentials import Credentials, load_credentials
+from fleet.identities import EMULATOR, SIMULATOR, fleet_identities
 from fleet.keys import FleetKeys
 from fleet.seeds import channel_rng, vehicle_rngs
 from fleet.transport.port import LatestState
@@ -48,11 +58,11 @@ __all__ = ["SyntheticFleet", "free_endpoint"]
 _log = logging.getLogger(__name__)
 
 
-def free_endpoint(host: str = "127.0.0.1") -> str:
-    """A Zenoh TCP endpoint on a free loopback port."""
+def free_endpoint(host: str = "127.0.0.1", scheme: str = "tcp") -> str:
+    """A Zenoh endpoint (``tcp/`` or ``tls/``) on a free loopback port."""
     with socket.socket() as s:
         s.bind((host, 0))
-        return f"tcp/{host}:{s.getsockname()[1]}"
+        return f"{scheme}/{host}:{s.getsockname()[1]}"
 
 
 class SyntheticFleet:
@@ -76,7 +86,9 @@ class SyntheticFleet:
         serve_state: bool = True,
     ) -> None:
         self.cfg = cfg
-        self.endpoint = endpoint or free_endpoint()
+        self.secure = cfg.runtime.security == "mtls"
+        self.endpoint = endpoint or free_endpoint(scheme="tls" if self.secure else "tcp")
+        self.credentials: Path | None = None
         self.time_scale = cfg.runtime.time_scale if time_scale is None else time_scale
         self.keys = FleetKeys(cfg.runtime.fleet_id)
         self.vehicles = tuple(cfg.vehicles)
@@ -111,10 +123,21 @@ class SyntheticFleet:
 
     # ------------------------------------------------------------------------------------ lifecycle
 
+    def _identity(self, name: str) -> Credentials | None:
+        if not self.secure:
+            return None
+        if self.credentials is None:
+            self.credentials = Path(tempfile.mkdtemp(prefix="fleet-credentials-"))
+            names = [i.name for i in fleet_identities(self.vehicles, self.cfg.runtime.operators)]
+            issue_fleet_credentials(self.credentials, names)
+        return load_credentials(self.credentials, name)
+
     def start(self) -> SyntheticFleet:
-        from fleet.transport.zenoh_config import agent_config, shore_config
+        from fleet.transport.zenoh_config import RouterSecurity, agent_config, shore_config
 
         try:
+            creds = self._identity(EMULATOR)
+            security = None if creds is None else RouterSecurity(credentials=creds, operators=self.cfg.runtime.operators)
             self.clock = ScaledClock(self.time_scale)
             self.router = ChannelRouter(
                 model=ChannelModel(self.params, self._channel_rng), vehicles=self.vehicles, clock=self.clock,
@@ -123,16 +146,19 @@ class SyntheticFleet:
                     shared_memory=False, strict=False, max_send_lag_s=self._max_send_lag_s,
                     initial_positions={r.name: (r.vehicle.start_east_m, r.vehicle.start_north_m, r.vehicle.depth_m)
                                        for r in self.runs},
+                    security=security,
                 ),
             ).start()
             for name in self.vehicles:
-                t = ZenohTransport(agent_config(vehicle=name, router=self.endpoint, shared_memory=False), name=name).start()
+                t = ZenohTransport(agent_config(vehicle=name, router=self.endpoint, shared_memory=False,
+                                                credentials=self._identity(name)), name=name).start()
                 self._agents[name] = t
                 self._tokens.append(t.subscribe(self.keys.acoustic_rx(name), self._on_rx))
                 if self.serve_state:
                     self._states[name] = LatestState(t, self.keys.state(name, "map").rsplit("/", 1)[0] + "/*")
                 self._tokens.append(t.declare_liveliness(self.keys.alive("agent", name)))
-            self._sim = ZenohTransport(shore_config(router=self.endpoint, name="sim", shared_memory=False), name="sim").start()
+            self._sim = ZenohTransport(shore_config(router=self.endpoint, name="sim", shared_memory=False,
+                                                    credentials=self._identity(SIMULATOR)), name="sim").start()
             self._tokens.append(self._sim.declare_liveliness(self.keys.alive("sim", "sim")))
             self._thread = threading.Thread(target=self._run, name="synthetic-fleet", daemon=True)
             self._thread.start()
@@ -155,6 +181,8 @@ class SyntheticFleet:
             self._sim.close()
         if self.router is not None:
             self.router.close()
+        if self.credentials is not None:
+            shutil.rmtree(self.credentials, ignore_errors=True)
 
     def __enter__(self) -> SyntheticFleet:
         return self.start()

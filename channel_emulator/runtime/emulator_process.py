@@ -31,9 +31,12 @@ from channel_emulator.runtime.router import ChannelRouter, RouterSettings
 from fleet import process_kit
 from fleet.clock import ScaledClock
 from fleet.config import Config
+from fleet.identities import EMULATOR
 from fleet.keys import FleetKeys
 from fleet.seeds import channel_rng
+from fleet.transport.access_log import AccessLog
 from fleet.transport.port import LatestState
+from fleet.transport.zenoh_config import RouterSecurity
 from fleet.wire.codec import MessageDecoder, encode
 from fleet.wire.messages import MissionClock, Status
 
@@ -42,9 +45,16 @@ __all__ = ["main", "make_router"]
 _log = logging.getLogger(__name__)
 
 def make_router(
-    cfg: Config, clock: ScaledClock, *, listen: str, summary_path: Path | None, strict: bool | None = None
+    cfg: Config,
+    clock: ScaledClock,
+    *,
+    listen: str,
+    summary_path: Path | None,
+    strict: bool | None = None,
+    security: RouterSecurity | None = None,
 ) -> ChannelRouter:
-    """The channel router of this fleet, listening on ``listen`` (not started)."""
+    """The channel router of this fleet, listening on ``listen`` (not started); ``security``: its identity and
+    the fleet's access control (None: plain TCP)."""
     model = ChannelModel(channel_params(cfg), channel_rng(cfg))  # the in-process runner's stream
     return ChannelRouter(
         model=model,
@@ -60,6 +70,7 @@ def make_router(
             # global update publishes its packet late, but the range must come from the slot start.
             max_send_lag_s=cfg.channel.tdma_slot_s,
             strict=strict,
+            security=security,
         ),
     )
 
@@ -68,15 +79,21 @@ _LEAVE_GRACE_S = 10.0  # wall s an agent may take from its last status to leavin
 
 
 class _DoneWatch:
-    """Records which vehicles reported their survey finished and whose agents are up (callbacks only record)."""
+    """Records which vehicles reported their survey finished and whose agents are up (callbacks only record).
+
+    A vehicle's status comes only from its own identity (the router's access control lets nobody else
+    publish on its key), and the *latest* one counts: a "done" that its agent's next status contradicts
+    (a forged or corrupted one) is undone. It becomes final when the agent leaves after it.
+    """
 
     def __init__(self, keys: FleetKeys, vehicles: Sequence[str]) -> None:
         self._keys = keys
         self._vehicles = frozenset(vehicles)
         self._agent_keys = {keys.alive("agent", v): v for v in vehicles}
-        self._done_lock = threading.Lock()  # guards done, alive and _decoder
+        self._done_lock = threading.Lock()  # guards done, final, alive and _decoder
         self._decoder = MessageDecoder("emulator status watch", strict=False)
         self.done: set[str] = set()
+        self.final: set[str] = set()
         self.alive: set[str] = set()
         self.changed = threading.Event()
 
@@ -91,6 +108,8 @@ class _DoneWatch:
         if name is not None:
             with self._done_lock:
                 self.alive.discard(name)
+                if name in self.done:
+                    self.final.add(name)
 
     @property
     def all_left(self) -> bool:
@@ -102,17 +121,42 @@ class _DoneWatch:
         if name not in self._vehicles:
             return
         with self._done_lock:
-            if name in self.done:
+            if name in self.final:
                 return
             msg = self._decoder.decode(payload, Status)
-            if msg is not None and msg.done and msg.vehicle == name:
+            if msg is None or msg.vehicle != name:
+                return
+            if msg.done:
                 self.done.add(name)
+            else:
+                self.done.discard(name)
                 self.changed.set()
 
     @property
     def all_done(self) -> bool:
         with self._done_lock:
             return self.done == self._vehicles
+
+
+def router_security(cfg: Config, credentials: str | None) -> RouterSecurity | None:
+    """The router's identity and the fleet's access control from ``[runtime]`` (None with ``security = "none"``)."""
+    creds = process_kit.credentials_for(cfg, credentials, EMULATOR)
+    if creds is None:
+        return None
+    return RouterSecurity(credentials=creds, operators=cfg.runtime.operators, revoked=cfg.runtime.revoked)
+
+
+def _report_access(access: AccessLog, out: Path | None) -> None:
+    """One line on what access control denied; ``access.json`` in ``out``."""
+    s = access.summary()
+    if out is not None:
+        (out / "access.json").write_text(json.dumps(s, indent=2, sort_keys=True) + "\n")
+    who = sorted({k.split(":", 1)[0] for k in s["denied"]})
+    process_kit.say(
+        f"emulator: access control denied {s['denied_total']} messages"
+        + (f" from {', '.join(who)}" if who else "")
+        + (f"; {s['unknown_sessions']} sessions with no identity of this fleet" if s["unknown_sessions"] else "")
+    )
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -136,9 +180,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     keys = FleetKeys(cfg.runtime.fleet_id)
     summary_path = out / "traffic.json" if out is not None else None
     watch = _DoneWatch(keys, tuple(cfg.vehicles))
+    security = router_security(cfg, args.credentials)
     summary: dict[str, Any]
-    with process_kit.StopOnSignal() as sig:
-        router = make_router(cfg, clock, listen=listen, summary_path=summary_path)
+    with process_kit.StopOnSignal() as sig, AccessLog(stamp=process_kit.time_stamp) as access:
+        router = make_router(cfg, clock, listen=listen, summary_path=summary_path, security=security)
         with router:
             t = router.transport
             served = LatestState(t, keys.clock)
@@ -148,7 +193,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             process_kit.say(
                 f"emulator: router on {listen}, {len(cfg.vehicles)} vehicles ({', '.join(cfg.vehicles)}), "
                 f"TDMA {cfg.channel.tdma_slot_s:g} s, loss {cfg.channel.loss_model} {cfg.channel.loss_probability:g}, "
-                f"{clock.scale:g}x real time"
+                f"{clock.scale:g}x real time, "
+                + ("mutual TLS, access by identity" if security is not None else "NO TLS, no identities")
             )
             all_done_at: float | None = None
             try:
@@ -161,12 +207,16 @@ def main(argv: Sequence[str] | None = None) -> int:
                             process_kit.say("emulator: every agent finished its survey")
                         if watch.all_left or time.monotonic() - all_done_at > _LEAVE_GRACE_S:
                             break
+                    elif all_done_at is not None:  # a later status said otherwise
+                        all_done_at = None
+                        process_kit.say("emulator: an agent reported its survey not finished after all")
                     sig.event.wait(0.05 if all_done_at is not None else 0.2)
             finally:
                 alive_sub.close()
                 status_sub.close()
                 served.close()
         summary = router.close()
+        _report_access(access, out)
     tr = summary["traffic"]
     dropped = ", ".join(f"{k} {v}" for k, v in tr["dropped"].items()) or "none"
     process_kit.say(

@@ -63,6 +63,7 @@ from fleet.errors import ConfigError, FleetError
 from fleet.keys import FleetKeys, validate_name
 from fleet.rejections import RejectionCounter
 from fleet.transport.port import Handle, LatestState, Transport
+from fleet.transport.zenoh_config import RouterSecurity
 from fleet.wire.codec import MessageDecoder, encode
 from fleet.wire.messages import (
     AcousticRx,
@@ -147,6 +148,7 @@ class RouterSettings:
         poll_s: Poll period with pending arrivals when the clock has no ``wall_time_of``, wall s.
         strict: Rejections raise (None: from ``FLEET_STRICT``).
         name: Liveliness name (``alive/emulator/<name>``).
+        security: The router's mutual TLS and access control by identity (with ``listen``); None: plain TCP.
     """
 
     shared_memory: bool = True
@@ -159,6 +161,7 @@ class RouterSettings:
     poll_s: float = 0.002
     strict: bool | None = None
     name: str = "emulator"
+    security: RouterSecurity | None = None
 
 
 class ChannelRouter:
@@ -201,6 +204,7 @@ class ChannelRouter:
         self._transport = transport
         self._listen = listen
         self._shared_memory = s.shared_memory
+        self._security = s.security
         self._owns_transport = transport is None
         self._summary_path = None if s.summary_path is None else Path(s.summary_path)
         self._threaded = s.threaded
@@ -272,6 +276,7 @@ class ChannelRouter:
                     keys=self._keys,
                     vehicles=self._vehicles,
                     shared_memory=self._shared_memory,
+                    security=self._security,
                 )
                 self._transport = ZenohTransport(config, name="channel-router").start()
             t = self._transport

@@ -20,11 +20,16 @@ point except the two marked "measured" below, which were tried by hand while wri
   region that listen nowhere cannot hear each other (measured). Shoreside peers (dashboard,
   simulator) get a region each too (``shore-<name>``).
   Multicast and gossip scouting are off; ``scouting/delay`` is 0 (else every open waits 500 ms).
-* **An access-control policy on the router** keeps acoustic transmissions inside the emulator: the
-  router relays a vehicle's tx key to nobody (egress ``put`` denied to every remote; the emulator's own
-  subscriber, in the router's session, still receives it), and nobody but the emulator may publish
-  what the emulator owns (ingress ``put`` denied on every vehicle's rx key, the events key and
-  faults/applied), so an agent cannot forge a delivery either.
+* **Mutual TLS and access control by identity** (``runtime.security = "mtls"``, the default): the router
+  listens on ``tls/`` with its certificate and accepts only sessions whose certificate the fleet's
+  authority issued (:mod:`fleet.transport.tls`); its access-control policy names each identity by its
+  certificate's common name, under default deny (:mod:`fleet.transport.access_control`): a vehicle
+  publishes only its own transmissions, telemetry and setpoints, only the emulator (the router's own
+  session) publishes arrivals, events and applied faults, only operators publish fault commands. Pass
+  ``security=`` to :func:`router_settings` and ``credentials=`` to the others.
+  Without identities (``security = "none"``, asked for by name) the router's policy still relays a
+  vehicle's tx key to nobody and accepts no arrival, event or applied-faults key from any remote
+  (:func:`~fleet.transport.access_control.remote_policy`), but anyone who reaches it may do the rest.
 * **Reconnection**: ``connect/timeout_ms = -1`` with ``connect/exit_on_failure = false`` (1.10.2
   defaults for a peer, set explicitly) retries forever in the background; ``connect/retry`` shortens
   the period (the default backs off to 4 s). Measured: with ``connect/timeout_ms = 0`` a peer whose
@@ -48,8 +53,11 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Final
 
+from fleet.credentials import Credentials
 from fleet.errors import ConfigError
 from fleet.keys import FleetKeys, validate_name
+from fleet.transport.access_control import fleet_policy, remote_policy
+from fleet.transport.tls import connect_tls, listen_tls
 
 if TYPE_CHECKING:
     import zenoh
@@ -58,6 +66,7 @@ __all__ = [
     "DEFAULT_ROUTER_ENDPOINT",
     "DEFAULT_SHORE_PROCESSES",
     "ConnectRetry",
+    "RouterSecurity",
     "agent_config",
     "agent_settings",
     "build",
@@ -72,7 +81,7 @@ __all__ = [
 ]
 
 DEFAULT_ROUTER_ENDPOINT: Final = "tcp/127.0.0.1:7447"
-DEFAULT_SHORE_PROCESSES: Final[tuple[str, ...]] = ("dashboard", "sim")
+DEFAULT_SHORE_PROCESSES: Final[tuple[str, ...]] = ("dashboard", "sim", "recorder")
 """Long-lived shoreside peers the router accepts by default, each in its own region."""
 
 _ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/\S+$")
@@ -84,7 +93,7 @@ def vehicle_region(name: str) -> str:
 
 
 def shore_region(name: str) -> str:
-    """The Zenoh region of one shoreside process (``dashboard``, ``sim``)."""
+    """The Zenoh region of one shoreside process (``dashboard``, ``sim``, ``recorder``)."""
     return f"shore-{validate_name(name, 'shore process name')}"
 
 
@@ -113,14 +122,33 @@ class ConnectRetry:
         }
 
 
-def _endpoints(value: str | Sequence[str], what: str) -> list[str]:
+def _endpoints(value: str | Sequence[str], what: str, *, tls: bool) -> list[str]:
     eps = [value] if isinstance(value, str) else list(value)
     if not eps:
         raise ConfigError(f"{what} must list at least one endpoint such as {DEFAULT_ROUTER_ENDPOINT!r}")
     for ep in eps:
         if not isinstance(ep, str) or not _ENDPOINT.match(ep):
-            raise ConfigError(f"{what} endpoint must look like 'tcp/HOST:PORT', got {ep!r}")
+            raise ConfigError(f"{what} endpoint must look like 'tls/HOST:PORT', got {ep!r}")
+        if tls and not ep.startswith("tls/"):
+            raise ConfigError(f"{what} endpoint {ep!r} must be tls/HOST:PORT with mutual TLS (runtime.security = \"mtls\")")
+        if not tls and ep.startswith("tls/"):
+            raise ConfigError(f"{what} endpoint {ep!r} is TLS, which needs credentials (runtime.security = \"mtls\")")
     return eps
+
+
+@dataclass(frozen=True, kw_only=True)
+class RouterSecurity:
+    """The router's identity and who may do what (mutual TLS with access control by identity).
+
+    Attributes:
+        credentials: The emulator's credential (its certificate is what the others verify).
+        operators: Identities allowed to publish fault commands.
+        revoked: Identities whose certificates the router no longer honours.
+    """
+
+    credentials: Credentials
+    operators: tuple[str, ...] = ("operator",)
+    revoked: tuple[str, ...] = ()
 
 
 def _common(mode: str, *, shared_memory: bool, lease_ms: int | None) -> dict[str, Any]:
@@ -137,37 +165,6 @@ def _common(mode: str, *, shared_memory: bool, lease_ms: int | None) -> dict[str
     return out
 
 
-def _acl(keys: FleetKeys, vehicles: Sequence[str]) -> dict[str, Any]:
-    owned = [keys.acoustic_rx(v) for v in vehicles] + [keys.emulator_events, keys.faults_applied]
-    return {
-        "enabled": True,
-        "default_permission": "allow",
-        "rules": [
-            {
-                "id": "acoustic_tx_stays_in_emulator",
-                "permission": "deny",
-                "flows": ["egress"],
-                "messages": ["put", "delete"],
-                "key_exprs": [keys.all_acoustic_tx],
-            },
-            {
-                "id": "only_emulator_publishes_arrivals_and_events",
-                "permission": "deny",
-                "flows": ["ingress"],
-                "messages": ["put", "delete"],
-                "key_exprs": owned,
-            },
-        ],
-        "subjects": [{"id": "every_remote"}],
-        "policies": [
-            {
-                "rules": ["acoustic_tx_stays_in_emulator", "only_emulator_publishes_arrivals_and_events"],
-                "subjects": ["every_remote"],
-            }
-        ],
-    }
-
-
 def router_settings(
     *,
     listen: str | Sequence[str],
@@ -177,11 +174,12 @@ def router_settings(
     shore: Sequence[str] = DEFAULT_SHORE_PROCESSES,
     accept_clients: bool = True,
     lease_ms: int | None = None,
+    security: RouterSecurity | None = None,
 ) -> dict[str, Any]:
     """The channel emulator's router.
 
     Args:
-        listen: Endpoint(s) to listen on, such as ``tcp/0.0.0.0:7447``.
+        listen: Endpoint(s) to listen on, such as ``tls/0.0.0.0:7447`` (``tcp/`` without ``security``).
         keys: The fleet's key expressions (for the access-control policy).
         vehicles: Every vehicle name; a vehicle not listed cannot connect (its region is not south).
         shared_memory: Zenoh's same-host shared memory (on for messages >= 3 kB); False for
@@ -189,9 +187,10 @@ def router_settings(
         shore: Names of the shoreside peers (each gets its own region, see :func:`shore_settings`).
         accept_clients: Accept client-mode sessions (command-line tools).
         lease_ms: Link lease (a crashed peer's token lapses after it); None keeps Zenoh's 10 s.
+        security: Mutual TLS and access control by identity; None: plain TCP, every remote alike.
 
     Raises:
-        ConfigError: No vehicle, a bad name or endpoint, or a region listed twice.
+        ConfigError: No vehicle, a bad name or endpoint, a region listed twice, or names that clash.
     """
     if not vehicles:
         raise ConfigError("the emulator's router needs at least one vehicle")
@@ -204,12 +203,17 @@ def router_settings(
     if accept_clients:
         south.append({"filters": [{"modes": ["client"]}]})
     out = _common("router", shared_memory=shared_memory, lease_ms=lease_ms)
+    if security is None:
+        acl = remote_policy(keys, vehicles)
+    else:
+        acl = fleet_policy(keys, vehicles, security.operators, revoked=security.revoked)
+        out.update(listen_tls(security.credentials))
     out.update(
         {
-            "listen/endpoints": _endpoints(listen, "router listen"),
+            "listen/endpoints": _endpoints(listen, "router listen", tls=security is not None),
             "connect/endpoints": [],
             "gateway": {"south": south},
-            "access_control": _acl(keys, vehicles),
+            "access_control": acl,
         }
     )
     return out
@@ -222,12 +226,15 @@ def _peer_settings(
     shared_memory: bool,
     retry: ConnectRetry,
     lease_ms: int | None,
+    credentials: Credentials | None,
 ) -> dict[str, Any]:
     out = _common("peer", shared_memory=shared_memory, lease_ms=lease_ms)
+    if credentials is not None:
+        out.update(connect_tls(credentials))
     out.update(
         {
             "region_name": region,
-            "connect/endpoints": _endpoints(router, "router"),
+            "connect/endpoints": _endpoints(router, "router", tls=credentials is not None),
             "connect/timeout_ms": -1,
             "connect/exit_on_failure": False,
             "connect/retry": retry.as_json(),
@@ -245,13 +252,17 @@ def agent_settings(
     shared_memory: bool = True,
     retry: ConnectRetry = ConnectRetry(),
     lease_ms: int | None = None,
+    credentials: Credentials | None = None,
 ) -> dict[str, Any]:
     """One vehicle agent: a peer in its own region that reaches the others only through the router.
 
-    The session opens at once whether or not the router is up, and keeps retrying it.
+    The session opens at once whether or not the router is up, and keeps retrying it (also while the
+    router refuses its certificate: a peer logs nothing then, so :func:`fleet.credentials.load_credentials`
+    checks the credential first). ``credentials``: the vehicle's own, for ``tls/`` endpoints.
     """
     return _peer_settings(
-        vehicle_region(vehicle), router, shared_memory=shared_memory, retry=retry, lease_ms=lease_ms
+        vehicle_region(vehicle), router, shared_memory=shared_memory, retry=retry, lease_ms=lease_ms,
+        credentials=credentials,
     )
 
 
@@ -262,14 +273,18 @@ def shore_settings(
     shared_memory: bool = True,
     retry: ConnectRetry = ConnectRetry(),
     lease_ms: int | None = None,
+    credentials: Credentials | None = None,
 ) -> dict[str, Any]:
-    """A long-lived shoreside process (dashboard, simulator): a peer alone in region ``shore-<name>``.
+    """A long-lived shoreside process (dashboard, simulator, recorder): a peer alone in region ``shore-<name>``.
 
     ``name`` must be one of the router's ``shore`` names. One session per region: two peers of one
     region that listen nowhere cannot hear each other (the router does not relay inside a region).
+    ``credentials``: the process's identity, for ``tls/`` endpoints (the region is a routing choice, the
+    certificate is who it is).
     """
     return _peer_settings(
-        shore_region(name), router, shared_memory=shared_memory, retry=retry, lease_ms=lease_ms
+        shore_region(name), router, shared_memory=shared_memory, retry=retry, lease_ms=lease_ms,
+        credentials=credentials,
     )
 
 
@@ -278,17 +293,22 @@ def tool_settings(
     router: str | Sequence[str] = DEFAULT_ROUTER_ENDPOINT,
     timeout_ms: int = 3000,
     shared_memory: bool = True,
+    credentials: Credentials | None = None,
 ) -> dict[str, Any]:
     """A short-lived command-line tool (``fleet faults ...``): a client that fails when no router answers.
 
-    Opening raises :class:`~fleet.transport.port.TransportError` after ``timeout_ms`` without a router.
+    Opening raises :class:`~fleet.transport.port.TransportError` after ``timeout_ms`` without a router,
+    and also when the router refuses the certificate (Zenoh says only "Unable to connect" either way).
+    ``credentials``: the tool's identity (an operator's), for ``tls/`` endpoints.
     """
     if not 0 <= timeout_ms <= 600_000:
         raise ConfigError(f"zenoh tool timeout_ms must be in [0, 600000], got {timeout_ms}")
     out = _common("client", shared_memory=shared_memory, lease_ms=None)
+    if credentials is not None:
+        out.update(connect_tls(credentials))
     out.update(
         {
-            "connect/endpoints": _endpoints(router, "router"),
+            "connect/endpoints": _endpoints(router, "router", tls=credentials is not None),
             "connect/timeout_ms": timeout_ms,
             "connect/exit_on_failure": True,
             "listen/endpoints": [],

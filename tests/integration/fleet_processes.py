@@ -1,4 +1,9 @@
-"""Helpers for tests that run the fleet's processes: free endpoints, short missions, process bookkeeping."""
+"""Helpers for tests that run the fleet's processes: free endpoints, credentials, short missions, process bookkeeping.
+
+Every run is mutual TLS (``runtime.security = "mtls"``, the default): :func:`endpoint_sets` gives ``tls/``
+endpoints, :func:`make_credentials` a fresh CA and one certificate per identity for processes started
+by hand (``fleet up`` makes its own in ``OUT/credentials``).
+"""
 
 from __future__ import annotations
 
@@ -39,10 +44,28 @@ def free_port() -> int:
 def endpoint_sets(fleet_id: str) -> list[str]:
     """Overrides giving a run its own router port, dashboard port and fleet id (parallel runs never clash)."""
     return [
-        f'runtime.router_listen="tcp/127.0.0.1:{free_port()}"',
+        f'runtime.router_listen="tls/127.0.0.1:{free_port()}"',
         f"runtime.dashboard_port={free_port()}",
         f'runtime.fleet_id="{fleet_id}"',
     ]
+
+
+def make_credentials(
+    folder: Path, vehicles: Sequence[str] = ("auv1", "auv2"), operators: Sequence[str] = ("operator",),
+    extra: Sequence[str] = (),
+) -> Path:
+    """A new fleet CA in ``folder`` with a certificate for every identity (and ``extra`` names); ``folder``."""
+    from fleet.certificate_authority import issue_fleet_credentials
+    from fleet.identities import fleet_identities
+
+    names = [i.name for i in fleet_identities(vehicles, operators)] + list(extra)
+    issue_fleet_credentials(folder, names)
+    return folder
+
+
+def router_of(sets: Sequence[str]) -> str:
+    """The router endpoint that :func:`endpoint_sets` chose."""
+    return next(s for s in sets if s.startswith("runtime.router_listen")).split("=", 1)[1].strip('"')
 
 
 def fleet_argv(*args: str) -> list[str]:

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from fleet.credentials import load_credentials
+from fleet.identities import SIMULATOR
 from fleet.keys import FleetKeys
 from fleet.transport.port import TransportError
 from fleet.transport.zenoh_config import tool_config
@@ -20,7 +22,9 @@ from tests.integration.fleet_processes import (
     endpoint_sets,
     env,
     fleet_argv,
+    make_credentials,
     processes_mentioning,
+    router_of,
     started,
     wait_for,
     with_sets,
@@ -29,15 +33,12 @@ from tests.integration.fleet_processes import (
 TIME_SCALE = "40.0"
 
 
-def _router(sets: list[str]) -> str:
-    return next(s for s in sets if s.startswith("runtime.router_listen")).split("=", 1)[1].strip('"')
-
-
 @pytest.mark.timeout(180)
 def test_agent_started_before_the_router_waits_then_joins_and_surveys(tmp_path: Path) -> None:
     out = tmp_path / "late_router"
     sets = [*SMALL_ONE, *endpoint_sets("lateroute"), f"runtime.time_scale={TIME_SCALE}"]
-    common = ["--config", str(ONE), "--out", str(out), *with_sets(sets)]
+    creds = make_credentials(tmp_path / "credentials", vehicles=("auv1",))
+    common = ["--config", str(ONE), "--out", str(out), "--credentials", str(creds), *with_sets(sets)]
     with ExitStack() as stack:
         agent = stack.enter_context(started(fleet_argv("agent", *common, "--vehicle", "auv1"), tmp_path / "agent.log",
                                             env=env()))
@@ -68,7 +69,8 @@ def test_malformed_messages_on_the_agents_keys_are_counted_and_never_crash_it(tm
     sets = [*SMALL_ONE, *endpoint_sets("garbage"), f"runtime.time_scale={TIME_SCALE}"]
     keys = FleetKeys("garbage")
     epoch = repr(time.time() + 3.0)
-    common = ["--config", str(ONE), "--out", str(out), "--epoch", epoch, *with_sets(sets)]
+    creds = make_credentials(tmp_path / "credentials", vehicles=("auv1",))
+    common = ["--config", str(ONE), "--out", str(out), "--epoch", epoch, "--credentials", str(creds), *with_sets(sets)]
     lax = env(FLEET_STRICT="0")  # a deployed agent: rejections are counted (strict mode would raise them)
     sent = 0
     with ExitStack() as stack:
@@ -78,9 +80,10 @@ def test_malformed_messages_on_the_agents_keys_are_counted_and_never_crash_it(tm
                                             env=lax))
         deadline = time.monotonic() + 30
         client: ZenohTransport | None = None
-        while client is None:
+        while client is None:  # as the simulator: the only identity that may publish keyframes
             try:
-                client = ZenohTransport(tool_config(router=_router(sets), timeout_ms=1000, shared_memory=False)).start()
+                client = ZenohTransport(tool_config(router=router_of(sets), timeout_ms=1000, shared_memory=False,
+                                                    credentials=load_credentials(creds, SIMULATOR))).start()
             except TransportError:
                 assert time.monotonic() < deadline
         stack.callback(client.close)

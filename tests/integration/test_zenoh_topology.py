@@ -2,7 +2,8 @@
 
 Each test opens its own router on a free port, closes every session in ``finally`` (an ``ExitStack``),
 and waits on events with timeouts; the only sleeps are short settling waits before asserting that
-something did *not* arrive.
+something did *not* arrive. Every session is mutual TLS with its own identity, as the fleet runs by
+default (one CA for the module; the control of the naive layout alone is plain TCP).
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import socket
 import threading
 import time
 from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -21,12 +23,15 @@ from channel_emulator.channel_model import ChannelModel, ChannelParams
 from channel_emulator.loss_models import NO_LOSS
 from channel_emulator.runtime.router import ChannelRouter, RouterSettings
 from fleet.clock import ScaledClock
+from fleet.credentials import Credentials, load_credentials
 from fleet.keys import FleetKeys
 from fleet.transport import zenoh_config
 from fleet.transport.port import TransportError
+from fleet.transport.tls import listen_tls
 from fleet.transport.zenoh_transport import ZenohTransport
 from fleet.wire.codec import decode, encode
 from fleet.wire.messages import AcousticRx, AcousticTx, FaultCommand, FaultsApplied, PacketEvent, TxReport
+from tests.integration.fleet_processes import make_credentials
 
 KEYS = FleetKeys("itest")
 VEHICLES = ("a", "b")
@@ -34,10 +39,28 @@ TIMEOUT_S = 15.0
 SETTLE_S = 0.5
 
 
-def free_endpoint() -> str:
+_CREDS: dict[str, Path] = {}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def credentials(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+    _CREDS["dir"] = make_credentials(tmp_path_factory.mktemp("credentials"), vehicles=VEHICLES, extra=("zz",))
+    yield _CREDS["dir"]
+    _CREDS.clear()
+
+
+def identity(name: str) -> Credentials:
+    return load_credentials(_CREDS["dir"], name)
+
+
+def security() -> zenoh_config.RouterSecurity:
+    return zenoh_config.RouterSecurity(credentials=identity("emulator"))
+
+
+def free_endpoint(scheme: str = "tls") -> str:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+        return f"{scheme}/127.0.0.1:{s.getsockname()[1]}"
 
 
 class Inbox:
@@ -78,12 +101,13 @@ def keep_publishing(
 
 
 def router_transport(ep: str) -> ZenohTransport:
-    cfg = zenoh_config.router_config(listen=ep, keys=KEYS, vehicles=VEHICLES, shared_memory=False)
+    cfg = zenoh_config.router_config(listen=ep, keys=KEYS, vehicles=VEHICLES, shared_memory=False, security=security())
     return ZenohTransport(cfg, name="router")
 
 
 def agent_transport(name: str, ep: str) -> ZenohTransport:
-    return ZenohTransport(zenoh_config.agent_config(vehicle=name, router=ep, shared_memory=False), name=name)
+    cfg = zenoh_config.agent_config(vehicle=name, router=ep, shared_memory=False, credentials=identity(name))
+    return ZenohTransport(cfg, name=name)
 
 
 @pytest.fixture
@@ -142,7 +166,7 @@ def test_agents_hear_each_other_only_through_the_emulator(stack: contextlib.Exit
 
 def test_the_check_detects_a_bypass_in_the_naive_layout(stack: contextlib.ExitStack) -> None:
     """Control: plain peers (gossip on, listening) around a plain router do reach each other directly."""
-    ep = free_endpoint()
+    ep = free_endpoint("tcp")
     plain = {
         "scouting/multicast/enabled": False,
         "scouting/delay": 0,
@@ -165,10 +189,16 @@ def test_the_check_detects_a_bypass_in_the_naive_layout(stack: contextlib.ExitSt
     assert b.session.info.peers_zid() != []
 
 
+def dashboard_transport(ep: str) -> ZenohTransport:
+    cfg = zenoh_config.shore_config(router=ep, name="dashboard", shared_memory=False, credentials=identity("dashboard"))
+    return ZenohTransport(cfg, name="dashboard")
+
+
 def test_liveliness_reports_an_agent_joining_and_leaving(stack: contextlib.ExitStack) -> None:
+    """The dashboard (an identity allowed to watch who is up) sees an agent join and leave."""
     ep = free_endpoint()
     stack.enter_context(router_transport(ep))
-    b = stack.enter_context(agent_transport("b", ep))
+    b = stack.enter_context(dashboard_transport(ep))
     joined, left = Inbox(), Inbox()
     b.liveliness_subscribe(KEYS.all_alive, joined.add, left.add)
     a = agent_transport("a", ep)
@@ -225,7 +255,7 @@ def test_the_emulator_delivers_over_zenoh(stack: contextlib.ExitStack, tmp_path:
         keys=KEYS,
         listen=ep,
         settings=RouterSettings(shared_memory=False, initial_positions={"a": (0.0, 0.0, 5.0), "b": (1500.0, 0.0, 5.0)},
-                                summary_path=tmp_path / "traffic.json"),
+                                summary_path=tmp_path / "traffic.json", security=security()),
     )
     stack.callback(router.close)
     router.start()
@@ -235,7 +265,8 @@ def test_the_emulator_delivers_over_zenoh(stack: contextlib.ExitStack, tmp_path:
     a.subscribe(KEYS.acoustic_rx("a"), lambda k, p: reports.add(decode(p)))
     b.subscribe(KEYS.acoustic_rx("b"), lambda k, p: b_rx.add(decode(p)))
     b.subscribe(KEYS.acoustic_tx("a"), eavesdrop.add)
-    b.subscribe(KEYS.emulator_events, lambda k, p: events.add(decode(p, PacketEvent)))
+    dash = stack.enter_context(dashboard_transport(ep))  # packet events carry true ranges: shoreside only
+    dash.subscribe(KEYS.emulator_events, lambda k, p: events.add(decode(p, PacketEvent)))
     payload = bytes(range(24))
 
     def transmit(i: int) -> None:
@@ -276,12 +307,13 @@ def test_a_tool_sets_faults_and_reads_them_back(stack: contextlib.ExitStack) -> 
         clock=ScaledClock(scale=10.0),
         keys=KEYS,
         listen=ep,
-        settings=RouterSettings(shared_memory=False),
+        settings=RouterSettings(shared_memory=False, security=security()),
     )
     stack.callback(router.close)
     router.start()
     tool = stack.enter_context(
-        ZenohTransport(zenoh_config.tool_config(router=ep, shared_memory=False), name="tool")
+        ZenohTransport(zenoh_config.tool_config(router=ep, shared_memory=False, credentials=identity("operator")),
+                       name="tool")
     )
     answers = Inbox()
     tool.subscribe(KEYS.faults_applied, lambda k, p: answers.add(decode(p, FaultsApplied)))
@@ -297,7 +329,8 @@ def test_a_tool_sets_faults_and_reads_them_back(stack: contextlib.ExitStack) -> 
 
 
 def test_a_tool_without_a_router_fails_fast() -> None:
-    cfg = zenoh_config.tool_config(router=free_endpoint(), timeout_ms=300, shared_memory=False)
+    cfg = zenoh_config.tool_config(router=free_endpoint(), timeout_ms=300, shared_memory=False,
+                                   credentials=identity("operator"))
     with pytest.raises(TransportError):
         ZenohTransport(cfg, name="tool").start()
 
@@ -306,13 +339,10 @@ def test_shoreside_peers_get_telemetry_and_reach_the_router(stack: contextlib.Ex
     ep = free_endpoint()
     router = stack.enter_context(router_transport(ep))
     a = stack.enter_context(agent_transport("a", ep))
-    dash = stack.enter_context(
-        ZenohTransport(
-            zenoh_config.shore_config(router=ep, name="dashboard", shared_memory=False), name="dashboard"
-        )
-    )
+    dash = stack.enter_context(dashboard_transport(ep))
     sim = stack.enter_context(
-        ZenohTransport(zenoh_config.shore_config(router=ep, name="sim", shared_memory=False), name="sim")
+        ZenohTransport(zenoh_config.shore_config(router=ep, name="sim", shared_memory=False, credentials=identity("sim")),
+                       name="sim")
     )
     telemetry, dash_truth, router_truth, tx_seen = Inbox(), Inbox(), Inbox(), Inbox()
     dash.subscribe(KEYS.all_telemetry, telemetry.add)
@@ -334,15 +364,18 @@ def test_shoreside_peers_get_telemetry_and_reach_the_router(stack: contextlib.Ex
 
 
 def test_a_listening_peer_could_be_reached_directly(stack: contextlib.ExitStack) -> None:
-    """Why agents listen nowhere: regions alone do not stop a peer that dials another peer's endpoint."""
+    """Why agents listen nowhere: regions alone do not stop a peer that dials another peer's endpoint (its
+    certificate from the same CA is all the other needs; the router's access control never sees that link)."""
     ep, a_ep = free_endpoint(), free_endpoint()
     stack.enter_context(router_transport(ep))
     a_settings = {
-        **zenoh_config.agent_settings(vehicle="a", router=ep, shared_memory=False),
+        **zenoh_config.agent_settings(vehicle="a", router=ep, shared_memory=False, credentials=identity("a")),
+        **listen_tls(identity("a")),
         "listen/endpoints": [a_ep],
     }
     a = stack.enter_context(ZenohTransport(zenoh_config.build(a_settings), name="a"))
-    b_settings = zenoh_config.agent_settings(vehicle="b", router=[ep, a_ep], shared_memory=False)
+    b_settings = zenoh_config.agent_settings(vehicle="b", router=[ep, a_ep], shared_memory=False,
+                                             credentials=identity("b"))
     b = stack.enter_context(ZenohTransport(zenoh_config.build(b_settings), name="b"))
     eavesdrop = Inbox()
     b.subscribe(KEYS.acoustic_tx("a"), eavesdrop.add)
@@ -373,7 +406,8 @@ def test_a_vehicle_the_router_does_not_list_is_never_connected(stack: contextlib
 def test_a_client_agent_could_not_start_before_its_router() -> None:
     """Why agents are not clients: in 1.10.2 a client's open fails without a router, even told not to exit."""
     settings = {
-        **zenoh_config.tool_settings(router=free_endpoint(), timeout_ms=300, shared_memory=False),
+        **zenoh_config.tool_settings(router=free_endpoint(), timeout_ms=300, shared_memory=False,
+                                     credentials=identity("a")),
         "connect/exit_on_failure": False,
     }
     with pytest.raises(TransportError):

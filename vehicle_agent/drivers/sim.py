@@ -13,7 +13,10 @@ by sequence number, so a copy changes nothing.
 Keyframes are counted input (house style 12): they must all reach the estimator, in order, once. A frame
 that arrives twice is dropped (counted ``duplicate``); a gap (the agent joined late, the router was away,
 a queue overflowed) is filled from the simulator's history queryable (``sim/history/<name>/<first>``)
-before any later frame is handed on. Frames past the gap wait in a reorder buffer meanwhile.
+before any later frame is handed on. Frames past the gap wait in a reorder buffer meanwhile. A frame the
+simulator cannot have stepped yet (an index beyond the latest its history reply names) is rejected, so
+one bogus index cannot make the driver ask for the gap before it at every poll; and a gap the history
+could not fill is asked for again at most every ``history_retry_s``.
 
 While the router is unreachable no frame arrives: the simulated vehicle lives in the simulator process on
 the other side of the router, so the agent cannot dead-reckon (there is nothing to dead-reckon from) and
@@ -98,6 +101,7 @@ class SimDriver:
         history_timeout_s: Longest wait for one history reply, wall s.
         queue_size: Capacity of the inbound queue.
         resend_s: Wall seconds without a frame after which the latest setpoint is sent again.
+        history_retry_s: Wall seconds before a gap the history did not fill is asked for again.
     """
 
     def __init__(
@@ -112,6 +116,7 @@ class SimDriver:
         history_timeout_s: float = 1.0,
         queue_size: int = 65536,
         resend_s: float = 0.25,
+        history_retry_s: float = 0.5,
     ) -> None:
         self.name = name
         self._cfg = cfg
@@ -133,6 +138,8 @@ class SimDriver:
         self._last_guidance: bytes | None = None
         self._last_sent_wall = -math.inf
         self._last_out: GuidanceOutput | None = None
+        self._history_retry_s = history_retry_s
+        self._next_fill = -math.inf  # monotonic s: when a gap may be asked for again
         self._stats: Counter[str] = Counter()
         self._overflow = 0  # written by the callback thread; a plain int increment is atomic enough to count
 
@@ -192,7 +199,7 @@ class SimDriver:
             self._accept(self._decoder.decode(payload, SimFrame))
         frames: list[SensorFrame] = []
         self._release(frames)
-        if self._pending and self._next_index not in self._pending:
+        if self._pending and self._next_index not in self._pending and time.monotonic() >= self._next_fill:
             self._fill_gap(frames)
         now = time.monotonic()
         if frames or raw:
@@ -250,12 +257,20 @@ class SimDriver:
                     before = len(self._pending)
                     self._accept(msg)
                     got += len(self._pending) - before
+                self._drop_beyond(batch.latest_index)
             self._stats["history_frames"] += got
             n0 = len(frames)
             self._release(frames)
             if len(frames) == n0:  # the history no longer holds the missing frames, or no answer
                 self._stats["history_misses"] += 1
+                self._next_fill = time.monotonic() + self._history_retry_s
                 break
+
+    def _drop_beyond(self, latest_index: int) -> None:
+        """Reject waiting frames the simulator has not stepped yet (its history's latest is ``latest_index``)."""
+        for index in [i for i in self._pending if i > latest_index]:
+            del self._pending[index]
+            self.rejections.reject("frame_beyond_simulator", f"frame {index}, the simulator is at {latest_index}")
 
     # --------------------------------------------------------------------------------- guidance
 

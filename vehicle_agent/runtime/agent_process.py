@@ -486,8 +486,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if epoch is not None:  # the fleet's mission clock stamps this agent's log from the start
         process_kit.clock_from_epoch(cfg, epoch)
     out = process_kit.out_dir(args.out)
+    credentials = process_kit.credentials_for(cfg, args.credentials, name)  # the vehicle is its identity
     with process_kit.StopOnSignal() as sig, ZenohTransport(
-        agent_config(vehicle=name, router=ep, shared_memory=cfg.runtime.shared_memory), name=f"agent-{name}"
+        agent_config(vehicle=name, router=ep, shared_memory=cfg.runtime.shared_memory, credentials=credentials),
+        name=f"agent-{name}",
     ) as transport:
 
         def clock_factory() -> Any:

@@ -8,6 +8,7 @@ from __future__ import annotations
 import itertools
 import json
 import threading
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -292,6 +293,7 @@ def test_router_lists_one_south_region_per_vehicle_and_denies_relaying_tx() -> N
         ["vehicle-b"],
         ["shore-dashboard"],
         ["shore-sim"],
+        ["shore-recorder"],
         None,
     ]
     assert south[-1]["filters"][0]["modes"] == ["client"]
@@ -316,3 +318,40 @@ def test_bad_router_settings_are_config_errors(kwargs: dict[str, object]) -> Non
     args: dict[str, object] = {"listen": "tcp/0.0.0.0:7447", "keys": FleetKeys("f"), **kwargs}
     with pytest.raises((ConfigError, ValueError)):
         zenoh_config.router_settings(**args)  # type: ignore[arg-type]
+
+
+def test_every_mutual_tls_setting_is_accepted_by_zenoh(tmp_path: Path) -> None:
+    from fleet.certificate_authority import issue_fleet_credentials
+    from fleet.credentials import load_credentials
+
+    issue_fleet_credentials(tmp_path, ["a", "emulator", "sim", "operator"])
+    k, ep = FleetKeys("f"), "tls/127.0.0.1:7999"
+    security = zenoh_config.RouterSecurity(credentials=load_credentials(tmp_path, "emulator"))
+    router = zenoh_config.router_settings(listen=ep, keys=k, vehicles=["a"], shared_memory=False, security=security)
+    assert router["transport/link/tls/enable_mtls"] is True
+    assert router["transport/link/tls/listen_certificate"] == str(tmp_path.resolve() / "emulator.pem")
+    assert router["access_control"]["default_permission"] == "deny"
+    for settings_ in (
+        router,
+        zenoh_config.agent_settings(vehicle="a", router=ep, credentials=load_credentials(tmp_path, "a")),
+        zenoh_config.shore_settings(router=ep, name="sim", credentials=load_credentials(tmp_path, "sim")),
+        zenoh_config.tool_settings(router=ep, credentials=load_credentials(tmp_path, "operator")),
+    ):
+        cfg = zenoh_config.build(settings_)
+        for path, value in settings_.items():
+            if path.startswith("transport/link/tls/") and path != "transport/link/tls/enable_mtls":
+                continue  # file paths and flags Zenoh keeps, reads at open
+            if path in ("gateway", "access_control", "connect/retry"):
+                continue
+            assert json.loads(cfg.get_json(path)) == value, path
+
+
+def test_tls_endpoints_and_credentials_go_together(tmp_path: Path) -> None:
+    from fleet.certificate_authority import issue_fleet_credentials
+    from fleet.credentials import load_credentials
+
+    issue_fleet_credentials(tmp_path, ["a"])
+    with pytest.raises(ConfigError, match="is TLS, which needs credentials"):
+        zenoh_config.agent_settings(vehicle="a", router="tls/127.0.0.1:7447")
+    with pytest.raises(ConfigError, match="must be tls/HOST:PORT with mutual TLS"):
+        zenoh_config.agent_settings(vehicle="a", router="tcp/127.0.0.1:7447", credentials=load_credentials(tmp_path, "a"))
