@@ -290,6 +290,8 @@ class RuntimeConfig:
         dashboard_host, dashboard_port: where the dashboard serves the browser.
         map_rate_hz, graph_rate_hz, status_rate_hz: highest telemetry rates per vehicle, per wall second.
         shared_memory: Zenoh shared memory between processes on one machine.
+        link_lease_ms: how long a silent Zenoh link to the router lives, wall ms (Zenoh's default 10 s): a
+            host out of reach is noticed after it, its liveliness tokens lapse, and it reconnects afresh.
         security: ``"mtls"``: every Zenoh link is mutual TLS and the router's access control knows each
             process by its certificate (docs/security.md); ``"none"``: plain TCP, anyone who reaches the
             router may read and publish almost everything (asked for by name; every process warns).
@@ -315,6 +317,7 @@ class RuntimeConfig:
     graph_rate_hz: float = 1.0
     status_rate_hz: float = 2.0
     shared_memory: bool = False
+    link_lease_ms: int = 10_000
     security: SecurityKind = "mtls"
     credentials: str = ""
     operators: tuple[str, ...] = ("operator",)
@@ -349,6 +352,8 @@ class RuntimeConfig:
         yield from self._security_problems()
         if not 0 < self.time_scale <= 1000:
             yield "time_scale", self.time_scale, "a time scale in (0, 1000]"
+        if not 500 <= self.link_lease_ms <= 600_000:
+            yield "link_lease_ms", self.link_lease_ms, "a lease in [500, 600000] ms"
         if not 0 <= self.dashboard_port <= 65535:
             yield "dashboard_port", self.dashboard_port, "a TCP port in [0, 65535] (0: any free port)"
         for name in ("map_rate_hz", "graph_rate_hz", "status_rate_hz"):

@@ -385,7 +385,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     credentials = process_kit.credentials_for(cfg, args.credentials, SIMULATOR)
     with process_kit.StopOnSignal() as sig, ZenohTransport(
-        shore_config(router=ep, name="sim", shared_memory=cfg.runtime.shared_memory, credentials=credentials),
+        shore_config(router=ep, name="sim", shared_memory=cfg.runtime.shared_memory, credentials=credentials,
+                     lease_ms=cfg.runtime.link_lease_ms),
         name="sim",
     ) as transport:
         if epoch is None:

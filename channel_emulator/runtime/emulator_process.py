@@ -71,6 +71,7 @@ def make_router(
             max_send_lag_s=cfg.channel.tdma_slot_s,
             strict=strict,
             security=security,
+            lease_ms=cfg.runtime.link_lease_ms,
         ),
     )
 

@@ -149,6 +149,7 @@ class RouterSettings:
         strict: Rejections raise (None: from ``FLEET_STRICT``).
         name: Liveliness name (``alive/emulator/<name>``).
         security: The router's mutual TLS and access control by identity (with ``listen``); None: plain TCP.
+        lease_ms: The router's link lease (with ``listen``), wall ms; None: Zenoh's 10 s.
     """
 
     shared_memory: bool = True
@@ -162,6 +163,7 @@ class RouterSettings:
     strict: bool | None = None
     name: str = "emulator"
     security: RouterSecurity | None = None
+    lease_ms: int | None = None
 
 
 class ChannelRouter:
@@ -205,6 +207,7 @@ class ChannelRouter:
         self._listen = listen
         self._shared_memory = s.shared_memory
         self._security = s.security
+        self._lease_ms = s.lease_ms
         self._owns_transport = transport is None
         self._summary_path = None if s.summary_path is None else Path(s.summary_path)
         self._threaded = s.threaded
@@ -277,6 +280,7 @@ class ChannelRouter:
                     vehicles=self._vehicles,
                     shared_memory=self._shared_memory,
                     security=self._security,
+                    lease_ms=self._lease_ms,
                 )
                 self._transport = ZenohTransport(config, name="channel-router").start()
             t = self._transport

@@ -3,7 +3,9 @@
 One survey serves several checks (it is the expensive part): it completes and writes ``result.json``;
 every inter-vehicle packet crossed the emulator (its counters equal what the agents published and
 received); ``fleet faults set --loss 1.0`` in the middle stops deliveries from the next transmission on
-and the counters show it; and no process is left behind.
+and the counters show it; and no process is left behind. It all runs over mutual TLS with the throwaway
+credentials ``fleet up`` makes in ``OUT/credentials``; the test watches as the dashboard's identity and
+sets the fault as the operator's.
 """
 
 from __future__ import annotations
@@ -18,6 +20,8 @@ from pathlib import Path
 
 import pytest
 
+from fleet.credentials import load_credentials
+from fleet.errors import ConfigError
 from fleet.keys import FleetKeys
 from fleet.process_kit import TIME_PREFIX
 from fleet.transport.port import TransportError
@@ -32,6 +36,7 @@ from tests.integration.fleet_processes import (
     endpoint_sets,
     env,
     fleet_argv,
+    make_credentials,
     processes_mentioning,
     started,
     wait_for,
@@ -41,12 +46,14 @@ from tests.integration.fleet_processes import (
 TIME_SCALE = 40.0
 
 
-def _open_client(ep: str, timeout_s: float) -> ZenohTransport:
+def _open_client(ep: str, timeout_s: float, credentials: Path, identity: str = "dashboard") -> ZenohTransport:
     deadline = time.monotonic() + timeout_s
     while True:
         try:
-            return ZenohTransport(tool_config(router=ep, timeout_ms=1000, shared_memory=False), name="test").start()
-        except TransportError:
+            creds = load_credentials(credentials, identity)
+            return ZenohTransport(tool_config(router=ep, timeout_ms=1000, shared_memory=False, credentials=creds),
+                                  name="test").start()
+        except (TransportError, ConfigError):  # not up yet, or fleet up is still writing its credentials
             if time.monotonic() > deadline:
                 raise
             time.sleep(0.2)
@@ -63,7 +70,7 @@ def test_fleet_up_survey_through_the_emulator_with_a_fault(tmp_path: Path) -> No
                       "--start-delay", "3", "--timeout", "200", *with_sets(sets))
     events = Recorder()
     with started(argv, tmp_path / "up.log", env=env()) as up:
-        client = _open_client(ep, 30.0)
+        client = _open_client(ep, 30.0, out / "credentials")
         try:
             client.subscribe(keys.emulator_events, lambda k, p: events.add(decode(p, PacketEvent)))
 
@@ -72,7 +79,8 @@ def test_fleet_up_survey_through_the_emulator_with_a_fault(tmp_path: Path) -> No
 
             assert wait_for(lambda: len(delivered()) >= 6, 120.0), "no deliveries through the emulator"
             fault = subprocess.run(
-                fleet_argv("faults", "set", "--config", str(TWO), "--loss", "1.0", "--timeout", "15", *with_sets(sets)),
+                fleet_argv("faults", "set", "--config", str(TWO), "--loss", "1.0", "--timeout", "15",
+                           "--credentials", str(out / "credentials"), *with_sets(sets)),
                 capture_output=True, text=True, timeout=30, cwd=Path(__file__).parents[2], env=env(),
             )
             assert fault.returncode == 0, fault.stderr
@@ -163,8 +171,10 @@ def test_ctrl_c_stops_every_process_and_still_writes_results(tmp_path: Path) -> 
 
 def test_faults_without_an_emulator_is_a_one_line_error(tmp_path: Path) -> None:
     sets = endpoint_sets("nofleet")
+    creds = make_credentials(tmp_path / "credentials")
     proc = subprocess.run(
-        fleet_argv("faults", "show", "--config", str(TWO), "--timeout", "1", *with_sets(sets)),
+        fleet_argv("faults", "show", "--config", str(TWO), "--timeout", "1", "--credentials", str(creds),
+                   *with_sets(sets)),
         capture_output=True, text=True, timeout=30, env=env(),
     )
     assert proc.returncode == 1  # a failure at run time, not a usage error

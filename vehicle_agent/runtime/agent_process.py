@@ -134,6 +134,7 @@ class VehicleAgent:
         self._last_pub: dict[str, float] = {}
         self._next_progress_s = 0.0
         self._connected: bool | None = None
+        self._frames_at_loss = 0
         self.done = False
         self._out: GuidanceOutput | None = None
         self._arrivals: list[AcousticRx] = []  # decoded, waiting for the keyframe at their arrival time
@@ -293,8 +294,13 @@ class VehicleAgent:
             up = False
         if up != self._connected:
             if self._connected is not None or up:  # no message for "not connected" at the start
-                process_kit.say(f"agent {self.name}: router {'connected' if up else 'lost'}")
+                alone = ""
+                if up and self.counts["router_losses"]:  # what it did on its own meanwhile
+                    alone = f" (surveyed {self.counts['frames'] - self._frames_at_loss} keyframes while it was away)"
+                process_kit.say(f"agent {self.name}: router {'connected' if up else 'lost'}{alone}")
                 self.counts["router_connects" if up else "router_losses"] += 1
+            if not up:
+                self._frames_at_loss = self.counts["frames"]
             self._connected = up
 
     # --------------------------------------------------------------------------------- acoustics
@@ -488,7 +494,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     out = process_kit.out_dir(args.out)
     credentials = process_kit.credentials_for(cfg, args.credentials, name)  # the vehicle is its identity
     with process_kit.StopOnSignal() as sig, ZenohTransport(
-        agent_config(vehicle=name, router=ep, shared_memory=cfg.runtime.shared_memory, credentials=credentials),
+        agent_config(vehicle=name, router=ep, shared_memory=cfg.runtime.shared_memory, credentials=credentials,
+                     lease_ms=cfg.runtime.link_lease_ms),
         name=f"agent-{name}",
     ) as transport:
 
