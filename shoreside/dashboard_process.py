@@ -4,6 +4,12 @@ It joins the fleet's Zenoh router as a shoreside peer (region ``shore-dashboard`
 keeps retrying while the router is down), catches up on the latest state, subscribes to the agents'
 telemetry, the simulator's truth and the emulator's events, and publishes fault settings. It binds to
 ``[runtime].dashboard_host`` (127.0.0.1 unless told otherwise) and prints ``dashboard: http://HOST:PORT``.
+
+It joins as the ``dashboard`` identity, which may read but publish nothing; its fault console publishes
+as an operator, over a session of its own (:mod:`shoreside.dashboard_access`). Bound to any address but
+loopback (or serving HTTPS) it sits behind the operator's login (:mod:`shoreside.operator_gate`): viser
+listens on loopback only, and the printed address carries the token (``?token=...``) unless the
+operator's password is configured.
 """
 
 from __future__ import annotations
@@ -19,13 +25,17 @@ from collections.abc import Sequence
 from types import FrameType
 from typing import Any
 
+from fleet import process_kit
 from fleet.config import Config, load_config
 from fleet.errors import ConfigError, FleetError
 from fleet.keys import FleetKeys
-from fleet.transport.port import Transport
+from fleet.transport.port import Transport, TransportError
 from fleet.transport.zenoh_transport import ZenohTransport
 from fleet.wire.codec import encode
 from fleet.wire.messages import FaultCommand
+from shoreside.dashboard_access import DashboardAccess
+from shoreside.operator_gate import GateSettings, LoginCheck, OperatorGate, requires_login
+from shoreside.operator_session import OperatorSession
 
 __all__ = ["Dashboard", "main"]
 
@@ -41,6 +51,8 @@ class Dashboard:
         router: The router endpoint (default ``[runtime].connect_endpoint``).
         transport: Use this open transport instead of opening a Zenoh session (not closed here).
         catch_up: Query the latest state on start.
+        access: Its identity, its console's operator, the login and HTTPS (default: from ``[runtime]``,
+            credentials from ``runtime.credentials``).
     """
 
     def __init__(
@@ -52,6 +64,7 @@ class Dashboard:
         router: str | None = None,
         transport: Transport | None = None,
         catch_up: bool = True,
+        access: DashboardAccess | None = None,
     ) -> None:
         self.cfg = cfg
         self.host = host or cfg.runtime.dashboard_host
@@ -64,6 +77,9 @@ class Dashboard:
         self.app: Any = None
         self.feed: Any = None
         self._token: Any = None
+        self.access = access
+        self.gate: OperatorGate | None = None
+        self._console: OperatorSession | None = None
 
     @property
     def transport(self) -> Transport:
@@ -71,7 +87,35 @@ class Dashboard:
         return self._transport
 
     def publish_fault(self, cmd: FaultCommand) -> None:
-        self.transport.publish(self.keys.faults_set, encode(cmd), reliable=True)
+        """Send a fault command as the console's operator (the dashboard's own identity may not).
+
+        Raises:
+            TransportError: No operator session (not connected yet, or no operator credential here).
+        """
+        if self._console is None:
+            raise TransportError("the fault console has no operator credential on this host")
+        self._console.publish(self.keys.faults_set, encode(cmd))
+
+    def _serve_where(self) -> tuple[str, int]:
+        """Where viser listens: as asked, or loopback behind the login gate."""
+        access = self.access
+        assert access is not None
+        if requires_login(self.host) or access.https:
+            return "127.0.0.1", 0
+        return self.host, self.port
+
+    def _start_gate(self, viser_port: int) -> None:
+        access = self.access
+        assert access is not None
+        if (self.host, self.port) == self._serve_where():
+            return
+        settings = GateSettings(host=self.host, port=self.port, upstream_port=viser_port, operator=access.operator,
+                                certificate=access.certificate, private_key=access.private_key)
+        try:
+            self.gate = OperatorGate(settings, LoginCheck(access.secret)).start()
+        except (OSError, ValueError) as exc:
+            raise ConfigError(f"cannot serve the dashboard on {self.host}:{self.port}: {exc}") from exc
+        self.port = self.gate.port
 
     def start(self) -> Dashboard:
         import viser
@@ -84,13 +128,18 @@ class Dashboard:
 
         cfg = self.cfg
         try:
+            if self.access is None:
+                self.access = DashboardAccess.from_config(cfg, None)
             if self._transport is None:
                 from fleet.transport.zenoh_config import shore_config
 
                 self._transport = ZenohTransport(
-                    shore_config(router=self.router, name="dashboard", shared_memory=cfg.runtime.shared_memory),
+                    shore_config(router=self.router, name="dashboard", shared_memory=cfg.runtime.shared_memory,
+                                 credentials=self.access.credentials),
                     name="dashboard",
                 ).start()
+            if self.access.console_enabled:
+                self._console = OperatorSession(self.router, self.access.operator_credentials).start()
             workspaces = {n: Workspace.from_polygon(v.polygon, cfg.coverage.cell_m) for n, v in cfg.vehicles.items()}
             state = FleetState(
                 keys=self.keys,
@@ -105,10 +154,14 @@ class Dashboard:
             self.feed = TelemetryFeed(self.transport, self.keys).start()
             try:
                 with contextlib.redirect_stdout(sys.stderr):  # viser prints a banner: stdout is ours
-                    server = viser.ViserServer(host=self.host, port=self.port, label="fleet dashboard", verbose=False)
+                    viser_host, viser_port = self._serve_where()
+                    server = viser.ViserServer(host=viser_host, port=viser_port, label="fleet dashboard", verbose=False)
             except OSError as exc:
                 raise ConfigError(f"cannot serve the dashboard on {self.host}:{self.port}: {exc}") from exc
-            self.port = int(server.get_port())
+            if self._serve_where() == (self.host, self.port):
+                self.port = int(server.get_port())
+            else:
+                self._start_gate(int(server.get_port()))
             self.app = DashboardApp(
                 server=server,
                 state=state,
@@ -129,9 +182,17 @@ class Dashboard:
 
     @property
     def url(self) -> str:
-        return f"http://{self.host}:{self.port}"
+        """Where operators open it (with the login token, when one was made here)."""
+        if self.gate is None:
+            return f"http://{self.host}:{self.port}"
+        assert self.access is not None
+        return self.gate.url + (f"/?token={self.access.secret}" if self.access.secret_is_token else "")
 
     def close(self) -> None:
+        if self.gate is not None:
+            self.gate.close()
+        if self._console is not None:
+            self._console.close()
         if self.app is not None:
             with contextlib.redirect_stdout(sys.stderr):
                 self.app.close()
@@ -154,7 +215,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--config", required=True, help="the fleet's TOML config")
     p.add_argument("--host", help="address to serve on (default [runtime].dashboard_host, 127.0.0.1)")
     p.add_argument("--port", type=int, help="port to serve on (default [runtime].dashboard_port)")
-    p.add_argument("--router", help="Zenoh router endpoint, tcp/HOST:PORT (default [runtime].router_connect)")
+    p.add_argument("--router", help="Zenoh router endpoint, tls/HOST:PORT (default [runtime].router_connect)")
+    process_kit.add_credentials_arg(p)
+    p.add_argument("--https-certificate", help="PEM certificate: serve over HTTPS (default [runtime].dashboard_certificate)")
+    p.add_argument("--https-key", help="its PEM private key (default [runtime].dashboard_private_key)")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="config override")
     p.add_argument("--no-catch-up", action="store_true", help="do not query the latest state on start")
     p.add_argument("-v", "--verbose", action="store_true")
@@ -175,15 +239,39 @@ def main(argv: Sequence[str] | None = None) -> int:
     def on_signal(signum: int, frame: FrameType | None) -> None:
         stop.set()
 
+    access = DashboardAccess.from_config(cfg, args.credentials, certificate=args.https_certificate,
+                                         private_key=args.https_key)
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        with Dashboard(cfg, host=args.host, port=args.port, router=args.router, catch_up=not args.no_catch_up) as d:
+        with Dashboard(cfg, host=args.host, port=args.port, router=args.router, catch_up=not args.no_catch_up,
+                       access=access) as d:
             print(f"dashboard: {d.url}", flush=True)
+            _say_access(d)
             while not stop.wait(0.5):
                 if d.app.failure is not None:
                     print(f"error: the dashboard's render thread failed: {d.app.failure}", file=sys.stderr)
                     return 1
+            _say_counts(d)
     finally:
         for s, h in old.items():
             signal.signal(s, h)
     return 0
+
+
+def _say_access(d: Dashboard) -> None:
+    """One line on who may use it and as whom its console acts."""
+    a = d.access
+    assert a is not None
+    console = f"fault console acts as {a.operator}" if a.console_enabled else "fault console read-only (no operator credential)"
+    if d.gate is None:
+        print(f"dashboard: open to whoever reaches {d.host} (loopback); {console}", flush=True)
+    else:
+        how = "the token in its address above" if a.secret_is_token else "the password of runtime.dashboard_password"
+        print(f"dashboard: operator login required ({how}); {console}", flush=True)
+
+
+def _say_counts(d: Dashboard) -> None:
+    """What it rejected and refused, when it stops (bad input is counted, never fatal)."""
+    rejected = d.feed.rejections.as_dict() if d.feed is not None else {}
+    login = d.gate.stats() if d.gate is not None else {}
+    print(f"dashboard: stopped; rejected {sum(rejected.values())} payloads {rejected}; login {login}", flush=True)

@@ -53,9 +53,17 @@ from simulation.runner import VehicleRun
 from vehicle_agent.reading_model import SingleReadingModel
 from vehicle_agent.runtime import telemetry
 
-__all__ = ["SyntheticFleet", "free_endpoint"]
+__all__ = ["SyntheticFleet", "credentials_of", "free_endpoint"]
 
 _log = logging.getLogger(__name__)
+
+
+_RUNNING: dict[str, Path] = {}  # endpoint -> credentials folder of each running secure fleet (tests' lookup)
+
+
+def credentials_of(endpoint: str) -> Path | None:
+    """The credentials folder of the running :class:`SyntheticFleet` on ``endpoint`` (None: none, or no TLS)."""
+    return _RUNNING.get(endpoint)
 
 
 def free_endpoint(host: str = "127.0.0.1", scheme: str = "tcp") -> str:
@@ -162,6 +170,8 @@ class SyntheticFleet:
             self._tokens.append(self._sim.declare_liveliness(self.keys.alive("sim", "sim")))
             self._thread = threading.Thread(target=self._run, name="synthetic-fleet", daemon=True)
             self._thread.start()
+            if self.credentials is not None:
+                _RUNNING[self.endpoint] = self.credentials
         except BaseException:
             self.close()
             raise
@@ -182,6 +192,7 @@ class SyntheticFleet:
         if self.router is not None:
             self.router.close()
         if self.credentials is not None:
+            _RUNNING.pop(self.endpoint, None)
             shutil.rmtree(self.credentials, ignore_errors=True)
 
     def __enter__(self) -> SyntheticFleet:

@@ -89,8 +89,11 @@ class DashboardProcess:
     """``fleet dashboard`` as a child process; ``url`` once it printed its line."""
 
     def __init__(self, config: Path, router: str, port: int, extra: list[str] | None = None) -> None:
+        from simulation.synthetic_fleet import credentials_of
+
+        creds = credentials_of(router)  # the synthetic fleet's throwaway identities, the dashboard's among them
         cmd = [sys.executable, "-m", "commands.cli", "dashboard", "--config", str(config), "--router", router,
-               "--port", str(port), *(extra or [])]
+               "--port", str(port), *(["--credentials", str(creds)] if creds else []), *(extra or [])]
         self.proc = subprocess.Popen(
             cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True, cwd=REPO
         )

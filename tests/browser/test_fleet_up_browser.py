@@ -52,7 +52,7 @@ class FleetUp:
         cmd = [
             sys.executable, "-m", "commands.cli", "up", str(TWO_VEHICLES), "--out", str(out),
             "--time-scale", str(TIME_SCALE), "--timeout", "400",
-            "--set", f'runtime.router_listen="tcp/127.0.0.1:{router}"',
+            "--set", f'runtime.router_listen="tls/127.0.0.1:{router}"',
             "--set", f"runtime.dashboard_port={dash}",
         ]
         self.out = out

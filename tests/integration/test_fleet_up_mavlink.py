@@ -34,7 +34,7 @@ def free_port() -> int:
 
 
 def test_two_vehicles_on_mavlink_complete_through_fleet_up(tmp_path: Path) -> None:
-    overrides = [*SHORT, f'runtime.router_listen="tcp/127.0.0.1:{free_port()}"']
+    overrides = [*SHORT, f'runtime.router_listen="tls/127.0.0.1:{free_port()}"']
     for name in ("auv1", "auv2"):
         overrides.append(f'vehicles.{name}.mavlink.endpoint="tcp:127.0.0.1:{free_port()}"')
     out = tmp_path / "up"

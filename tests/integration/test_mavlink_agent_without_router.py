@@ -19,7 +19,7 @@ import pytest
 from commands.up import mavsim_args
 from fleet.config import load_config
 from tests.conftest import REPO
-from tests.integration.fleet_processes import env, fleet_argv, free_port, started, wait_for, with_sets
+from tests.integration.fleet_processes import env, fleet_argv, free_port, make_credentials, started, wait_for, with_sets
 
 CONFIG = REPO / "configs" / "two_vehicles_mavlink.toml"
 SCALE = 20.0
@@ -29,13 +29,14 @@ SHORT = ['vehicles.auv1.workspace="50,-60:110,-60:110,-160:50,-160"', "mission.m
 
 @pytest.mark.timeout(240)
 def test_mavlink_agent_surveys_without_its_router_and_joins_when_it_starts(tmp_path: Path) -> None:
-    router = f"tcp/127.0.0.1:{free_port()}"
+    router = f"tls/127.0.0.1:{free_port()}"
     port = free_port()
     out = tmp_path / "out"
     sets = [*SHORT, f'runtime.router_listen="{router}"', f"runtime.time_scale={SCALE}",
             f'runtime.fleet_id="norouter{port}"', f'vehicles.auv1.mavlink.endpoint="tcp:127.0.0.1:{port}"']
     epoch = repr(time.time() + 3.0)
-    common = ["--config", str(CONFIG), "--epoch", epoch, *with_sets(sets)]
+    creds = make_credentials(tmp_path / "credentials")
+    common = ["--config", str(CONFIG), "--epoch", epoch, "--credentials", str(creds), *with_sets(sets)]
     agent_log, emu_log = tmp_path / "agent.log", tmp_path / "emu.log"
     with ExitStack() as stack:
         # The autopilot on the vehicle's endpoint, started as ``fleet up`` starts it.
