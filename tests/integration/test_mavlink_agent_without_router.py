@@ -19,7 +19,15 @@ import pytest
 from commands.up import mavsim_args
 from fleet.config import load_config
 from tests.conftest import REPO
-from tests.integration.fleet_processes import env, fleet_argv, free_port, make_credentials, started, wait_for, with_sets
+from tests.integration.fleet_processes import (
+    env,
+    fleet_argv,
+    free_port,
+    make_credentials,
+    started,
+    wait_for,
+    with_sets,
+)
 
 CONFIG = REPO / "configs" / "two_vehicles_mavlink.toml"
 SCALE = 20.0
