@@ -181,6 +181,8 @@ class FleetSimulator:
             if box is None:
                 self._inbox_bad["guidance_unknown_vehicle"] += 1
                 return
+            if len(box) == box.maxlen:  # the oldest goes: counted (a flood, or the owner far behind)
+                self._inbox_bad["guidance_mailbox_full"] += 1
             box.append((time.time(), payload))  # bounded: the owner keeps the newest by seq
 
     def _history_reply(self, selector: str) -> list[tuple[str, bytes]]:

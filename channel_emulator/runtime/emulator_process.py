@@ -33,6 +33,7 @@ from fleet.clock import ScaledClock
 from fleet.config import Config
 from fleet.identities import EMULATOR
 from fleet.keys import FleetKeys
+from fleet.rejections import RejectionCounter
 from fleet.seeds import channel_rng
 from fleet.transport.access_log import AccessLog
 from fleet.transport.port import LatestState
@@ -91,8 +92,9 @@ class _DoneWatch:
         self._keys = keys
         self._vehicles = frozenset(vehicles)
         self._agent_keys = {keys.alive("agent", v): v for v in vehicles}
-        self._done_lock = threading.Lock()  # guards done, final, alive and _decoder
-        self._decoder = MessageDecoder("emulator status watch", strict=False)
+        self._done_lock = threading.Lock()  # guards done, final, alive, rejections and _decoder
+        self.rejections = RejectionCounter("emulator status watch", strict=False)
+        self._decoder = MessageDecoder("emulator status watch", rejections=self.rejections)
         self.done: set[str] = set()
         self.final: set[str] = set()
         self.alive: set[str] = set()
@@ -125,7 +127,10 @@ class _DoneWatch:
             if name in self.final:
                 return
             msg = self._decoder.decode(payload, Status)
-            if msg is None or msg.vehicle != name:
+            if msg is None:
+                return
+            if msg.vehicle != name:
+                self.rejections.reject("status_vehicle_mismatch", f"{msg.vehicle!r} on {name!r}'s key")
                 return
             if msg.done:
                 self.done.add(name)
@@ -218,6 +223,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 served.close()
         summary = router.close()
         _report_access(access, out)
+        process_kit.say(f"emulator: status watch rejected {watch.rejections.total} statuses {watch.rejections.as_dict()}")
     tr = summary["traffic"]
     dropped = ", ".join(f"{k} {v}" for k, v in tr["dropped"].items()) or "none"
     process_kit.say(
