@@ -361,7 +361,11 @@ class ChannelRouter:
                 self._callback_drops["truth_unknown_vehicle"] += 1
             return
         with self._truth_lock:
+            replaced = vehicle in self._truth_inbox
             self._truth_inbox[vehicle] = payload  # newest wins
+        if replaced:  # counted, as every payload is (a flood shows up here)
+            with self._stats_lock:
+                self._callback_drops["truth_replaced"] += 1
         self._wake.set()
 
     # ---------------------------------------------------------------------------- owner thread

@@ -53,6 +53,7 @@ from fleet.wire.messages import (
     SimFrame,
     Status,
 )
+from tests.garbage import FLOOD, garbage
 from tests.integration.fleet_processes import (
     SMALL_TWO,
     TWO,
@@ -69,7 +70,6 @@ from tests.integration.fleet_processes import (
 
 pytestmark = [pytest.mark.slow]
 TIME_SCALE = 20.0
-FLOOD = 10_000
 FLEET = "attacks"
 K = FleetKeys(FLEET)
 
@@ -113,30 +113,6 @@ def _as_when_up(ep: str, creds: Path, identity: str, timeout_s: float = 60.0) ->
 
 
 # ------------------------------------------------------------------------------------------- payloads
-
-
-def garbage(base: bytes, rng: np.random.Generator, n: int = FLOOD, max_bytes: int = 512) -> list[bytes]:
-    """``n`` payloads of at most ``max_bytes``: half random bytes, half ``base`` with one or two bytes
-    replaced, inserted or deleted (or cut short)."""
-    out = []
-    for i in range(n):
-        if i % 2 == 0:
-            out.append(rng.bytes(int(rng.integers(0, max_bytes + 1))))
-            continue
-        b = bytearray(base[:max_bytes])
-        for _ in range(int(rng.integers(1, 3))):
-            at = int(rng.integers(0, max(1, len(b))))
-            op = int(rng.integers(0, 4))
-            if op == 0 and b:
-                b[at] = int(rng.integers(0, 256))
-            elif op == 1:
-                b.insert(at, int(rng.integers(0, 256)))
-            elif op == 2 and b:
-                del b[at]
-            else:
-                b = b[:at]
-        out.append(bytes(b))
-    return out
 
 
 def _flood(t: ZenohTransport, key: str, payloads: list[bytes]) -> None:

@@ -117,3 +117,26 @@ def test_a_done_the_vehicles_next_status_contradicts_does_not_end_the_mission() 
         vehicle="auv2", t_s=1.0, mode="done", east_m=0.0, north_m=0.0, heading_rad=0.0, cov_xy_m2=np.eye(2),
         path_length_m=1.0, covered_fraction=1.0, acomms_sent=0, acomms_received=0, router_connected=True, done=True)))
     assert watch.done == {"auv1"}  # a status naming another vehicle counts for nobody
+
+
+def test_a_flood_of_setpoints_is_counted_payload_by_payload_and_steers_nothing() -> None:
+    import numpy as np
+
+    from tests.garbage import FLOOD, garbage
+
+    bus = InMemoryBus()
+    sim = FleetSimulator(CFG, bus.transport("sim"), KEYS, SimClock(), strict=False).start()
+    pub = bus.transport("flooder")
+    base = encode(Setpoint(vehicle="zzzzzzzz", t_s=0.0, seq=1, yaw_rad=1.0, speed_mps=1.0, surface=False,
+                           recording=True))
+    flood = garbage(base, np.random.default_rng(6))
+    k = 1
+    for i in range(0, FLOOD, 50):  # a keyframe's mail at a time: the mailbox (64) never overflows
+        for p in flood[i : i + 50]:
+            pub.publish(KEYS.setpoint("auv1"), p, reliable=True)
+        sim.step(k)
+        k += 1
+    s = sim.summary()
+    assert sum(s["rejected"].values()) == FLOOD and s["callback_drops"] == {}
+    assert "auv1" not in sim._latest  # no garbage was taken for a setpoint
+    sim.close()
