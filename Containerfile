@@ -8,20 +8,26 @@ ENV PYTHONUNBUFFERED=1 \
     MAVLINK20=1
 
 WORKDIR /opt/seabed-fleet
-COPY pyproject.toml README.md ./
+COPY pyproject.toml README.md LICENSE ./
 COPY fleet ./fleet
 COPY vehicle_agent ./vehicle_agent
 COPY channel_emulator ./channel_emulator
 COPY shoreside ./shoreside
+COPY commands ./commands
+COPY simulation ./simulation
 COPY configs ./configs
 RUN pip install . && useradd --create-home --uid 1000 fleet && mkdir -p /out && chown fleet /out
 
 USER fleet
-# FLEET_CONFIG (mission TOML), FLEET_ROUTER (tcp/HOST:PORT), FLEET_VEHICLE (agent), FLEET_EPOCH (optional
-# shared mission epoch, Unix s), FLEET_OUT (results folder) are read by every subcommand.
+# FLEET_CONFIG (mission TOML), FLEET_ROUTER (tls/HOST:PORT), FLEET_CREDENTIALS (the folder of `fleet keys
+# init`, mounted read-only: the fleet CA's certificate and this piece's certificate and key), FLEET_VEHICLE
+# (agent), FLEET_EPOCH (optional shared mission epoch, Unix s), FLEET_OUT (results folder) are read by every
+# subcommand. A dashboard listening on 0.0.0.0 wants the operator's login (FLEET_DASHBOARD_PASSWORD, or the
+# token it prints).
 ENV FLEET_CONFIG=/opt/seabed-fleet/configs/two_vehicles.toml \
-    FLEET_OUT=/out
-VOLUME ["/out"]
+    FLEET_OUT=/out \
+    FLEET_CREDENTIALS=/credentials
+VOLUME ["/out", "/credentials"]
 EXPOSE 7447 8080
 ENTRYPOINT ["fleet"]
 CMD ["--help"]

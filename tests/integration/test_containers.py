@@ -21,7 +21,7 @@ import pytest
 from commands.cli import _MODULES
 from fleet.config import load_config
 from tests.conftest import REPO
-from tests.integration.fleet_processes import env, fleet_argv, free_port, started, wait_for
+from tests.integration.fleet_processes import env, fleet_argv, free_port, make_credentials, started, wait_for
 
 
 def _scalar(text: str) -> Any:
@@ -78,7 +78,9 @@ def test_compose_names_one_agent_per_vehicle_and_every_piece() -> None:
     assert {s["command"][0] for s in SERVICES.values()} == {"emulator", "agent", "sim", "dashboard"}
     for name, s in SERVICES.items():
         assert s["build"]["dockerfile"] == "Containerfile" and (REPO / "Containerfile").exists(), name
-        assert s["environment"]["FLEET_ROUTER"] == "tcp/emulator:7447", name
+        assert s["environment"]["FLEET_ROUTER"] == "tls/emulator:7447", name
+        assert s["environment"]["FLEET_CREDENTIALS"] == "/credentials", name
+        assert any(v.endswith(":/credentials:ro") for v in s["volumes"]), name  # read-only
         mission = s["environment"]["FLEET_CONFIG"].replace("${FLEET_MISSION:-two_vehicles.toml}", "two_vehicles.toml")
         host_dir = s["volumes"][0].split(":/config")[0].replace("${FLEET_CONFIG_DIR:-./configs}", "configs")
         assert mission.startswith("/config/") and (REPO / host_dir / mission.removeprefix("/config/")).exists()
@@ -101,8 +103,10 @@ def test_every_compose_command_is_a_fleet_subcommand_that_starts(service: str) -
 def test_the_emulator_starts_from_the_environment_alone(tmp_path: Path) -> None:
     cmd = SERVICES["emulator"]["command"]
     port = free_port()
-    argv = [c.replace("tcp/0.0.0.0:7447", f"tcp/127.0.0.1:{port}") for c in cmd]
-    e = env(FLEET_CONFIG=str(REPO / "configs" / "two_vehicles.toml"), FLEET_OUT=str(tmp_path / "out"), FLEET_EPOCH="")
+    argv = [c.replace("tls/0.0.0.0:7447", f"tls/127.0.0.1:{port}") for c in cmd]
+    creds = make_credentials(tmp_path / "credentials")
+    e = env(FLEET_CONFIG=str(REPO / "configs" / "two_vehicles.toml"), FLEET_OUT=str(tmp_path / "out"), FLEET_EPOCH="",
+            FLEET_CREDENTIALS=str(creds))
     log = tmp_path / "emulator.log"
     with started(fleet_argv(*argv), log, env=e) as proc:
         assert wait_for(lambda: "emulator: router on" in log.read_text(), 30.0), log.read_text()
@@ -110,3 +114,12 @@ def test_the_emulator_starts_from_the_environment_alone(tmp_path: Path) -> None:
         assert proc.wait(timeout=20) == 0, log.read_text()
     summary = json.loads((tmp_path / "out" / "traffic.json").read_text())
     assert summary["traffic"]["sent"] == 0 and summary["router"]["vehicles"] == ["auv1", "auv2"]
+
+
+def test_the_containers_dashboard_listens_everywhere_so_it_wants_the_operators_login() -> None:
+    from shoreside.operator_gate import requires_login
+
+    cmd = SERVICES["dashboard"]["command"]
+    host = cmd[cmd.index("--host") + 1]
+    assert requires_login(host), host  # 0.0.0.0: never served without the login
+    assert "FLEET_DASHBOARD_PASSWORD" in SERVICES["dashboard"]["environment"]

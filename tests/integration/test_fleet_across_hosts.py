@@ -4,7 +4,8 @@ The deployment ``docs/runtime.md`` describes, run for real on one machine: three
 joined by veth pairs on a bridge (addresses of the test's own choosing, inside those namespaces only):
 
 * ``shore`` (10.213.0.1): ``fleet emulator`` listening on ``tls/10.213.0.1:7447``, and ``fleet dashboard``
-  bound to 10.213.0.1:8080 (not loopback: it wants the operator's login);
+  bound to 10.213.0.1:8080 (not loopback: it wants the operator's login, checked from auv2's host: without
+  the token the login form and no fault console, with it the page and the console's websocket);
 * ``auv1`` (10.213.0.11), ``auv2`` (10.213.0.12): the vehicle computer, ``fleet agent`` on MAVLink to its
   autopilot (``fleet mavsim``, on that host's own loopback), both dialling the router over the veth.
 
@@ -127,6 +128,36 @@ def hosts() -> Iterator[Hosts]:
         assert h.leftovers() == [], f"namespaces or links left behind: {h.leftovers()}"
 
 
+_HTTP_PROBE = """
+import http.client, json, sys
+host, port, token = sys.argv[1], int(sys.argv[2]), sys.argv[3]
+def get(target, **headers):
+    c = http.client.HTTPConnection(host, port, timeout=30)
+    c.request("GET", target, headers=headers)
+    r = c.getresponse()
+    return r.status, r.getheader("Set-Cookie") or "", r.read()
+ws = {"Upgrade": "websocket", "Connection": "Upgrade", "Sec-WebSocket-Version": "13",
+      "Sec-WebSocket-Key": "dGhlIHNhbXBsZSBub25jZQ==", "Sec-WebSocket-Protocol": "viser-v1"}
+page, _, body = get("/")
+console, _, _ = get("/", **ws)
+wrong, _, _ = get("/?token=wrong-token")
+login, cookie, _ = get("/?token=" + token)
+session = cookie.split(";", 1)[0]
+after, _, body2 = get("/", Cookie=session)
+console2, _, _ = get("/", Cookie=session, Origin="http://%s:%d" % (host, port), **ws)
+print(json.dumps({"page": page, "console": console, "wrong": wrong, "login": login, "after": after,
+                  "console_logged_in": console2, "login_form": b"operator" in body.lower()}))
+"""
+
+
+def _probe_dashboard(hosts: Hosts, from_host: str, token: str) -> dict[str, object]:
+    """What an operator's browser on ``from_host`` gets from the dashboard, without and with the token."""
+    proc = subprocess.run(["ip", "netns", "exec", hosts.ns[from_host], sys.executable, "-c", _HTTP_PROBE, SHORE_IP,
+                           "8080", token], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    return dict(json.loads(proc.stdout))
+
+
 def _mission_times(log: Path, text: str) -> list[float]:
     """Mission time stamps of the log lines that contain ``text``."""
     out = []
@@ -156,10 +187,14 @@ def test_a_fleet_across_hosts_completes_and_a_cut_off_vehicle_keeps_surveying_an
     assert keys.returncode == 0, keys.stderr
     epoch = time.time() + 6.0
     common = ["--config", str(CONFIG), *with_sets(sets), "--epoch", repr(epoch), "--credentials", str(creds)]
-    logs = {p: tmp_path / f"{p}.log" for p in ("emulator", "mavsim_auv1", "mavsim_auv2", "agent_auv1", "agent_auv2")}
+    logs = {p: tmp_path / f"{p}.log"
+            for p in ("emulator", "dashboard", "mavsim_auv1", "mavsim_auv2", "agent_auv1", "agent_auv2")}
     with ExitStack() as stack:
         emulator = stack.enter_context(started(hosts.argv("shore", "emulator", *common, "--out", str(out)),
                                                logs["emulator"], env=env()))
+        stack.enter_context(started(hosts.argv(  # on the shore host's network address: not loopback
+            "shore", "dashboard", "--config", str(CONFIG), *with_sets(sets), "--credentials", str(creds),
+            "--host", SHORE_IP, "--port", "8080"), logs["dashboard"], env=env()))
         agents = {}
         for name in VEHICLE_IP:
             stack.enter_context(started(hosts.argv(
@@ -168,6 +203,10 @@ def test_a_fleet_across_hosts_completes_and_a_cut_off_vehicle_keeps_surveying_an
             agents[name] = stack.enter_context(started(hosts.argv(
                 name, "agent", *common, "--vehicle", name, "--router", ROUTER, "--out", str(out)),
                 logs[f"agent_{name}"], env=env()))
+        assert wait_for(lambda: "dashboard: operator login required" in logs["dashboard"].read_text(), 60.0), \
+            logs["dashboard"].read_text()[-3000:]
+        token = re.search(r"\?token=(\S+)", logs["dashboard"].read_text()).group(1)  # type: ignore[union-attr]
+        seen = _probe_dashboard(hosts, "auv2", token)
         # The partition: auv1's host loses its link for 60 mission seconds, part-way through the survey.
         time.sleep(max(0.0, epoch + PARTITION_AT_S / SCALE - time.time()))
         assert all(a.poll() is None for a in agents.values()), logs["agent_auv1"].read_text()[-3000:]
@@ -199,3 +238,8 @@ def test_a_fleet_across_hosts_completes_and_a_cut_off_vehicle_keeps_surveying_an
     assert counts["router_losses"] == 1 and counts["router_connects"] == 2, counts
     access = json.loads((out / "access.json").read_text())
     assert access["denied_total"] == 0, access  # the fleet's own traffic, across hosts, all allowed
+
+    # The dashboard on the shore host's address wants the operator's login: without it, from a vehicle's
+    # host, the login form and no fault console; with the printed token, the page and the console.
+    assert seen == {"page": 401, "console": 401, "wrong": 401, "login": 303, "after": 200,
+                    "console_logged_in": 101, "login_form": True}, seen
