@@ -110,7 +110,7 @@ def measure(n: int, tmp: Path, browser: Any) -> dict[str, Any]:
         port = free_port()
         proc = subprocess.Popen(
             [sys.executable, "-m", "commands.cli", "dashboard", "--config", str(cfg_path), "--router", fleet.endpoint,
-             "--port", str(port)],
+             "--port", str(port), *(["--credentials", str(fleet.credentials)] if fleet.credentials else [])],
             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL, text=True, cwd=_ROOT,
         )
         try:
@@ -206,7 +206,7 @@ def stall_measure(condition: str, tmp: Path, browser: Any) -> dict[str, Any]:
     cmd = [
         sys.executable, "-m", "commands.cli", "up", str(_ROOT / "configs" / "two_vehicles.toml"), "--out", str(out),
         "--time-scale", str(STALL_TIME_SCALE), "--timeout", str(STALL_WINDOW_S),
-        "--set", f'runtime.router_listen="tcp/127.0.0.1:{free_port()}"', "--set", f"runtime.dashboard_port={free_port()}",
+        "--set", f'runtime.router_listen="tls/127.0.0.1:{free_port()}"', "--set", f"runtime.dashboard_port={free_port()}",
     ]
     import queue as _queue
 

@@ -20,10 +20,16 @@ packet at its slot start (no loss, 4 s slots), subscribed to every arrival: tran
 wall second through the real router, the lateness of arrivals as the client receives them (wall ms after
 the arrival time's wall time) and as the emulator itself reports it.
 
+``--security mtls|none|both`` picks the fleet's security (default ``mtls``, the fleet's default: mutual TLS
+with throwaway credentials ``fleet up`` makes, access control by identity, and the router reading its
+access log); ``both`` runs every scale with and without it, alternating, so that both see the same load:
+the cost of TLS on the highest time scale under 1 % late setpoints. The emulator-alone measurement runs
+without TLS (one client plays every vehicle, which access by identity would not allow).
+
 The machines are shared and noisy: each row records the load average it ran under.
 
 Run from the repository root: ``python -m bench.bench_runtime [--teams 2 4] [--scales 5 10 20 40 80]
-[--duration 600] [--dashboard]``. Prints a table and writes ``bench/out/runtime.json``.
+[--duration 600] [--dashboard] [--security both]``. Prints a table and writes ``bench/out/runtime.json``.
 """
 
 from __future__ import annotations
@@ -94,6 +100,8 @@ def _child_running(parent: int, piece: str) -> int | None:
 
 
 def _toml_value(v: Any) -> str:
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, int | float):
@@ -215,27 +223,36 @@ def run_up(cfg_path: Path, scale: float, out: Path, *, dashboard: bool, timeout_
     }
 
 
-def sweep(n: int, scales: tuple[float, ...], duration_s: float, tmp: Path, *, dashboard: bool) -> dict[str, Any]:
-    rows = []
-    for scale in scales:
-        cfg = team_config(n, comms=True, duration_s=duration_s)
-        path = write_config(cfg, tmp / f"team_{n}.toml", router_listen=f"tcp/127.0.0.1:{free_port()}",
-                            dashboard_port=free_port(), fleet_id=f"bench{n}")
-        timeout = 3.0 * duration_s / scale + 60.0
-        row = run_up(path, scale, tmp / f"up_{n}_{scale:g}", dashboard=dashboard, timeout_s=timeout)
-        row["vehicles"] = n
-        rows.append(row)
-        print(f"  N={n} {scale:g}x: late {row['late_pct']:.2f} %, emulator lateness p95 "
-              f"{row['arrival_lateness_s']['p95']:.3f} s, CPU {row['cpu_pct']}", flush=True)
-    ok = [r["scale"] for r in rows if r["late_pct"] is not None and r["late_pct"] < 1.0 and r["rc"] == 0]
-    # The highest scale below which every measured scale also held.
+def _highest_held(rows: list[dict[str, Any]]) -> float | None:
+    """The highest scale below which every measured scale also held (under 1 % late, exit 0)."""
     held = None
     for r in rows:
-        if r["scale"] in ok:
+        if r["late_pct"] is not None and r["late_pct"] < 1.0 and r["rc"] == 0:
             held = r["scale"]
         else:
             break
-    return {"vehicles": n, "dashboard": dashboard, "rows": rows, "highest_scale_under_1pct_late": held}
+    return held
+
+
+def sweep(
+    n: int, scales: tuple[float, ...], duration_s: float, tmp: Path, *, dashboard: bool, securities: tuple[str, ...]
+) -> list[dict[str, Any]]:
+    """One sweep per security, the securities alternating at each scale (so both see the same load)."""
+    rows: dict[str, list[dict[str, Any]]] = {sec: [] for sec in securities}
+    for scale in scales:
+        for sec in securities:
+            cfg = team_config(n, comms=True, duration_s=duration_s)
+            scheme = "tls" if sec == "mtls" else "tcp"
+            path = write_config(cfg, tmp / f"team_{n}_{sec}.toml", router_listen=f"{scheme}/127.0.0.1:{free_port()}",
+                                dashboard_port=free_port(), fleet_id=f"bench{n}", security=sec)
+            timeout = 3.0 * duration_s / scale + 60.0
+            row = run_up(path, scale, tmp / f"up_{n}_{scale:g}_{sec}", dashboard=dashboard, timeout_s=timeout)
+            row["vehicles"], row["security"] = n, sec
+            rows[sec].append(row)
+            print(f"  N={n} {scale:g}x {sec}: late {row['late_pct']:.2f} %, emulator lateness p95 "
+                  f"{row['arrival_lateness_s']['p95']:.3f} s, CPU {row['cpu_pct']}", flush=True)
+    return [{"vehicles": n, "dashboard": dashboard, "security": sec, "rows": r,
+             "highest_scale_under_1pct_late": _highest_held(r)} for sec, r in rows.items()]
 
 
 # ------------------------------------------------------------------------------------ emulator alone
@@ -243,18 +260,20 @@ def sweep(n: int, scales: tuple[float, ...], duration_s: float, tmp: Path, *, da
 
 def emulator_throughput(n: int, scale: float, tmp: Path) -> dict[str, Any]:
     """``fleet emulator`` at ``scale``; a client sends each slot owner's packet at its slot start."""
-    from fleet import telemetry_codec as tc
     from fleet.clock import ScaledClock
     from fleet.keys import FleetKeys
     from fleet.transport.port import TransportError
     from fleet.transport.zenoh_config import tool_config
     from fleet.transport.zenoh_transport import ZenohTransport
+    from fleet.wire import codec as tc
+    from fleet.wire import messages as msgs
 
     cfg = team_config(n, comms=True, duration_s=DURATION_S)
     cfg = dataclasses.replace(cfg, channel=dataclasses.replace(
         cfg.channel, loss_model="none", loss_probability=0.0, tdma_slot_s=4.0, guard_s=0.5, overhead_s=0.5, rate=1))
     ep = f"tcp/127.0.0.1:{free_port()}"
-    path = write_config(cfg, tmp / f"emu_{n}.toml", router_listen=ep, fleet_id=f"emu{n}", time_scale=scale)
+    path = write_config(cfg, tmp / f"emu_{n}.toml", router_listen=ep, fleet_id=f"emu{n}", time_scale=scale,
+                        security="none")
     epoch = time.time() + 3.0
     out = tmp / f"emu_{n}_{scale:g}"
     proc = subprocess.Popen(
@@ -273,10 +292,10 @@ def emulator_throughput(n: int, scale: float, tmp: Path) -> dict[str, Any]:
         wall = time.time()
         msg = tc.decode(payload)
         with lock:
-            if isinstance(msg, tc.AcousticRx):
+            if isinstance(msg, msgs.AcousticRx):
                 got["rx"] += 1
                 late_ms.append(1000.0 * (wall - clock.wall_time_of(msg.arrival_time_s)))
-            elif isinstance(msg, tc.TxReport):
+            elif isinstance(msg, msgs.TxReport):
                 got["reports"] += 1
                 got["refused"] += 0 if msg.accepted else 1
 
@@ -308,7 +327,7 @@ def emulator_throughput(n: int, scale: float, tmp: Path) -> dict[str, Any]:
             if c0 is None:
                 c0, w_start = cpu_s(proc.pid), time.time()
             owner = names[k % len(names)]
-            msg = tc.AcousticTx(payload=payload, send_time_s=t_slot, seq=k)
+            msg = msgs.AcousticTx(payload=payload, send_time_s=t_slot, seq=k)
             client.publish(keys.acoustic_tx(owner), tc.encode(msg), reliable=True)
             sent += 1
             k += 1
@@ -368,34 +387,39 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--dashboard", action="store_true", help="run the dashboard too")
     p.add_argument("--no-throughput", action="store_true", help="skip the emulator-alone measurement")
     p.add_argument("--throughput-only", action="store_true", help="only the emulator-alone measurement")
+    p.add_argument("--security", choices=["mtls", "none", "both"], default="mtls",
+                   help="the fleet's security; both: each scale with and without, alternating")
     p.add_argument("--out", type=Path, default=OUT)
     args = p.parse_args(argv)
+    securities = ("mtls", "none") if args.security == "both" else (args.security,)
     sweeps = []
     throughput = []
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         for n in [] if args.throughput_only else args.teams:
             print(f"N = {n}{' with the dashboard' if args.dashboard else ''}:", flush=True)
-            sweeps.append(sweep(n, tuple(args.scales), args.duration, tmp, dashboard=args.dashboard))
+            sweeps.extend(sweep(n, tuple(args.scales), args.duration, tmp, dashboard=args.dashboard,
+                                securities=securities))
         if not args.no_throughput:
             for n in args.teams:
                 for scale in THROUGHPUT_SCALES:
                     throughput.append(emulator_throughput(n, scale, tmp))
     print()
-    print(f"{'N':>2} {'scale':>6} {'late %':>7} {'max kf':>6} {'resp p95':>9} {'update':>7} "
+    print(f"{'N':>2} {'sec':>4} {'scale':>6} {'late %':>7} {'max kf':>6} {'resp p95':>9} {'update':>7} "
           f"{'arr mean':>9} {'arr p95':>8} {'arr max':>8} {'sched p95':>9} {'CPU emu':>8} {'CPU sim':>8} "
           f"{'CPU agent':>9} {'CPU dash':>8} {'load':>5}")
     for s in sweeps:
         for r in s["rows"]:
             c = r["cpu_pct"]
-            print(f"{r['vehicles']:>2} {r['scale']:>6g} {_fmt(r['late_pct'], '7.2f')} {r['late_max_keyframes']:>6} "
+            print(f"{r['vehicles']:>2} {r['security']:>4} {r['scale']:>6g} {_fmt(r['late_pct'], '7.2f')} {r['late_max_keyframes']:>6} "
                   f"{_fmt(r['response_p95_ms'], '9.1f')} {_fmt(r['arrival_update_mean_ms'], '7.1f')} "
                   f"{_fmt(r['arrival_lateness_s']['mean'], '9.3f')} {_fmt(r['arrival_lateness_s']['p95'], '8.3f')} "
                   f"{_fmt(r['arrival_lateness_s']['max'], '8.3f')} {_fmt(r['scheduling_lateness_s']['p95'], '9.3f')} "
                   f"{_fmt(c.get('emulator'), '8.1f')} {_fmt(c.get('sim'), '8.1f')} "
                   f"{_fmt(r['cpu_pct_agent_mean'], '9.1f')} {_fmt(c.get('dashboard'), '8.1f')} "
                   f"{r['loadavg_1min_before']:>5.1f}")
-        print(f"   N = {s['vehicles']}: highest scale with under 1 % late: {s['highest_scale_under_1pct_late']}")
+        print(f"   N = {s['vehicles']}, {s['security']}: highest scale with under 1 % late: "
+              f"{s['highest_scale_under_1pct_late']}")
     if throughput:
         print()
         print(f"{'N':>2} {'scale':>6} {'offered/s':>9} {'tx/s':>7} {'copies/s':>8} {'late mean ms':>12} "
