@@ -96,6 +96,21 @@ class Dashboard:
             raise TransportError("the fault console has no operator credential on this host")
         self._console.publish(self.keys.faults_set, encode(cmd))
 
+    def _open_sessions(self) -> None:
+        """Its own session (unless given one) as the dashboard; the fault console's as the operator."""
+        if self.access is None:
+            self.access = DashboardAccess.from_config(self.cfg, None)
+        if self._transport is None:
+            from fleet.transport.zenoh_config import shore_config
+
+            self._transport = ZenohTransport(
+                shore_config(router=self.router, name="dashboard", shared_memory=self.cfg.runtime.shared_memory,
+                             credentials=self.access.credentials),
+                name="dashboard",
+            ).start()
+        if self.access.console_enabled:
+            self._console = OperatorSession(self.router, self.access.operator_credentials).start()
+
     def _serve_where(self) -> tuple[str, int]:
         """Where viser listens: as asked, or loopback behind the login gate."""
         access = self.access
@@ -128,18 +143,7 @@ class Dashboard:
 
         cfg = self.cfg
         try:
-            if self.access is None:
-                self.access = DashboardAccess.from_config(cfg, None)
-            if self._transport is None:
-                from fleet.transport.zenoh_config import shore_config
-
-                self._transport = ZenohTransport(
-                    shore_config(router=self.router, name="dashboard", shared_memory=cfg.runtime.shared_memory,
-                                 credentials=self.access.credentials),
-                    name="dashboard",
-                ).start()
-            if self.access.console_enabled:
-                self._console = OperatorSession(self.router, self.access.operator_credentials).start()
+            self._open_sessions()
             workspaces = {n: Workspace.from_polygon(v.polygon, cfg.coverage.cell_m) for n, v in cfg.vehicles.items()}
             state = FleetState(
                 keys=self.keys,

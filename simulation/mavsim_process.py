@@ -66,7 +66,7 @@ from typing import Any
 import numpy as np
 
 from fleet import process_kit
-from fleet.config import load_config
+from fleet.config import Config, load_config
 from fleet.credentials import Credentials
 from fleet.errors import ConfigError, FleetError
 from fleet.geodetic import DEFAULT_SIM_ORIGIN_DEG
@@ -355,6 +355,14 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _truth_publisher(cfg: Config, args: argparse.Namespace, name: str) -> TruthPublisher | None:
+    """The truth's publisher with ``--router``, as the simulator's identity (only it may publish truth)."""
+    if not args.router:
+        return None
+    return TruthPublisher(process_kit.router_endpoint(cfg, args.router), cfg.runtime.fleet_id, name,
+                          credentials=process_kit.credentials_for(cfg, args.credentials, SIMULATOR))
+
+
 def _listen_endpoint(text: str) -> Endpoint:
     ep = parse_endpoint(text.replace("tcp:", "tcpin:", 1) if text.startswith("tcp:") else text, key="--listen")
     if ep.kind not in ("tcpin", "udpin"):
@@ -404,10 +412,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             links.append(open_link(ep, key="--send-to"))
         if not links:
             raise ConfigError("nothing to serve: give --listen tcp:HOST:PORT and/or --send-to udpout:HOST:PORT")
-        publisher = None
-        if args.router:  # as the simulator's identity: only it may publish truth
-            publisher = TruthPublisher(process_kit.router_endpoint(cfg, args.router), cfg.runtime.fleet_id, name,
-                                       credentials=process_kit.credentials_for(cfg, args.credentials, SIMULATOR))
+        publisher = _truth_publisher(cfg, args, name)
         truth_log = TruthLog(Path(args.truth_log)) if args.truth_log else None
     except (FleetError, OSError) as exc:
         for link in links:

@@ -205,9 +205,7 @@ class ChannelRouter:
         self._keys = keys
         self._transport = transport
         self._listen = listen
-        self._shared_memory = s.shared_memory
-        self._security = s.security
-        self._lease_ms = s.lease_ms
+        self._session = s  # shared_memory, security, lease_ms: the session start() opens with ``listen``
         self._owns_transport = transport is None
         self._summary_path = None if s.summary_path is None else Path(s.summary_path)
         self._threaded = s.threaded
@@ -278,9 +276,9 @@ class ChannelRouter:
                     listen=self._listen,
                     keys=self._keys,
                     vehicles=self._vehicles,
-                    shared_memory=self._shared_memory,
-                    security=self._security,
-                    lease_ms=self._lease_ms,
+                    shared_memory=self._session.shared_memory,
+                    security=self._session.security,
+                    lease_ms=self._session.lease_ms,
                 )
                 self._transport = ZenohTransport(config, name="channel-router").start()
             t = self._transport
