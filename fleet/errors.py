@@ -5,6 +5,7 @@ Foreign errors (tomllib, gtsam, msgpack, zenoh, pymavlink) are translated at the
 
     FleetError
     ├── ConfigError              a config file or override is invalid (message names key, value, expectation)
+    │   └── CredentialError      a certificate or key is missing, expired or not the identity's (fleet.credentials)
     ├── InputError               a log, CSV or other input file cannot be used at all
     ├── RejectedInput            one reading or packet was rejected at a boundary (counted, not fatal)
     │   ├── NonFiniteReading     a sensor reading held NaN or infinity
