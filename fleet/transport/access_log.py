@@ -27,6 +27,8 @@ thread owns the parser state; ``_lock`` guards the counters that :meth:`summary`
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import os
 import re
 import sys
@@ -57,6 +59,9 @@ _CN = re.compile(r"CertCommonName\(([^)]*)\)")
 _ACL_TARGET: Final = "zenoh::net::routing::interceptor::access_control"
 _MISLEADING_HINT: Final = " Hint: increase the system open file limit."  # ends every refused TLS handshake
 _CACHE_BLOCK: Final = 9  # Zenoh works out one permission per kind of message when a key expression is declared
+_F_SETPIPE_SZ: Final = 1031  # Linux fcntl
+_PIPE_BYTES: Final = 1 << 20
+_ALLOWED: Final = " is authorized to "
 
 
 class AccessLog:
@@ -78,19 +83,25 @@ class AccessLog:
         self._cache: dict[str, tuple[str, int]] = {}
         self._warned: dict[str, tuple[float, int]] = {}
         self._out: Any = None
+        self._stdout: Any = None
         self._saved_fd: int | None = None
         self._thread: threading.Thread | None = None
 
     # ------------------------------------------------------------------------------- lifecycle
 
     def start(self) -> Self:
-        """Redirect standard output through the reader and turn Zenoh's log on (before any session opens)."""
+        """Redirect file descriptor 1 (Zenoh's log) through the reader and turn the log on (before any session
+        opens). Python's own ``sys.stdout`` keeps writing where it did, directly."""
         import zenoh
 
         sys.stdout.flush()
         self._saved_fd = os.dup(1)
         self._out = os.fdopen(os.dup(self._saved_fd), "w", buffering=1, errors="replace")
+        self._stdout = sys.stdout
+        sys.stdout = os.fdopen(os.dup(self._saved_fd), "w", buffering=1, errors="replace")
         read_fd, write_fd = os.pipe()
+        with contextlib.suppress(OSError, AttributeError):  # room for bursts: Zenoh's threads block on a full pipe
+            fcntl.fcntl(write_fd, _F_SETPIPE_SZ, _PIPE_BYTES)
         os.dup2(write_fd, 1)
         os.close(write_fd)
         self._thread = threading.Thread(target=self._read, args=(read_fd,), name="access-log", daemon=True)
@@ -106,6 +117,9 @@ class AccessLog:
         os.dup2(self._saved_fd, 1)  # the pipe's last writer is gone: the reader sees its end
         os.close(self._saved_fd)
         self._saved_fd = None
+        if self._stdout is not None:
+            replaced, sys.stdout, self._stdout = sys.stdout, self._stdout, None
+            replaced.close()
         if self._thread is not None:
             self._thread.join(timeout=5.0)
         if self._out is not None:
@@ -138,6 +152,12 @@ class AccessLog:
         thread = _THREAD.search(rest[: t.start()] if t else rest)
         thread_id = thread.group(1) if thread else ""
         if target == _ACL_TARGET:
+            if _ALLOWED in message:  # the common case: counted; parsed only to learn who a session is
+                if "CertCommonName(" in message:
+                    self._learn(message)
+                with self._lock:
+                    self.allowed += 1
+                return None
             return self._decision(thread_id, message)
         if level in ("WARN", "ERROR"):
             return self._warning(level, target, message)
@@ -165,6 +185,11 @@ class AccessLog:
                 return None
             del self._cache[thread]
         return self._count(d)
+
+    def _learn(self, message: str) -> None:
+        d, cn = _DECISION.match(message), _CN.search(message)
+        if d is not None and cn is not None:
+            self._cn[d.group("zid")] = cn.group(1)
 
     def _count(self, d: re.Match[str]) -> str | None:
         zid = d.group("zid")
