@@ -28,6 +28,7 @@ __all__ = [
     "CoverageConfig",
     "CurrentConfig",
     "EstimatorConfig",
+    "JournalConfig",
     "MissionConfig",
     "NoiseConfig",
     "PlannerConfig",
@@ -326,6 +327,30 @@ class RuntimeConfig:
 
 
 @dataclass(frozen=True, kw_only=True)
+class JournalConfig:
+    """What makes a crash resumable (the ``[journal]`` table): every agent and the simulator append their
+    inputs to a journal in ``OUT/journal/`` and resume from it; the emulator keeps a checkpoint there.
+
+    Attributes:
+        enabled: Journals on (off: a crashed process starts its survey again from the start).
+        fsync_interval_s: Longest wall time between two fsyncs of a journal: a power cut loses at most this
+            much; a killed process loses nothing it committed (every input is committed before it acts).
+        checkpoint_every_s: Mission seconds between two checkpoints of a process's state, from which a
+            replay starts instead of the journal's first record; 0: never.
+    """
+
+    enabled: bool = True
+    fsync_interval_s: float = 1.0
+    checkpoint_every_s: float = 600.0
+
+    def problems(self) -> Iterator[tuple[str, Any, str]]:
+        if not 0.0 <= self.fsync_interval_s <= 600.0:
+            yield "fsync_interval_s", self.fsync_interval_s, "an interval in [0, 600] s"
+        if not self.checkpoint_every_s >= 0.0:
+            yield "checkpoint_every_s", self.checkpoint_every_s, "a duration >= 0 s (0: never)"
+
+
+@dataclass(frozen=True, kw_only=True)
 class VehicleConfig:
     """One vehicle: its workspace, start and dynamics (local frame, x east, y north, metres).
 
@@ -397,6 +422,7 @@ class Config:
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     channel: ChannelConfig = field(default_factory=ChannelConfig)
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
+    journal: JournalConfig = field(default_factory=JournalConfig)
     vehicles: Mapping[str, VehicleConfig] = field(default_factory=lambda: {"auv1": VehicleConfig()})
     base_dir: str = "."
 

@@ -10,6 +10,13 @@ to the emulator (time of flight) and the dashboard. A setpoint computed for an e
 one being stepped is a missed deadline, counted per vehicle (``late_guidance``, and by how many keyframes
 in ``late_by_keyframes``). A vehicle with ``gps = false`` gets no fix, as in the in-process runner.
 
+**An agent that goes away** (its liveliness token leaves: it crashed, or the router between them did) leaves
+its vehicle adrift: no propeller, at its depth, carried by the current, as a real vehicle whose computer
+stopped sending setpoints (counted ``adrift_steps``). It flies again on the first setpoint computed for a
+keyframe at most ``_FRESH_KEYFRAMES`` old; older ones (a restarted agent catching up on the history) are
+dropped and counted ``stale_guidance``. Setpoints are ordered by the keyframe they were computed for, then
+by the agent's counter (a resend), so a restarted agent's counter starting again at 1 is no problem.
+
 Pacing: keyframe ``k`` is stepped at the wall time of mission time ``k * keyframe_s``, an absolute
 deadline (a slow step does not push the later ones back; when behind, the simulator steps at once and
 counts ``behind_steps``). Each step publishes every vehicle's frame first and only then records the
@@ -70,6 +77,7 @@ __all__ = ["FleetSimulator", "main"]
 _log = logging.getLogger(__name__)
 
 _HISTORY_BATCH = 256  # frames per history reply (a reply stays well under Zenoh's batch sizes)
+_FRESH_KEYFRAMES = 5  # how old a setpoint may be and still end a drift (keyframes)
 
 
 @dataclass
@@ -87,6 +95,7 @@ class _Vehicle:
     late_by: Counter[int] = field(default_factory=Counter)
     timing: process_kit.Durations = field(default_factory=process_kit.Durations)
     published_wall: dict[int, float] = field(default_factory=dict)  # frame index -> wall time published
+    adrift: bool = False  # its agent went away: no setpoint is flown until a fresh one comes
 
 
 class FleetSimulator:
@@ -140,6 +149,8 @@ class FleetSimulator:
             n: collections.deque(maxlen=64) for n in self.vehicles
         }
         self._inbox_bad: Counter[str] = Counter()
+        self._left: set[str] = set()  # agents whose liveliness token left since the last step (_mail_lock)
+        self._agent_keys = {keys.alive("agent", n): n for n in self.vehicles}
         self._latest: dict[str, Setpoint] = {}
         self._history_lock = threading.Lock()  # guards every vehicle's history deque
         self._handles: list[Handle] = []
@@ -151,6 +162,7 @@ class FleetSimulator:
     def start(self) -> FleetSimulator:
         t = self._transport
         self._handles.append(t.subscribe(self._keys.all_setpoints, self._on_setpoint))
+        self._handles.append(t.liveliness_subscribe(self._keys.all_alive, lambda key: None, self._on_leave))
         for name in self.vehicles:
             self._handles.append(t.declare_queryable(self._keys.sim_history_expr(name), self._history_reply))
         self._handles.append(t.declare_liveliness(self._keys.alive("sim", "sim")))
@@ -178,6 +190,12 @@ class FleetSimulator:
                 return
             box.append((time.time(), payload))  # bounded: the owner keeps the newest by seq
 
+    def _on_leave(self, key: str) -> None:
+        name = self._agent_keys.get(key)
+        if name is not None:
+            with self._mail_lock:
+                self._left.add(name)
+
     def _history_reply(self, selector: str) -> list[tuple[str, bytes]]:
         parsed = self._keys.parse_history_index(selector)
         if parsed is None or parsed[0] not in self.vehicles:
@@ -199,6 +217,12 @@ class FleetSimulator:
             mail = [(name, p) for name, box in self._mail.items() for p in box]
             for box in self._mail.values():
                 box.clear()
+            left, self._left = self._left, set()
+        for name in left:  # before this step's mail: a setpoint that came after the leave still counts
+            v = self.vehicles[name]
+            if v.finished_index is None and not v.adrift:
+                v.adrift = True
+                v.stats["agent_left"] += 1
         for name, (received_wall, payload) in mail:
             msg = self._decoder.decode(payload, Setpoint)
             if msg is None:
@@ -207,13 +231,17 @@ class FleetSimulator:
                 self.rejections.reject("guidance_vehicle_mismatch", f"{msg.vehicle!r} on {name!r}'s key")
                 continue
             old = self._latest.get(name)
-            if old is not None and (old.finished or msg.seq <= old.seq):
+            if old is not None and (old.finished or (msg.t_s, msg.seq) <= (old.t_s, old.seq)):
                 continue
             if not all(math.isfinite(x) for x in (msg.yaw_rad, msg.speed_mps)) or not 0 <= msg.speed_mps <= 10:
                 self.rejections.reject("guidance_out_of_range", f"{msg!r}")
                 continue
-            self._latest[name] = msg
             v = self.vehicles[name]
+            if v.adrift and not msg.finished and msg.t_s < (v.index - _FRESH_KEYFRAMES) * self._dt_s - 1e-6:
+                v.stats["stale_guidance"] += 1
+                continue
+            v.adrift = False
+            self._latest[name] = msg
             sent = v.published_wall.pop(round(msg.t_s / self._dt_s), None)
             if sent is not None and not msg.finished:
                 v.timing.add("response", received_wall - sent)
@@ -240,6 +268,10 @@ class FleetSimulator:
             if g is None:
                 cmd = HelmCommand(v.prev.yaw_rad, 0.0, True)  # waiting for its agent, at the surface
                 v.stats["held_no_guidance"] += 1
+                recording = False
+            elif v.adrift:
+                cmd = HelmCommand(v.prev.yaw_rad, 0.0, g.surface)  # no propeller: the current carries it
+                v.stats["adrift_steps"] += 1
                 recording = False
             else:
                 cmd = HelmCommand(g.yaw_rad, g.speed_mps, g.surface)

@@ -14,7 +14,7 @@ feeds each to :meth:`vehicle_agent.agent_core.VehicleCore.on_frame`, then hands 
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -34,12 +34,15 @@ class DriverPoll:
         link_up: whether the vehicle is reachable (heartbeats, or the simulator's frames, arrive).
         events: human-readable link events since the last poll (``lost``, ``recovered``, ``reboot``...).
         depth_m: latest measured depth, m (nan when unknown).
+        newest_t_s: mission time of the newest measurement the driver knows of, s (the simulator's newest
+            keyframe, or the clock): frames well before it are history being caught up on; nan: unknown.
     """
 
     frames: Sequence[SensorFrame]
     link_up: bool
     events: Sequence[str] = ()
     depth_m: float = float("nan")
+    newest_t_s: float = float("nan")
 
 
 class VehicleDriver(Protocol):
@@ -70,6 +73,19 @@ class VehicleDriver(Protocol):
 
     def stats(self) -> dict[str, Any]:
         """Counters for ``result.json`` (rejections, link losses, guidance sent/confirmed)."""
+
+    # Resuming from the agent's journal (vehicle_agent.runtime.journaled_core): the core replays its
+    # keyframes and the driver follows, without sending anything to the vehicle.
+
+    def follow(self, frame: SensorFrame, out: GuidanceOutput | None) -> None:
+        """The core took ``frame`` from its journal and asked for ``out``: carry on from there, as if the
+        frame had been measured and ``out`` sent (nothing reaches the vehicle)."""
+
+    def resume_state(self) -> dict[str, Any]:
+        """What :meth:`follow` built up, for a checkpoint (plain values)."""
+
+    def restore_state(self, state: Mapping[str, Any]) -> None:
+        """Take up :meth:`resume_state` from a checkpoint (an empty mapping: nothing to restore)."""
 
     def close(self) -> None:
         """Release the link."""

@@ -31,6 +31,7 @@ import math
 import queue
 import time
 from collections import Counter
+from collections.abc import Mapping
 from typing import Any
 
 from fleet.config import Config
@@ -125,6 +126,7 @@ class SimDriver:
         self._handle: Handle | None = None
         # owner thread only
         self._next_index = 1
+        self._newest_index = 0  # the newest keyframe the simulator is known to have produced
         self._pending: dict[int, SimFrame] = {}
         self._last_frame_wall: float | None = None
         self._link_up = False
@@ -205,7 +207,8 @@ class SimDriver:
             events.append("recovered" if up else "lost")
             self._stats["link_recovered" if up else "link_lost"] += 1
         depth = frames[-1].depth_m if frames else math.nan
-        return DriverPoll(frames=frames, link_up=up, events=events, depth_m=depth)
+        newest = max(self._newest_index, self._next_index - 1) * self._cfg.estimator.keyframe_s
+        return DriverPoll(frames=frames, link_up=up, events=events, depth_m=depth, newest_t_s=newest)
 
     def _accept(self, msg: SimFrame | None) -> None:
         if msg is None:
@@ -216,6 +219,7 @@ class SimDriver:
         if msg.index < self._next_index or msg.index in self._pending:
             self._stats["duplicate"] += 1
             return
+        self._newest_index = max(self._newest_index, msg.index)
         if abs(msg.dt_s - self._cfg.estimator.keyframe_s) > 1e-6 or msg.index > 10_000_000:
             self.rejections.reject("frame_interval", f"frame {msg.index} with dt_s {msg.dt_s}")
             return
@@ -246,6 +250,7 @@ class SimDriver:
                 batch = self._decoder.decode(payload, FrameBatch)
                 if batch is None or batch.vehicle != self.name:
                     continue
+                self._newest_index = max(self._newest_index, batch.latest_index)
                 for msg in batch.frames:
                     before = len(self._pending)
                     self._accept(msg)
@@ -293,6 +298,24 @@ class SimDriver:
         except TransportError as exc:
             self._stats["guidance_failed"] += 1
             _log.warning("guidance for %s not sent: %s", self.name, exc)
+
+    # --------------------------------------------------------------------------------- resuming
+
+    def follow(self, frame: SensorFrame, out: GuidanceOutput | None) -> None:
+        """The core replayed ``frame`` from its journal: the next frame to hand on is the one after it."""
+        self._next_index = round(frame.t_s / self._cfg.estimator.keyframe_s) + 1
+        for k in [k for k in self._pending if k < self._next_index]:
+            del self._pending[k]
+        if out is not None:
+            self._last_out = out
+        self._stats["frames_replayed"] += 1
+
+    def resume_state(self) -> dict[str, Any]:
+        return {"next_index": self._next_index}
+
+    def restore_state(self, state: Mapping[str, Any]) -> None:
+        if "next_index" in state:
+            self._next_index = int(state["next_index"])
 
     def stats(self) -> dict[str, Any]:
         out: dict[str, Any] = dict(sorted(self._stats.items()))

@@ -48,6 +48,7 @@ counters. Zenoh callbacks only push raw bytes onto the bounded ``_rx_inbox`` (an
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib
 import importlib.util
 import json
@@ -57,7 +58,8 @@ import queue
 import threading
 import time
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Final
 
@@ -66,24 +68,63 @@ import numpy as np
 from fleet import process_kit
 from fleet.config import Config
 from fleet.errors import ConfigError, FleetError
+from fleet.journal import (
+    Journal,
+    JournalContents,
+    JournalError,
+    JournalIdentity,
+    code_fingerprint,
+    mission_id,
+)
 from fleet.keys import FleetKeys
 from fleet.rejections import RejectionCounter
 from fleet.transport.port import Handle, LatestState, Transport, TransportError
 from fleet.wire.codec import MessageDecoder, MessageEncodeError, encode
 from fleet.wire.messages import AcousticRx, AcousticTx, MapImage, Plan, PoseGraph, Status, TxReport
+from vehicle_agent.beliefs import SensorFrame
 from vehicle_agent.drivers.port import VehicleDriver
 from vehicle_agent.guidance import GuidanceOutput
 from vehicle_agent.runtime import telemetry
 
 if TYPE_CHECKING:  # loaded when the agent runs, so that ``fleet agent --help`` needs no GTSAM
     from vehicle_agent.agent_core import VehicleCore
+    from vehicle_agent.runtime.journaled_core import FrameStep, JournaledCore, ResumeInfo
 
-__all__ = ["VehicleAgent", "main", "make_driver"]
+__all__ = ["AgentSettings", "VehicleAgent", "main", "make_driver", "open_journal"]
 
 _log = logging.getLogger(__name__)
 
 PROGRESS_EVERY_S: Final = 60.0
 """Mission seconds between the agent's progress lines (``progress NAME: mission T s, covered F``)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class AgentSettings:
+    """How a :class:`VehicleAgent` runs, besides what it runs.
+
+    Attributes:
+        router_connected: Reports whether the session reaches the router (the status, and whether a
+            transmission can reach the channel at all); None: always.
+        strict: Rejections raise (None: from ``FLEET_STRICT``).
+        rx_queue_size: Capacity of the inbound acoustic queue.
+        journal: The vehicle's journal, locked by the caller (None: no journal).
+        resume: What the journal held, to resume from (None: a new survey).
+        epoch_wall_s: The mission epoch, written into the journal (None: not known).
+    """
+
+    router_connected: Callable[[], bool] | None = None
+    strict: bool | None = None
+    rx_queue_size: int = 4096
+    journal: Journal | None = None
+    resume: JournalContents | None = None
+    epoch_wall_s: float | None = None
+
+
+_JOURNALED_COUNTS: Final = frozenset({
+    "frames", "tx_published", "tx_accepted", "tx_refused", "tx_no_router", "tx_late",
+    "rx_delivered", "rx_partial", "rx_range_only",
+})
+"""The agent's counters that survive a restart (the traffic accounting needs them): journaled as they change."""
 
 
 class VehicleAgent:
@@ -97,10 +138,8 @@ class VehicleAgent:
         transport: The agent's session (not closed here).
         driver: The vehicle (started and closed by the agent).
         keys: The fleet's key expressions.
-        core: The vehicle's core (default: built by :meth:`run` once the driver knows the initial heading:
-            ``wait_ready`` for a driver that has it, such as MAVLink, else ``initial_heading_rad``).
-        router_connected: Reports whether the session reaches the router (for the status); None: always.
-        strict: Rejections raise (None: from ``FLEET_STRICT``).
+        settings: How it runs (:class:`AgentSettings`).
+        strict: Shorthand for ``settings.strict``.
     """
 
     def __init__(
@@ -111,21 +150,21 @@ class VehicleAgent:
         driver: VehicleDriver,
         keys: FleetKeys,
         *,
-        core: VehicleCore | None = None,
-        router_connected: Any = None,
+        settings: AgentSettings | None = None,
         strict: bool | None = None,
-        rx_queue_size: int = 4096,
     ) -> None:
+        s = settings or AgentSettings()
         self.name = name
         self.cfg = cfg
+        self.settings = s
         self._transport = transport
         self.driver = driver
         self._keys = keys
-        self._core = core
-        self._router_connected = router_connected
-        self.rejections = RejectionCounter(f"agent {name}", strict=strict)
+        self._jcore: JournaledCore | None = None
+        self._router_connected = s.router_connected
+        self.rejections = RejectionCounter(f"agent {name}", strict=s.strict if strict is None else strict)
         self._decoder = MessageDecoder(f"agent {name}", rejections=self.rejections)
-        self._rx_inbox: queue.Queue[bytes] = queue.Queue(maxsize=rx_queue_size)
+        self._rx_inbox: queue.Queue[bytes] = queue.Queue(maxsize=s.rx_queue_size)
         self._rx_overflow = 0  # written by the callback thread only
         self._handles: list[Handle] = []
         self._state: dict[str, LatestState] = {}
@@ -136,26 +175,41 @@ class VehicleAgent:
         self._connected: bool | None = None
         self.done = False
         self._out: GuidanceOutput | None = None
+        self._sent_out: GuidanceOutput | None = None  # the last guidance handed to the driver
         self._arrivals: list[AcousticRx] = []  # decoded, waiting for the keyframe at their arrival time
+        self.resumed: ResumeInfo | None = None
         self.timing = process_kit.Durations()
 
     @property
     def core(self) -> VehicleCore:
-        if self._core is None:
+        if self._jcore is None or not self._jcore.started:
             raise FleetError(f"agent {self.name}: the vehicle never became ready, so there is no core yet")
-        return self._core
+        return self._jcore.core
 
     @property
     def has_core(self) -> bool:
-        return self._core is not None
+        return self._jcore is not None and self._jcore.started
+
+    def _journaled_core(self) -> JournaledCore:
+        if self._jcore is None:
+            from vehicle_agent.reading_model import SingleReadingModel
+            from vehicle_agent.runtime.journaled_core import JournaledCore
+
+            self._jcore = JournaledCore(self.name, self.cfg, SingleReadingModel.from_config(self.cfg),
+                                        journal=self.settings.journal)
+        return self._jcore
 
     def _build_core(self, stop: threading.Event) -> bool:
-        """Build the core from the driver's initial heading; False if ``stop`` came first."""
-        if self._core is not None:
+        """Start the core: from the journal when there is one to resume, else from the driver's initial
+        heading (waiting for it); False if ``stop`` came first."""
+        if self.has_core:
             return True
-        from vehicle_agent.reading_model import SingleReadingModel
-
-        cfg = self.cfg
+        jcore = self._journaled_core()
+        resume = self.settings.resume
+        if resume is not None and not resume.empty:
+            self._resume(jcore, resume)
+            jcore.open(first_seq=resume.total, epoch_wall_s=self.settings.epoch_wall_s)
+            return True
         heading: float | None = None
         while heading is None:
             if stop.is_set():
@@ -166,11 +220,53 @@ class VehicleAgent:
                 self.counts["wait_ready_timeouts"] += 1
                 if self.counts["wait_ready_timeouts"] % 30 == 1:
                     process_kit.say(f"agent {self.name}: waiting for the vehicle: {exc}")
-        model = SingleReadingModel.from_config(cfg)
-        from vehicle_agent.agent_core import VehicleCore
-
-        self._core = VehicleCore(self.name, cfg, model, initial_heading_rad=heading)
+        jcore.open(first_seq=0, epoch_wall_s=self.settings.epoch_wall_s)
+        self._out = jcore.start(heading)
         return True
+
+    def _resume(self, jcore: JournaledCore, contents: JournalContents) -> None:
+        """Replay the journal into the core (the driver follows); nothing is sent meanwhile."""
+        from vehicle_agent.runtime.journaled_core import CheckpointUnusable
+
+        def on_step(step: FrameStep) -> None:
+            self.counts["frames"] += 1
+            self._out = step.out
+            self.done = step.out is None
+            self.driver.follow(step.frame, step.out)
+
+        def on_count(name: str, n: int) -> None:
+            self.counts[name] += n
+
+        def on_checkpoint(extra: Mapping[str, Any]) -> None:
+            self.counts.update(extra.get("counts", {}))
+            self.driver.restore_state(extra.get("driver", {}))
+            self._out, self.done = extra.get("out"), bool(extra.get("done", False))
+
+        try:
+            info = jcore.resume(contents, on_step=on_step, on_count=on_count, on_checkpoint=on_checkpoint)
+        except CheckpointUnusable as exc:
+            process_kit.say(f"agent {self.name}: {exc}; replaying the journal from its start")
+            assert self.settings.journal is not None
+            self.counts.clear()
+            contents = self.settings.journal.read(use_checkpoint=False)
+            info = jcore.resume(contents, on_step=on_step, on_count=on_count, on_checkpoint=on_checkpoint)
+        self.resumed = info
+        m = self.core.coverage.metrics()
+        since = f" after the checkpoint at record {info.checkpoint_seq}" if info.checkpoint_seq else ""
+        process_kit.say(
+            f"agent {self.name}: resumed from its journal: {info.records} records{since} replayed in "
+            f"{info.wall_s:.2f} s; mission {info.t_s:.0f} s, covered {m.fraction_covered:.4f}"
+            + (", survey already finished" if self.done else ""))
+
+    def _checkpoint_state(self) -> dict[str, Any]:
+        return {"counts": {k: v for k, v in self.counts.items() if k in _JOURNALED_COUNTS},
+                "driver": self.driver.resume_state(), "out": self._out, "done": self.done}
+
+    def _count(self, name: str, *, commit: bool = False) -> None:
+        """Count one event that the traffic accounting needs (journaled, so it survives a restart)."""
+        self.counts[name] += 1
+        if self._jcore is not None and self._jcore.started:
+            self._jcore.count(name, commit=commit)
 
     # --------------------------------------------------------------------------------- lifecycle
 
@@ -187,6 +283,8 @@ class VehicleAgent:
         try:
             self.driver.close()
         finally:
+            if self._jcore is not None:
+                self._jcore.close()
             for h in self._handles:
                 h.close()
             self._handles.clear()
@@ -212,42 +310,24 @@ class VehicleAgent:
         """Survey until the core is done or ``stop`` is set; True when the survey finished."""
         if not self._build_core(stop):
             return False
-        self._out = self.core.command()
         if self._out is None:
             self.done = True
         else:
             self.driver.command(self._out)
-        clock = time.perf_counter
+            self._sent_out = self._out
+        if self.resumed is not None:
+            self._telemetry(final=True)  # the resumed state at once, before anything new comes in
         while not self.done and not stop.is_set():
             poll = self.driver.poll(poll_s)
             for ev in poll.events:
                 _log.info("%s: vehicle link %s", self.name, ev)
             self._drain_rx()
-            for frame in poll.frames:
-                t0 = clock()
-                self.core.on_frame(frame)
-                self.counts["frames"] += 1
-                t1 = clock()
-                self._out = self.core.command()
-                if self._out is None:
-                    self.done = True
-                else:
-                    self.driver.command(self._out)  # first: the simulator steps the next keyframe on time
-                t2 = clock()
-                self._acoustic_slot(frame.t_s)
-                t3 = clock()
-                self._drain_rx()
-                used = self._use_arrivals(frame.t_s)
-                t4 = clock()
-                self.timing.add("frame", t1 - t0)
-                self.timing.add("command", t2 - t1)
-                self.timing.add("response", t2 - t0)
-                self.timing.add("slot", t3 - t2)
-                if used:
-                    self.timing.add("arrivals", t4 - t3)
+            for i, frame in enumerate(poll.frames):
+                self._frame_step(frame, newest=i == len(poll.frames) - 1, live_t_s=poll.newest_t_s)
                 if self.done:
                     break
             self._check_router()
+            self._checkpoint()
             self._telemetry(final=False)
             self._progress()
         self._drain_rx()
@@ -256,6 +336,50 @@ class VehicleAgent:
         self._await_reports(stop)
         self._telemetry(final=True)
         return self.done
+
+    def _frame_step(self, frame: SensorFrame, *, newest: bool, live_t_s: float) -> None:
+        """One keyframe: the core's step (journaled first), its guidance, its slot's packet, arrivals due.
+
+        Only the newest frame of a poll sends its guidance: older ones are history being caught up on, and
+        their setpoints would be stale before they arrived.
+        """
+        clock = time.perf_counter
+        jcore = self._journaled_core()
+        t0 = clock()
+        step = jcore.frame(frame)
+        self.counts["frames"] += 1
+        t1 = clock()
+        prev, self._out = self._out, step.out
+        if step.out is None:
+            self.done = True
+            if prev is not None and prev is not self._sent_out:  # the survey ends at this frame: say so
+                self.driver.command(prev)
+        elif newest:
+            self.driver.command(step.out)
+            self._sent_out = step.out
+        if newest or step.out is None:
+            self.timing.add("response", clock() - t0)
+        t2 = clock()
+        if step.packet is not None and step.slot is not None:
+            self._transmit(step.slot, step.packet, live_t_s)
+        t3 = clock()
+        self._drain_rx()
+        used = self._use_arrivals(frame.t_s)
+        t4 = clock()
+        self.timing.add("frame", t1 - t0)
+        self.timing.add("command", t2 - t1)
+        self.timing.add("slot", t3 - t2)
+        if used:
+            self.timing.add("arrivals", t4 - t3)
+
+    def _checkpoint(self) -> None:
+        jcore = self._jcore
+        if jcore is None or not jcore.checkpoint_due():
+            return
+        t0 = time.perf_counter()
+        size = jcore.checkpoint(self._checkpoint_state())
+        self.timing.add("checkpoint", time.perf_counter() - t0)
+        _log.info("%s: checkpoint at mission %.0f s, %d bytes", self.name, self.core.t_s, size)
 
     def _await_reports(self, stop: threading.Event, timeout_s: float = 2.0) -> None:
         """Wait (bounded) for the emulator's report on every transmission published, so the counts close."""
@@ -280,17 +404,15 @@ class VehicleAgent:
         if not due:
             return 0
         self._arrivals = [rx for rx in self._arrivals if rx.arrival_time_s > t_s + 1e-6]
+        jcore = self._journaled_core()
         for rx in sorted(due, key=lambda r: r.arrival_time_s):
-            self.core.on_arrival(rx)
+            jcore.arrival(rx)
         return len(due)
 
     def _check_router(self) -> None:
         if self._router_connected is None:
             return
-        try:
-            up = bool(self._router_connected())
-        except Exception:  # a closed session: report it as not connected
-            up = False
+        up = self._router_up()
         if up != self._connected:
             if self._connected is not None or up:  # no message for "not connected" at the start
                 process_kit.say(f"agent {self.name}: router {'connected' if up else 'lost'}")
@@ -299,21 +421,32 @@ class VehicleAgent:
 
     # --------------------------------------------------------------------------------- acoustics
 
-    def _acoustic_slot(self, t_s: float) -> None:
-        slot = self.core.slot_due(t_s)
-        if slot is None:
+    def _transmit(self, slot: int, payload: bytes, live_t_s: float) -> None:
+        """Publish the slot's packet, unless the slot is long past (met while catching up on history: counted
+        ``tx_late``) or no router can take it (``tx_no_router``): both are transmissions refused here."""
+        slot_s = self.cfg.channel.tdma_slot_s
+        send_time_s = slot * slot_s
+        if math.isfinite(live_t_s) and live_t_s - send_time_s > slot_s:
+            self._count("tx_late")
             return
-        payload = self.core.make_packet(slot)
-        if payload is None:
+        if self._router_connected is not None and not self._router_up():
+            self._count("tx_no_router")
             return
         self._tx_seq += 1
-        msg = AcousticTx(payload=payload, send_time_s=slot * self.cfg.channel.tdma_slot_s, seq=self._tx_seq)
+        msg = AcousticTx(payload=payload, send_time_s=send_time_s, seq=self._tx_seq)
+        self._count("tx_published", commit=True)  # on the disk before it is on the water
         try:
             self._transport.publish(self._keys.acoustic_tx(self.name), encode(msg), reliable=True)
-            self.counts["tx_published"] += 1
-        except TransportError as exc:  # the router is away: the packet is lost on the water, as it would be
+        except TransportError as exc:  # the session is closing: the packet is lost on the water
             self.counts["tx_failed"] += 1
             _log.info("%s: transmission not published: %s", self.name, exc)
+
+    def _router_up(self) -> bool:
+        assert self._router_connected is not None
+        try:
+            return bool(self._router_connected())
+        except Exception:  # a closed session: not connected
+            return False
 
     def _drain_rx(self) -> None:
         while True:
@@ -328,12 +461,12 @@ class VehicleAgent:
                 if msg.sender != self.name:
                     self.rejections.reject("report_not_ours", f"TxReport of {msg.sender!r}")
                     continue
-                self.counts["tx_accepted" if msg.accepted else "tx_refused"] += 1
+                self._count("tx_accepted" if msg.accepted else "tx_refused")
             elif isinstance(msg, AcousticRx):
                 if msg.receiver != self.name or msg.sender == self.name or msg.sender not in self.cfg.vehicles:
                     self.rejections.reject("arrival_not_ours", f"arrival {msg.sender!r} -> {msg.receiver!r}")
                     continue
-                self.counts[f"rx_{msg.fate}"] += 1
+                self._count(f"rx_{msg.fate}")
                 self._arrivals.append(msg)
             else:
                 self.rejections.reject("unexpected_message", f"{type(msg).__name__} on the rx key")
@@ -426,6 +559,18 @@ class VehicleAgent:
             "est_track": [list(p) for p in core.est_track],
             "fixes": [list(p) for p in core.fixes],
             "planned": [[list(p) for p in leg] for leg in core.planned_polylines()],
+            "journal": self._journal_summary(),
+        }
+
+    def _journal_summary(self) -> dict[str, Any]:
+        jcore, r = self._jcore, self.resumed
+        return {
+            "enabled": self.settings.journal is not None,
+            "bytes_this_run": jcore.journal_bytes if jcore is not None else 0,
+            "checkpoints_this_run": jcore.checkpoints if jcore is not None else 0,
+            "checkpoint_bytes": jcore.checkpoint_bytes if jcore is not None else 0,
+            "resumed": None if r is None else {"records": r.records, "checkpoint_seq": r.checkpoint_seq,
+                                               "frames": r.frames, "t_s": r.t_s, "wall_s": r.wall_s},
         }
 
     def write(self, out: Path) -> dict[str, Any]:
@@ -465,7 +610,48 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fleet agent", description="One vehicle's agent (a Zenoh peer).")
     process_kit.add_common_args(p)
     p.add_argument("--vehicle", default=os.environ.get("FLEET_VEHICLE"), help="the vehicle (env FLEET_VEHICLE)")
+    p.add_argument("--journal", help="the vehicle's journal folder (default OUT/journal/agent-NAME)")
+    p.add_argument("--fresh", action="store_true",
+                   help="set an existing journal aside (renamed, never deleted) and start the survey anew")
     return p
+
+
+def open_journal(
+    cfg: Config, name: str, folder: Path | None, *, fresh: bool, epoch_wall_s: float | None
+) -> tuple[Journal | None, JournalContents | None, float | None]:
+    """The vehicle's journal (locked), what it holds, and the mission epoch to run on (the journal's when
+    none was given). None when journals are off or there is nowhere to keep one.
+
+    Raises:
+        JournalError: The journal is another mission's or vehicle's, of another format, not a journal, or
+            in use; or its epoch is not the one given (one line; ``--fresh`` sets it aside).
+    """
+    if folder is None or not cfg.journal.enabled:
+        why = "journal.enabled is false" if not cfg.journal.enabled else "no --out or --journal"
+        process_kit.say(f"agent {name}: no journal ({why}): a crash would start the survey again")
+        return None, None, epoch_wall_s
+    journal = Journal(folder, JournalIdentity(kind="agent", name=name, mission=mission_id(cfg)),
+                      code=code_fingerprint("fleet", "vehicle_agent"))
+    if fresh:
+        moved = journal.set_aside()
+        if moved is not None:
+            process_kit.say(f"agent {name}: --fresh: the journal is set aside as {moved}; a new survey starts")
+    journal.lock()
+    try:
+        contents = journal.read()
+        if contents.epoch_wall_s is not None and not contents.empty:
+            if epoch_wall_s is None:
+                epoch_wall_s = contents.epoch_wall_s
+            elif abs(epoch_wall_s - contents.epoch_wall_s) > 1e-3:
+                raise JournalError(
+                    f"journal {folder} is of the mission whose time 0 was {contents.epoch_wall_s!r}, not "
+                    f"--epoch {epoch_wall_s!r}; give that epoch, or --fresh to set the journal aside")
+    except BaseException:
+        journal.unlock()
+        raise
+    for note in contents.notes:
+        process_kit.say(f"agent {name}: journal {note}")
+    return journal, (None if contents.empty else contents), epoch_wall_s
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -482,22 +668,34 @@ def main(argv: Sequence[str] | None = None) -> int:
         raise ConfigError(f"--vehicle {name!r} is not in the config (vehicles: {', '.join(cfg.vehicles)})")
     keys = FleetKeys(cfg.runtime.fleet_id)
     ep = process_kit.router_endpoint(cfg, args.router)
-    epoch = process_kit.parse_epoch(args.epoch)
+    out = process_kit.out_dir(args.out)
+    folder = Path(args.journal) if args.journal else (out / "journal" / f"agent-{name}" if out is not None else None)
+    journal, contents, epoch = open_journal(cfg, name, folder, fresh=args.fresh,
+                                            epoch_wall_s=process_kit.parse_epoch(args.epoch))
     if epoch is not None:  # the fleet's mission clock stamps this agent's log from the start
         process_kit.clock_from_epoch(cfg, epoch)
-    out = process_kit.out_dir(args.out)
-    with process_kit.StopOnSignal() as sig, ZenohTransport(
+    try:
+        return _run(cfg, name, keys, ep, out, AgentSettings(journal=journal, resume=contents, epoch_wall_s=epoch),
+                    agent_config, ZenohTransport)
+    finally:
+        if journal is not None:
+            journal.unlock()
+
+
+def _run(cfg: Config, name: str, keys: FleetKeys, ep: str, out: Path | None, settings: AgentSettings,
+         agent_config: Any, transport_cls: Any) -> int:
+    epoch = settings.epoch_wall_s
+    with process_kit.StopOnSignal() as sig, transport_cls(
         agent_config(vehicle=name, router=ep, shared_memory=cfg.runtime.shared_memory), name=f"agent-{name}"
     ) as transport:
 
         def clock_factory() -> Any:
-            if epoch is not None:
-                return process_kit.clock_from_epoch(cfg, epoch)
-            return process_kit.clock_from_epoch(cfg, None)  # a real vehicle on its own clock
+            return process_kit.clock_from_epoch(cfg, epoch)  # None: a real vehicle on its own clock
 
         driver = make_driver(name, cfg, transport, keys, clock_factory)
         process_kit.say(f"agent {name}: driver {cfg.vehicles[name].driver}, router {ep}")
-        agent = VehicleAgent(name, cfg, transport, driver, keys, router_connected=transport.router_connected)
+        settings = dataclasses.replace(settings, router_connected=transport.router_connected)
+        agent = VehicleAgent(name, cfg, transport, driver, keys, settings=settings)
         with agent:
             finished = agent.run(sig.event)
             if not agent.has_core:

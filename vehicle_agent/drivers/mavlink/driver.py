@@ -12,6 +12,7 @@ import logging
 import math
 import time
 from collections import Counter
+from collections.abc import Mapping
 from typing import Any, Final
 
 from fleet.clock import Clock
@@ -142,6 +143,7 @@ class MavlinkVehicleDriver:
         self._handed_t: float | None = None  # end of the newest keyframe handed out by poll()
         self._recording_since: float | None = None
         self._recording: list[tuple[float, float]] = []
+        self._resumed_at: float | None = None  # end of the last keyframe the journal replayed
 
     # -------------------------------------------------------------------------------- lifecycle
 
@@ -198,7 +200,8 @@ class MavlinkVehicleDriver:
         events, self._events = self._events, []
         if frames:
             self._handed_t = frames[-1].t_s
-        return DriverPoll(frames=frames, link_up=self.driver.link_up, events=events, depth_m=self._depth_m)
+        return DriverPoll(frames=frames, link_up=self.driver.link_up, events=events, depth_m=self._depth_m,
+                          newest_t_s=self.clock.now_s())
 
     def _pump(self, timeout_s: float) -> None:
         u = self.driver.poll(timeout_s)
@@ -238,7 +241,8 @@ class MavlinkVehicleDriver:
         t0 = f.t_s - f.dt_s
         if self._last_t is not None:
             if f.t_s <= self._last_t + _CHAIN_EPS_S:
-                self._counts["frames_out_of_order"] += 1
+                resumed = self._resumed_at is not None and f.t_s <= self._resumed_at + _CHAIN_EPS_S
+                self._counts["frames_before_resume" if resumed else "frames_out_of_order"] += 1
                 return
             if abs(t0 - self._last_t) > _CHAIN_EPS_S:
                 # A dropped frame (or re-anchored clock) left a hole: stretch this frame over it with the
@@ -395,6 +399,31 @@ class MavlinkVehicleDriver:
         self._ensure("GUIDED")
         if self.driver.send_position_target(p.east_m, p.north_m, 0.0):
             self._counts["finish_sent"] += 1
+
+    # -------------------------------------------------------------------------------- resuming
+
+    def follow(self, frame: SensorFrame, out: GuidanceOutput | None) -> None:
+        """The core replayed ``frame`` from its journal: the chain of keyframes continues at its end (the
+        first keyframe measured now is stretched back to it, the time in between unmeasured motion:
+        ``dvl_gap_s``), and the recording intervals follow the replayed guidance."""
+        self._last_t = self._resumed_at = frame.t_s
+        self._handed_t = frame.t_s
+        self._frames = [f for f in self._frames if f.t_s - f.dt_s >= frame.t_s - _CHAIN_EPS_S]
+        if out is not None:
+            self._note_recording(bool(out.recording))
+        self._counts["frames_replayed"] += 1
+
+    def resume_state(self) -> dict[str, Any]:
+        return {"last_t": self._last_t, "handed_t": self._handed_t, "recording_since": self._recording_since,
+                "recording": [list(r) for r in self._recording]}
+
+    def restore_state(self, state: Mapping[str, Any]) -> None:
+        if not state:
+            return
+        self._last_t = self._resumed_at = state.get("last_t")
+        self._handed_t = state.get("handed_t")
+        self._recording_since = state.get("recording_since")
+        self._recording = [(float(a), float(b)) for a, b in state.get("recording", [])]
 
     # -------------------------------------------------------------------------------- results
 
