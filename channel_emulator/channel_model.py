@@ -14,6 +14,9 @@ fate as :class:`RxEvent`. Per copy, in order of precedence::
     frame_loss     -> fate partial: the surviving frames and a mask
     otherwise      -> fate delivered
 
+A copy still on the water when an emulator restarted from its checkpoint is ``emulator_down``
+(:meth:`ChannelModel.abandon`): nobody was there to deliver it.
+
 Physics: time of flight is the true 3-D distance between the sender's position at send time and the
 receiver's position at send time, over the sound speed (receiver motion during the flight, at most a few
 metres at survey speed, is ignored; so is ray bending). The reception occupies
@@ -83,7 +86,8 @@ __all__ = [
 
 Fate = Literal["delivered", "range_only", "partial", "dropped"]
 DropReason = Literal[
-    "sync_loss", "bernoulli", "gilbert", "range_loss", "blackout", "out_of_range", "collision", "half_duplex"
+    "sync_loss", "bernoulli", "gilbert", "range_loss", "blackout", "out_of_range", "collision", "half_duplex",
+    "emulator_down",
 ]
 RefuseReason = Literal[
     "too_large", "outside_slot", "slot_overrun", "busy", "bad_rate", "unknown_sender", "bad_position"
@@ -101,6 +105,7 @@ DROP_REASONS: Final[tuple[DropReason, ...]] = (
     "out_of_range",
     "collision",
     "half_duplex",
+    "emulator_down",
 )
 REFUSE_REASONS: Final[tuple[RefuseReason, ...]] = (
     "too_large",
@@ -780,6 +785,19 @@ class ChannelModel:
         heap = self._heap
         while heap and heap[0][0] <= t_s:
             end_s, _, a = heapq.heappop(heap)
+            out.append(self._release(a))
+            self._released_s = max(self._released_s, end_s)
+        return out
+
+    def abandon(self, t_s: float, reason: DropReason = "emulator_down") -> list[RxEvent]:
+        """Drop every arrival due at or before ``t_s`` with ``reason``, in arrival order: copies that were on
+        the water while the channel was not there to deliver them (an emulator restarted from its
+        checkpoint). Counted like any other drop, so ``sent`` still balances."""
+        out: list[RxEvent] = []
+        heap = self._heap
+        while heap and heap[0][0] <= t_s:
+            end_s, _, a = heapq.heappop(heap)
+            a.absent = reason
             out.append(self._release(a))
             self._released_s = max(self._released_s, end_s)
         return out

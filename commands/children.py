@@ -22,7 +22,7 @@ from typing import IO
 
 from fleet.process_kit import strip_time_prefix
 
-__all__ = ["Child", "report_exits", "start_child", "stop_all", "wait_for_line"]
+__all__ = ["Child", "report_exits", "restart_child", "start_child", "stop_all", "wait_for_line"]
 
 _PR_SET_PDEATHSIG = 1
 
@@ -40,7 +40,7 @@ def _die_with_parent(parent_pid: int) -> None:
 
 @dataclass
 class Child:
-    """One started piece of the fleet."""
+    """One started piece of the fleet (and, after a crash, the same piece started again)."""
 
     role: str
     name: str
@@ -48,6 +48,9 @@ class Child:
     log_path: Path
     log: IO[bytes]
     read_offset: int = 0
+    argv: tuple[str, ...] = ()
+    env: dict[str, str] | None = None
+    restarts: int = 0
 
     @property
     def label(self) -> str:
@@ -82,12 +85,9 @@ def report_exits(children: Sequence[Child]) -> bool:
     return bool(children)
 
 
-def start_child(role: str, name: str, argv: list[str], logs: Path, env: dict[str, str]) -> Child:
-    logs.mkdir(parents=True, exist_ok=True)
-    log_path = logs / (f"{role}.log" if role == name else f"{role}_{name}.log")
-    log = log_path.open("wb")
+def _spawn(argv: Sequence[str], log: IO[bytes], env: dict[str, str]) -> subprocess.Popen[bytes]:
     parent = os.getpid()
-    proc = subprocess.Popen(
+    return subprocess.Popen(
         [sys.executable, "-m", "commands.cli", *argv],
         stdout=log,
         stderr=subprocess.STDOUT,
@@ -96,7 +96,22 @@ def start_child(role: str, name: str, argv: list[str], logs: Path, env: dict[str
         start_new_session=True,  # its own process group: Ctrl-C reaches the launcher only, which then stops it
         preexec_fn=lambda: _die_with_parent(parent),
     )
-    return Child(role, name, proc, log_path, log)
+
+
+def start_child(role: str, name: str, argv: list[str], logs: Path, env: dict[str, str]) -> Child:
+    logs.mkdir(parents=True, exist_ok=True)
+    log_path = logs / (f"{role}.log" if role == name else f"{role}_{name}.log")
+    log = log_path.open("wb")
+    return Child(role, name, _spawn(argv, log, env), log_path, log, argv=tuple(argv), env=env)
+
+
+def restart_child(child: Child) -> None:
+    """Start ``child`` again with the same arguments, its output appended to the same log."""
+    _signal_group(child, signal.SIGKILL)  # anything the crashed one left in its group
+    child.log.write(f"--- restarted ({child.restarts + 1}) after exit {child.proc.returncode} ---\n".encode())
+    child.log.flush()
+    child.proc = _spawn(child.argv, child.log, child.env or dict(os.environ))
+    child.restarts += 1
 
 
 def _signal_group(child: Child, sig: int) -> None:

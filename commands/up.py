@@ -10,9 +10,12 @@ only when the dashboard is installed). Every piece gets the same config, overrid
 that mission time). It prints one line per process with where it runs.
 
 The mission ends when every agent has exited (each exits when its survey is finished); the simulator and
-the emulator then end by themselves, and the mavsims and the dashboard are stopped. A mavsim that exits
-before its agent is an error (its vehicle is gone), as an agent that fails is. Ctrl-C (or SIGTERM) stops everything
-early. Stopping a process: SIGINT to its group, then SIGTERM, then SIGKILL, each after a timeout. No child
+the emulator then end by themselves, and the mavsims and the dashboard are stopped. A piece that crashes
+(an agent, the emulator, the simulator, the dashboard) is started again with the same arguments, at most
+``--max-restarts`` times with back-off, one printed line per restart (:mod:`commands.supervisor`); an
+agent resumes from its journal in ``OUT/journal/``, which a new launch removes with the last mission's
+results. A mavsim that exits before its agent is an error (its vehicle is gone), as a piece that crashed
+once too often is. Ctrl-C (or SIGTERM) stops everything early. Stopping a process: SIGINT to its group, then SIGTERM, then SIGKILL, each after a timeout. No child
 outlives the launcher even if the launcher is killed: each child asks the kernel for SIGTERM when its
 parent dies (``PR_SET_PDEATHSIG``).
 
@@ -31,6 +34,7 @@ from __future__ import annotations
 import argparse
 import os
 import re
+import shutil
 import signal
 import socket
 import sys
@@ -42,6 +46,7 @@ from pathlib import Path
 from typing import Final
 
 from commands.children import Child, report_exits, start_child, stop_all, wait_for_line
+from commands.supervisor import RestartPolicy, Supervisor
 from commands.up_results import merge_results, print_summary
 from fleet import process_kit
 from fleet.config import Config
@@ -124,6 +129,8 @@ def _parser() -> argparse.ArgumentParser:
         help="wall seconds from launch to mission time 0 (default 4, or 8 with the dashboard, which starts slowly)",
     )
     p.add_argument("--timeout", type=float, help="stop the fleet after this many wall seconds")
+    p.add_argument("--max-restarts", type=int, default=3, metavar="N",
+                   help="start a crashed piece again at most N times, with back-off (default 3; 0: never)")
     p.add_argument("-v", "--verbose", action="store_true", help="pieces log at INFO level")
     return p
 
@@ -245,26 +252,36 @@ class _Progress:
         print(f"mission {t} s: estimated coverage {parts}", flush=True)
 
 
-def _watch(pieces: _Pieces, stop: threading.Event, timeout_s: float | None) -> int:
-    """Wait for the mission to end; 0 when every agent finished, 1 on a failure or the timeout, 130 on Ctrl-C."""
+def _agents_done(agents: Sequence[Child], supervisor: Supervisor) -> bool:
+    """Every agent has exited and none will be started again."""
+    return all(a.proc.poll() is not None and not supervisor.pending(a) for a in agents)
+
+
+def _watch(pieces: _Pieces, stop: threading.Event, timeout_s: float | None, supervisor: Supervisor) -> int:
+    """Wait for the mission to end, restarting what crashes; 0 when every agent finished, 1 on a failure
+    (a piece that crashed once too often, a mavsim gone) or the timeout, 130 on Ctrl-C."""
     emu, agents = pieces.emulator, pieces.agents
     deadline = None if timeout_s is None else time.monotonic() + timeout_s
     emu_ended: float | None = None  # when the emulator ended of itself (every agent reported done)
     progress = _Progress(agents)
     while not stop.is_set():
         progress.poll()
-        if emu.proc.poll() is not None and any(a.proc.poll() is None for a in agents):
+        given_up = supervisor.tick(pieces.all)
+        if given_up:
+            supervisor.give_up(given_up)
+            return 1
+        if emu.proc.poll() == 0 and any(a.proc.poll() is None for a in agents):
             # Ending of itself (0) it saw every survey finished: the agents are writing their results.
             emu_ended = emu_ended if emu_ended is not None else time.monotonic()
-            if emu.proc.returncode != 0 or time.monotonic() - emu_ended > _AGENT_WRITE_GRACE_S:
+            if time.monotonic() - emu_ended > _AGENT_WRITE_GRACE_S:
                 print(f"error: the emulator exited ({emu.proc.returncode}); see {emu.log_path}", file=sys.stderr)
                 return 1
-        # A mavsim gone before its agent finished is a vehicle gone; a failed agent a vehicle lost.
+        # A mavsim gone before its agent finished is a vehicle gone.
         gone = [m for m in pieces.mavsims if m.proc.poll() is not None
-                and any(a.proc.poll() is None for a in agents if a.name == m.name)]
-        if report_exits(gone + [a for a in agents if a.proc.poll() not in (None, 0)]):
+                and any(a.proc.poll() is None or supervisor.pending(a) for a in agents if a.name == m.name)]
+        if report_exits(gone):
             return 1
-        if all(a.proc.poll() is not None for a in agents):
+        if _agents_done(agents, supervisor):
             # The emulator and the simulator end by themselves once every agent finished; give them time.
             ending = [c for c in pieces.all if c.role in ("emulator", "sim")]
             t_end = time.monotonic() + 15.0
@@ -290,11 +307,15 @@ def _prepare(args: argparse.Namespace) -> _Launch:
         args.start_delay = 4.0 if args.no_dashboard else 8.0
     if not 0 <= args.start_delay <= 600:
         raise ConfigError(f"--start-delay must be in [0, 600] s, got {args.start_delay}")
+    if not 0 <= args.max_restarts <= 100:
+        raise ConfigError(f"--max-restarts must be in [0, 100], got {args.max_restarts}")
     out = process_kit.out_dir(args.out)
     assert out is not None
     for stale in [*out.glob("agent_*"), *out.glob("sim*"), *out.glob("mavsim_*"), out / "traffic.json",
                   out / "result.json"]:
         stale.unlink(missing_ok=True)
+    # A new launch is a new mission (a new epoch): the journals of the last one go with its results.
+    shutil.rmtree(out / "journal", ignore_errors=True)
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     return _Launch(cfg, str(args.config), tuple(overrides), out, time.time() + args.start_delay, args.verbose, env)
 
@@ -305,6 +326,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     cfg, out = launch.cfg, launch.out
     simulated = mavsim_vehicles(cfg, all_mavlink=args.mavsim)
     pieces: _Pieces | None = None
+    supervisor = Supervisor(RestartPolicy(max_restarts=args.max_restarts))
     with process_kit.StopOnSignal() as sig:
         try:
             pieces = _Pieces(emulator=launch.start("emulator", "emulator", ["emulator", *launch.common()]))
@@ -312,14 +334,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"emulator: router {cfg.runtime.router_listen} (pid {emu.proc.pid}, log {emu.log_path})", flush=True)
             _start_pieces(launch, pieces, simulated, dashboard=not args.no_dashboard)
             print(f"mission time 0 in {max(0.0, launch.epoch - time.time()):.1f} s; Ctrl-C stops the fleet", flush=True)
-            code = _watch(pieces, sig.event, args.timeout)
+            code = _watch(pieces, sig.event, args.timeout, supervisor)
         finally:
             if pieces is not None:
                 stop_all(pieces.all)
     for c in pieces.all:
         if c.role != "dashboard" and c.proc.returncode not in (0, -signal.SIGINT, 130):
             print(f"{c.label}: exited with {c.proc.returncode} (see {c.log_path})", file=sys.stderr)
-    result = merge_results(cfg, out)
+    result = merge_results(cfg, out, restarts=supervisor.restarts(pieces.all))
     print_summary(result, out)
     missing = result.distributed["missing_vehicles"] if result.distributed else []
     if missing:

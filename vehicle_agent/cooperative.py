@@ -34,6 +34,19 @@ the own transmissions after the last one each teammate reported a range from, ba
 ``estimator.max_contact_age_s``. Marginalising older states eliminates own and teammate poses together and
 leaves one joint prior over the window start and the teammates' live poses (the contact points and later).
 
+**Re-synchronisation after a teammate lost its state** (a restart without its journal; one that lost a few
+acks): contact points only ever move forward, so a packet whose contact point for me moved backwards
+(to its start pose, or an older slot) says the teammate has forgotten what I confirmed. Then (1) I send my
+next packets from my start pose (``confirmed_slot`` back to None; my odometry from the start is kept as
+one composed factor, ``_odo_prefix``, so it can always be sent), which a fresh teammate can use at once;
+(2) a packet that starts from a pose of the teammate I no longer hold as a node, but whose chain to my
+newest node of it I composed (``_Teammate.chain_from``: from its start pose and from the last
+``_CHAIN_FROM_KEEP`` node times), is used through the same subtraction as any other, its covariance
+widened by the wire's quantisation of two long chains (``_resync_widening``), counted ``resynced``;
+(3) only a packet that was used is acknowledged, so a contact point is always a pose the receiver holds.
+Within a slot or two each way the bookkeeping is back in step instead of dropping every later packet as
+``unknown_contact``.
+
 Ranges between two teammates (N > 2) are not used by a third vehicle: each vehicle uses the ranges it took
 part in, and every teammate's odometry and fixes.
 
@@ -79,6 +92,8 @@ _log = logging.getLogger(__name__)
 _TIME_EPS_S: Final = 1e-6
 _FLOOR_FRACTION: Final = 0.25  # eigenvalue floor of a subtracted covariance, in nominal odometry noise
 _TOF_SPEED_MPS: Final = 1.5  # pose motion during the time of flight, for the range's variance
+_CHAIN_FROM_KEEP: Final = 32  # past node times of a teammate whose chain to its newest node is kept
+_QUANT_VAR_FRACTION: Final = 0.04  # variance error of a covariance on the wire (10-bit log sigmas), fraction
 
 
 class TdmaSchedule:
@@ -170,6 +185,27 @@ def subtract_head(
     return b, sc - ad @ sa @ ad.T
 
 
+def _extend_chains(mate: _Teammate, t_b: float, seg: tuple[gtsam.Pose2, npt.NDArray[np.float64]]) -> None:
+    """Every kept chain of ``mate`` now ends at its new node ``t_b`` (re-synchronisation bookkeeping)."""
+    for t, chain in mate.chain_from.items():
+        mate.chain_from[t] = compose_chain([chain, seg])
+    mate.chain_from[t_b] = (gtsam.Pose2(), np.zeros((3, 3)))
+    kept = sorted(t for t in mate.chain_from if t != 0.0)[-_CHAIN_FROM_KEEP:]
+    mate.chain_from = {t: c for t, c in mate.chain_from.items() if t == 0.0 or t in kept}
+
+
+def _resync_widening(
+    whole: tuple[gtsam.Pose2, npt.NDArray[np.float64]], head: tuple[gtsam.Pose2, npt.NDArray[np.float64]],
+) -> npt.NDArray[np.float64]:
+    """The covariance a segment subtracted from two long chains is widened by: both covariances travel
+    with 10-bit log-scaled sigmas (a few per cent of their variance each), which a long chain makes far
+    larger than the short segment itself. Never narrows anything."""
+    ad = (head[0].inverse().compose(whole[0])).inverse().AdjointMap()
+    spread = np.diag(whole[1]) + np.diag(ad @ head[1] @ ad.T)
+    out: npt.NDArray[np.float64] = np.diag(_QUANT_VAR_FRACTION * spread)
+    return out
+
+
 # ----------------------------------------------------------------------------------------- teammates
 
 
@@ -195,6 +231,10 @@ class _Teammate:
     confirmed_slot: int | None = None  # my latest transmission j confirmed (my outgoing contact point)
     reported_slot: int | None = None  # my latest slot j reported a range from
     ranges_drawn: list[tuple[float, float, float]] = field(default_factory=list)  # (own t, j's t, range)
+    # Re-synchronisation (see the module docstring): j's chain from each past node time to its newest node;
+    # the newest contact point j reported for me (None: its start pose; -1: no packet yet).
+    chain_from: dict[float, tuple[gtsam.Pose2, npt.NDArray[np.float64]]] = field(default_factory=dict)
+    peer_contact_slot: int | None = -1
 
 
 class CooperativeEstimator:
@@ -226,6 +266,7 @@ class CooperativeEstimator:
         # Own raw odometry per keyframe (keyframe k's Odometry ends at k) and keyframe times, from the
         # oldest pose a packet may still start a change in pose at.
         self._odo_from_k = 0
+        self._odo_prefix: tuple[gtsam.Pose2, npt.NDArray[np.float64]] = (gtsam.Pose2(), np.zeros((3, 3)))
         self._odo: list[Odometry | None] = [None]
         self._times: list[float] = [0.0]
         self._fix: tuple[PositionFix, int] | None = None
@@ -256,6 +297,10 @@ class CooperativeEstimator:
 
     def _since(self, k_from: int, k_to: int) -> PoseChange:
         steps = []
+        if k_from < self._odo_from_k:  # from the start pose, past what was pruned: its composition first
+            assert k_from == 0, f"keyframe {k_from} was pruned"
+            steps.append(self._odo_prefix)
+            k_from = self._odo_from_k
         for k in range(k_from + 1, k_to + 1):
             o = self._odo[k - self._odo_from_k]
             assert o is not None
@@ -320,6 +365,11 @@ class CooperativeEstimator:
         if k_keep is None or k_keep <= self._odo_from_k:
             return
         drop = k_keep - self._odo_from_k
+        steps = [self._odo_prefix]
+        for o in self._odo[1 : drop + 1]:
+            assert o is not None
+            steps.append((gtsam.Pose2(o.dx_m, o.dy_m, o.dtheta_rad), o.cov))
+        self._odo_prefix = compose_chain(steps)  # the start pose stays reachable (re-synchronisation)
         del self._odo[:drop], self._times[:drop]
         self._odo[0] = None
         self._odo_from_k = k_keep
@@ -369,8 +419,22 @@ class CooperativeEstimator:
             self.stats["duplicate"] += 1
             return False
         mate.packets.add(packet.slot)
-        mate.last_rx_slot = max(packet.slot, mate.last_rx_slot or -1)
-        return self._use_packet(mate, packet, r3, own_depth_m)
+        self._check_peer_contact(mate, packet)
+        used = self._use_packet(mate, packet, r3, own_depth_m)
+        if used:  # acknowledged only when used: my ack makes it a contact point, a pose I must hold
+            mate.last_rx_slot = max(packet.slot, mate.last_rx_slot or -1)
+        return used
+
+    def _check_peer_contact(self, mate: _Teammate, p: CoopPacket) -> None:
+        """A contact point for me that moved backwards: the teammate lost its state; start over from my start."""
+        rep = next((r for r in p.teammates if r.vehicle == self.index), None)
+        if rep is None:
+            return
+        old, new = mate.peer_contact_slot, rep.contact_slot
+        if old is not None and old >= 0 and (new is None or new < old):
+            mate.confirmed_slot = None
+            self.stats["teammate_reset"] += 1
+        mate.peer_contact_slot = new
 
     def _new_node(self, mate: _Teammate, t_s: float, pose: gtsam.Pose2) -> int:
         key = int(gtsam.symbol(mate.symbol, mate.counter))
@@ -387,6 +451,7 @@ class CooperativeEstimator:
         v = self.cfg.vehicles[mate.name]
         pose = gtsam.Pose2(v.start_east_m, v.start_north_m, yaw_from_heading(math.radians(v.start_heading_deg)))
         key = self._new_node(mate, 0.0, pose)
+        mate.chain_from[0.0] = (gtsam.Pose2(), np.zeros((3, 3)))
         sm, sr = self.cfg.estimator.prior_sigma_m, math.radians(self.cfg.estimator.prior_sigma_deg)
         noise = gtsam.noiseModel.Gaussian.Covariance(np.diag([sm * sm, sm * sm, sr * sr]))
         self.smoother.add_factor(gtsam.PriorFactorPose2(key, pose, noise))
@@ -403,10 +468,16 @@ class CooperativeEstimator:
         if not self._move_contact(mate, rep, t_s):
             return False
         t_e = mate.node_times[-1]
-        chain = [mate.segments[(a, b)] for a, b in zip(mate.node_times[:-1], mate.node_times[1:], strict=True)]
         whole = (_pose(rep.since_contact), rep.since_contact.cov)
-        tail = subtract_head(whole, compose_chain(chain)) if chain else whole
-        tail = (tail[0], _floor_psd(tail[1], self._nominal(t_e, t_s))[0])
+        t_c = mate.contact_t_s if mate.contact_t_s is not None else 0.0
+        if t_c in mate.node_keys:
+            chain = [mate.segments[(a, b)] for a, b in zip(mate.node_times[:-1], mate.node_times[1:], strict=True)]
+            tail = subtract_head(whole, compose_chain(chain)) if chain else whole
+            tail = (tail[0], _floor_psd(tail[1], self._nominal(t_e, t_s))[0])
+        else:  # re-synchronising: the packet starts at a pose I composed to my newest node of it
+            head = mate.chain_from[t_c]
+            tail = subtract_head(whole, head)
+            tail = (tail[0], _floor_psd(tail[1], self._nominal(t_e, t_s))[0] + _resync_widening(whole, head))
         points: dict[float, PoseChange] = {}
         attach_range = self._range_point(mate, rep, t_e, t_s, points)
         attach_fix = self._fix_point(mate, p, t_e, t_s, points)
@@ -439,6 +510,10 @@ class CooperativeEstimator:
         if not mate.node_times and t_c == 0.0:
             self._start_node(mate)
         if t_c not in mate.node_keys:
+            if mate.node_times and t_c in mate.chain_from:  # it starts from a pose I held: re-synchronise
+                self.stats["resynced"] += 1
+                mate.contact_t_s = t_c
+                return True
             self.stats["unknown_contact"] += 1
             return False
         # Forget j's poses before the contact point: no later packet starts there.
@@ -509,6 +584,7 @@ class CooperativeEstimator:
             noise = gtsam.noiseModel.Gaussian.Covariance(0.5 * (cov + cov.T))
             self.smoother.add_factor(gtsam.BetweenFactorPose2(mate.node_keys[t_a], key_b, d, noise))
             mate.segments[(t_a, t_b)] = (d, cov)
+            _extend_chains(mate, t_b, (d, cov))
 
     def _add_ranges(
         self, mate: _Teammate, p: CoopPacket, r3: float, own_depth_m: float, t_s: float,

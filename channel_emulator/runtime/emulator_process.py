@@ -10,6 +10,15 @@ the agent still writes its results and closes its session after its last status,
 at most ``_LEAVE_GRACE_S`` is waited for that); then it writes the traffic summary (``traffic.json``)
 into ``--out``.
 
+**Checkpoint.** With ``--out`` (and ``journal.enabled``) the channel's state is kept in
+``OUT/journal/emulator/checkpoint.mcap``, rewritten after every change before anyone hears of it: the
+model's counters, the faults in force, the copies on the water, which agents finished, and the mission
+epoch. An emulator started again (``fleet up`` restarts it after a crash; or by hand with the same
+command) takes it up and says so in one line: the final traffic accounting covers the whole mission, a
+fault set before the crash still applies, and copies that were due while it was down are dropped
+``emulator_down``. A checkpoint of another mission or one that cannot be read is refused in one line
+(``--fresh`` sets it aside).
+
 Concurrency: the router has its own owner thread; this module's main thread only waits. The status and
 liveliness callbacks only record vehicle names (``_done_lock`` guards the sets).
 """
@@ -19,9 +28,11 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
+import pickle
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +42,7 @@ from channel_emulator.runtime.router import ChannelRouter, RouterSettings
 from fleet import process_kit
 from fleet.clock import ScaledClock
 from fleet.config import Config
+from fleet.journal import Journal, JournalError, JournalIdentity, code_fingerprint, mission_id
 from fleet.keys import FleetKeys
 from fleet.seeds import channel_rng
 from fleet.transport.port import LatestState
@@ -42,7 +54,8 @@ __all__ = ["main", "make_router"]
 _log = logging.getLogger(__name__)
 
 def make_router(
-    cfg: Config, clock: ScaledClock, *, listen: str, summary_path: Path | None, strict: bool | None = None
+    cfg: Config, clock: ScaledClock, *, listen: str, summary_path: Path | None, strict: bool | None = None,
+    persist: Callable[[bytes], None] | None = None,
 ) -> ChannelRouter:
     """The channel router of this fleet, listening on ``listen`` (not started)."""
     model = ChannelModel(channel_params(cfg), channel_rng(cfg))  # the in-process runner's stream
@@ -60,6 +73,7 @@ def make_router(
             # global update publishes its packet late, but the range must come from the slot start.
             max_send_lag_s=cfg.channel.tdma_slot_s,
             strict=strict,
+            persist=persist,
         ),
     )
 
@@ -97,6 +111,14 @@ class _DoneWatch:
         with self._done_lock:
             return not self.alive
 
+    def snapshot(self) -> set[str]:
+        with self._done_lock:
+            return set(self.done)
+
+    def restore(self, done: set[str]) -> None:
+        with self._done_lock:
+            self.done |= done & self._vehicles
+
     def on_status(self, key: str, payload: bytes) -> None:
         name = self._keys.parse_vehicle(key)
         if name not in self._vehicles:
@@ -115,6 +137,27 @@ class _DoneWatch:
             return self.done == self._vehicles
 
 
+def _say_restored(router: ChannelRouter) -> None:
+    c = router.counters
+    faults = router.summary()["router"]["faults_active"]
+    process_kit.say(
+        f"emulator: resumed from its checkpoint: {c.transmitted} transmissions and {c.sent} copies so far, "
+        f"{c.pending} copies were on the water; faults in force: {len(faults) or 'none'}"
+        + "".join(f"; {_fault_text(f)}" for f in faults))
+
+
+def _fault_text(f: Mapping[str, Any]) -> str:
+    link = "every link" if f.get("link") is None else "-".join(f["link"])
+    parts = [link]
+    if f.get("loss") is not None:
+        params = ", ".join(f"{k} {v:g}" for k, v in f["loss"]["params"])
+        parts.append(f"loss {f['loss']['kind']} ({params})")
+    for key in ("rate", "blackout", "range_limit_m"):
+        if f.get(key) is not None:
+            parts.append(f"{key} {f[key]}")
+    return " ".join(parts)
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="fleet emulator", description="The acoustic channel emulator with the fleet's Zenoh router."
@@ -122,7 +165,70 @@ def _parser() -> argparse.ArgumentParser:
     process_kit.add_common_args(p)
     p.add_argument("--listen", help="endpoint to listen on (default runtime.router_listen), e.g. tcp/0.0.0.0:7447")
     p.add_argument("--no-exit-when-done", action="store_true", help="keep running after every agent finished")
+    p.add_argument("--journal", help="folder of the emulator's checkpoint (default OUT/journal/emulator)")
+    p.add_argument("--fresh", action="store_true",
+                   help="set an existing checkpoint aside (renamed, never deleted) and start the channel anew")
     return p
+
+
+class _Checkpoint:
+    """The emulator's checkpoint: the channel (counters, faults in force, copies on the water), which agents
+    reported their survey finished, and the mission epoch; rewritten after every change, before anyone
+    hears of it (:class:`~channel_emulator.runtime.router.RouterSettings` ``persist``), fsynced at most
+    every ``journal.fsync_interval_s``.
+
+    Concurrency: :meth:`write` runs on the router's owner thread; the rest on the main thread, before it.
+    """
+
+    def __init__(self, cfg: Config, folder: Path, watch: _DoneWatch) -> None:
+        self.journal = Journal(folder, JournalIdentity(kind="emulator", name="emulator", mission=mission_id(cfg)),
+                               code=code_fingerprint("fleet", "channel_emulator"))
+        self._watch = watch
+        self._interval_s = cfg.journal.fsync_interval_s
+        self._last_fsync = -math.inf
+        self.epoch_wall_s: float | None = None
+        self.writes = 0
+
+    def open(self, *, fresh: bool) -> dict[str, Any] | None:
+        """Lock the folder; the state it holds (None: none).
+
+        Raises:
+            JournalError: It is another mission's, or its checkpoint cannot be used (one line).
+        """
+        if fresh:
+            moved = self.journal.set_aside()
+            if moved is not None:
+                process_kit.say(f"emulator: --fresh: the checkpoint is set aside as {moved}")
+        self.journal.lock()
+        contents = self.journal.read()
+        if contents.checkpoint is None:
+            if contents.notes:
+                self.journal.unlock()
+                raise JournalError(f"emulator: {contents.notes[0]}: its counts and faults would be lost; "
+                                   "give --fresh to set it aside and start the channel anew")
+            return None
+        state: dict[str, Any] = pickle.loads(contents.checkpoint)
+        return state
+
+    def write(self, router_state: bytes) -> None:
+        now = time.monotonic()
+        fsync = now - self._last_fsync >= self._interval_s
+        state = {"router": router_state, "done": self._watch.snapshot(), "epoch_wall_s": self.epoch_wall_s}
+        self.journal.write_checkpoint(0, pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL), fsync=fsync)
+        if fsync:
+            self._last_fsync = now
+        self.writes += 1
+
+
+def _open_checkpoint(
+    cfg: Config, args: argparse.Namespace, out: Path | None, watch: _DoneWatch
+) -> tuple[_Checkpoint | None, dict[str, Any] | None]:
+    folder = Path(args.journal) if args.journal else (out / "journal" / "emulator" if out is not None else None)
+    if folder is None or not cfg.journal.enabled:
+        process_kit.say("emulator: no checkpoint (no --out, or journal.enabled is false): a crash loses its counts")
+        return None, None
+    ckpt = _Checkpoint(cfg, folder, watch)
+    return ckpt, ckpt.open(fresh=args.fresh)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -132,13 +238,36 @@ def main(argv: Sequence[str] | None = None) -> int:
     listen = args.listen or cfg.runtime.router_listen
     epoch = process_kit.parse_epoch(args.epoch)
     out = process_kit.out_dir(args.out)
-    clock = process_kit.clock_from_epoch(cfg, epoch)
     keys = FleetKeys(cfg.runtime.fleet_id)
     summary_path = out / "traffic.json" if out is not None else None
     watch = _DoneWatch(keys, tuple(cfg.vehicles))
+    ckpt, state = _open_checkpoint(cfg, args, out, watch)
+    if state is not None and state.get("epoch_wall_s") is not None:
+        if epoch is not None and abs(epoch - state["epoch_wall_s"]) > 1e-3:
+            raise JournalError(f"emulator: the checkpoint is of the mission whose time 0 was {state['epoch_wall_s']!r}, "
+                               f"not --epoch {epoch!r}; give that epoch, or --fresh")
+        epoch = state["epoch_wall_s"]
+    clock = process_kit.clock_from_epoch(cfg, epoch)
+    if ckpt is not None:
+        ckpt.epoch_wall_s = clock.epoch_wall_s
+    try:
+        return _serve(cfg, args, listen, clock, keys, summary_path, watch, ckpt, state)
+    finally:
+        if ckpt is not None:
+            ckpt.journal.unlock()
+
+
+def _serve(cfg: Config, args: argparse.Namespace, listen: str, clock: ScaledClock, keys: FleetKeys,
+           summary_path: Path | None, watch: _DoneWatch, ckpt: _Checkpoint | None,
+           state: dict[str, Any] | None) -> int:
     summary: dict[str, Any]
     with process_kit.StopOnSignal() as sig:
-        router = make_router(cfg, clock, listen=listen, summary_path=summary_path)
+        router = make_router(cfg, clock, listen=listen, summary_path=summary_path,
+                             persist=ckpt.write if ckpt is not None else None)
+        if state is not None:
+            router.restore(state["router"])
+            watch.restore(set(state.get("done", ())))
+            _say_restored(router)
         with router:
             t = router.transport
             served = LatestState(t, keys.clock)

@@ -39,11 +39,12 @@ import dataclasses
 import json
 import logging
 import math
+import pickle
 import queue
 import threading
 import time
 from collections import Counter
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -147,6 +148,9 @@ class RouterSettings:
         poll_s: Poll period with pending arrivals when the clock has no ``wall_time_of``, wall s.
         strict: Rejections raise (None: from ``FLEET_STRICT``).
         name: Liveliness name (``alive/emulator/<name>``).
+        persist: Called on the owner thread with :meth:`ChannelRouter.snapshot` after every pass that
+            changed the channel, before anything of that pass is published (the emulator's checkpoint:
+            every count and fault that anyone has heard of survives a crash); None: nothing is kept.
     """
 
     shared_memory: bool = True
@@ -159,6 +163,7 @@ class RouterSettings:
     poll_s: float = 0.002
     strict: bool | None = None
     name: str = "emulator"
+    persist: Callable[[bytes], None] | None = None
 
 
 class ChannelRouter:
@@ -239,6 +244,9 @@ class ChannelRouter:
         self._sched_max_s = 0.0
         self._sched_sum_s = 0.0
         self._taken_at: dict[int, float] = {}  # packet id -> mission time the router took its transmission
+        self._outbox: list[tuple[str, bytes]] = []  # this pass's publications, sent after the checkpoint
+        self._persist = s.persist
+        self._restored = False  # restored from a snapshot: copies due meanwhile are abandoned at the first poll
 
         self._handles: list[Handle] = []
         self._applied: LatestState | None = None
@@ -380,10 +388,12 @@ class ChannelRouter:
         """One pass on the owner thread: truth, faults, transmissions, then arrivals due; the items handled."""
         now = max(self._clock.now_s(), self._last_now_s)
         self._last_now_s = now
-        n = self._ingest_truth()
+        n = self._abandon_after_restore(now)
+        n += self._ingest_truth()
         n += self._ingest_faults(now)
         n += self._ingest_tx(now)
         n += self._release(now)
+        self._flush()
         return n
 
     def _ingest_truth(self) -> int:
@@ -465,7 +475,7 @@ class ChannelRouter:
             active=tuple(_fault_spec(s) for s in self._model.faults),
         )
         data = encode(msg)
-        self.transport.publish(self._keys.faults_applied, data, reliable=True)
+        self._send(self._keys.faults_applied, data)
         if self._applied is not None:
             self._applied.update(self._keys.faults_applied, data)
         _log.info("faults %s at %.3f s: %s", "applied" if ok else "refused", now, error or msg.active)
@@ -520,7 +530,7 @@ class ChannelRouter:
             airtime_s=tx.airtime_s,
             receivers=tx.receivers,
         )
-        self.transport.publish(self._keys.acoustic_rx(sender), encode(report), reliable=True)
+        self._send(self._keys.acoustic_rx(sender), encode(report))
         self._publish_event(self._tx_event(tx, now))
 
     def _tx_event(self, tx: TxEvent, now: float) -> PacketEvent:
@@ -579,12 +589,72 @@ class ChannelRouter:
     def _publish_arrival(self, ev: RxEvent) -> None:
         assert ev.arrival_time_s is not None and ev.fate != "dropped"
         msg = arrival_message(ev)
-        self.transport.publish(self._keys.acoustic_rx(ev.receiver), encode(msg), reliable=True)
+        self._send(self._keys.acoustic_rx(ev.receiver), encode(msg))
         self._stats["rx_published"] += 1
 
     def _publish_event(self, event: PacketEvent) -> None:
-        self.transport.publish(self._keys.emulator_events, encode(event), reliable=True)
+        self._send(self._keys.emulator_events, encode(event))
         self._stats["events_published"] += 1
+
+    def _send(self, key: str, data: bytes) -> None:
+        self._outbox.append((key, data))
+
+    def _flush(self) -> None:
+        """Checkpoint the pass's changes (when persisting), then publish what the pass produced."""
+        if not self._outbox:
+            return
+        if self._persist is not None:
+            self._persist(self.snapshot())
+        out, self._outbox = self._outbox, []
+        for key, data in out:
+            self.transport.publish(key, data, reliable=True)
+
+    # -------------------------------------------------------------------------------- checkpoints
+
+    _SNAPSHOT_FIELDS = ("_positions", "_truth_t_s", "_last_now_s", "_floor_s", "_stats", "_lateness_max_s",
+                        "_lateness_sum_s", "_sched_max_s", "_sched_sum_s", "_taken_at")
+
+    def snapshot(self) -> bytes:
+        """The channel's state (model, counters, faults, copies on the water) as bytes (owner thread)."""
+        state = {name: getattr(self, name) for name in self._SNAPSHOT_FIELDS}
+        state["model"] = self._model
+        state["rejected"] = dict(self.rejections.counts)
+        return pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL)
+
+    def restore(self, data: bytes) -> None:
+        """Take up a :meth:`snapshot` (before :meth:`start`). Copies that were due while the emulator was
+        down are dropped ``emulator_down`` at the first pass.
+
+        Raises:
+            RouterError: ``data`` is not a snapshot of this fleet's channel.
+        """
+        try:
+            state = pickle.loads(data)
+            model = state["model"]
+        except Exception as exc:
+            raise RouterError(f"the emulator's checkpoint does not load: {type(exc).__name__}: {exc}") from exc
+        if not isinstance(model, ChannelModel) or set(state["_positions"]) - set(self._vehicles):
+            raise RouterError("the emulator's checkpoint is not of this fleet's channel")
+        self._model = model
+        for name in self._SNAPSHOT_FIELDS:
+            setattr(self, name, state[name])
+        self.rejections.counts.update(state["rejected"])
+        self._restored = True
+
+    def _abandon_after_restore(self, now: float) -> int:
+        if not self._restored:
+            return 0
+        self._restored = False
+        events = self._model.abandon(now)
+        for ev in events:
+            self._stats["abandoned_on_restart"] += 1
+            self._publish_event(PacketEvent(
+                kind="rx", packet_id=ev.packet_id, sender=ev.sender, receiver=ev.receiver, fate=ev.fate,
+                reason=ev.reason, send_time_s=ev.send_time_s, due_time_s=ev.due_time_s, published_s=now,
+                rate=ev.rate, n_bytes=ev.n_bytes, airtime_s=ev.airtime_s, range_3d_true_m=ev.range_3d_true_m))
+        if self._model.faults:  # the faults in force are served again, for `fleet faults show`
+            self._answer_faults("restored", ok=True, error=None, now=now)
+        return len(events)
 
     # -------------------------------------------------------------------------------- results
 
