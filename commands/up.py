@@ -131,6 +131,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=float, help="stop the fleet after this many wall seconds")
     p.add_argument("--max-restarts", type=int, default=3, metavar="N",
                    help="start a crashed piece again at most N times, with back-off (default 3; 0: never)")
+    p.add_argument("--restart-delay", type=float, default=0.0, metavar="S",
+                   help="wall seconds before the first restart of a piece (default 0); later ones back off from 1 s")
     p.add_argument("-v", "--verbose", action="store_true", help="pieces log at INFO level")
     return p
 
@@ -291,7 +293,7 @@ def _watch(pieces: _Pieces, stop: threading.Event, timeout_s: float | None, supe
         if deadline is not None and time.monotonic() > deadline:
             print(f"fleet up: --timeout {timeout_s:g} s reached; stopping", flush=True)
             return 1
-        stop.wait(0.2)
+        stop.wait(0.05)  # a crashed piece is seen (and started again) within this
     print("fleet up: stopping the fleet", flush=True)
     return 130
 
@@ -309,6 +311,8 @@ def _prepare(args: argparse.Namespace) -> _Launch:
         raise ConfigError(f"--start-delay must be in [0, 600] s, got {args.start_delay}")
     if not 0 <= args.max_restarts <= 100:
         raise ConfigError(f"--max-restarts must be in [0, 100], got {args.max_restarts}")
+    if not 0 <= args.restart_delay <= 600:
+        raise ConfigError(f"--restart-delay must be in [0, 600] s, got {args.restart_delay}")
     out = process_kit.out_dir(args.out)
     assert out is not None
     for stale in [*out.glob("agent_*"), *out.glob("sim*"), *out.glob("mavsim_*"), out / "traffic.json",
@@ -326,7 +330,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     cfg, out = launch.cfg, launch.out
     simulated = mavsim_vehicles(cfg, all_mavlink=args.mavsim)
     pieces: _Pieces | None = None
-    supervisor = Supervisor(RestartPolicy(max_restarts=args.max_restarts))
+    supervisor = Supervisor(RestartPolicy(max_restarts=args.max_restarts, first_delay_s=args.restart_delay))
     with process_kit.StopOnSignal() as sig:
         try:
             pieces = _Pieces(emulator=launch.start("emulator", "emulator", ["emulator", *launch.common()]))

@@ -23,7 +23,7 @@ from commands.pictures import write_vehicle_pictures
 from fleet.config import Config
 from fleet.results import CoverageFigures, MissionResult, VehicleMaps, VehicleResult
 
-__all__ = ["merge_results", "print_summary", "traffic_line"]
+__all__ = ["accounting", "accounting_line", "merge_results", "print_summary", "traffic_line"]
 
 _NO_TRACK = np.zeros((0, 2))
 
@@ -125,6 +125,46 @@ def _maps(cfg: Config, name: str, out: Path, agent: Mapping[str, Any], v: Vehicl
     )
 
 
+def accounting(traffic: Mapping[str, Any], agents: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
+    """Every transmission the agents made and every copy the channel made, each in exactly one place.
+
+    Per sender: ``attempted`` = ``published`` (to the channel) + the refusals at the agent (``no_router``:
+    no router to take it; ``late``: a slot long past, met while catching up); of the published ones, the
+    emulator ``seen`` (accepted or refused, by its own reasons) and ``unreported`` (lost with an emulator
+    that crashed before it counted them). Copies: ``sent = delivered + range_only + partial + dropped (by
+    reason, with emulator_down) + pending``. ``balanced`` says both hold and that the emulator never saw
+    more than was published.
+    """
+    by: dict[str, Any] = {}
+    ok = True
+    for name, counts in agents.items():
+        seen = int(traffic.get("transmitted_by", {}).get(name, 0)) + sum(
+            traffic.get("refused_by", {}).get(name, {}).values())
+        published = int(counts.get("tx_published", 0))
+        refused_here = {"no_router": int(counts.get("tx_no_router", 0)), "late": int(counts.get("tx_late", 0))}
+        row = {"attempted": published + sum(refused_here.values()), "published": published,
+               "refused_at_agent": refused_here, "seen_by_emulator": seen, "unreported": max(0, published - seen)}
+        ok &= seen <= published
+        by[name] = row
+    copies = (traffic["delivered"] + traffic["range_only"] + traffic["partial"] + sum(traffic["dropped"].values())
+              + traffic["pending"])
+    ok &= copies == traffic["sent"]
+    refused = dict(traffic.get("refused", {}))
+    for row in by.values():
+        for reason, n in row["refused_at_agent"].items():
+            refused[f"agent_{reason}"] = refused.get(f"agent_{reason}", 0) + n
+    return {
+        "attempted": sum(r["attempted"] for r in by.values()),
+        "transmitted": traffic["transmitted"],
+        "refused": refused,
+        "unreported": sum(r["unreported"] for r in by.values()),
+        "copies_sent": traffic["sent"],
+        "copies_accounted": copies,
+        "by_sender": by,
+        "balanced": bool(ok),
+    }
+
+
 def merge_results(
     cfg: Config, out: Path, *, pictures: bool = True, restarts: Mapping[str, int] | None = None
 ) -> MissionResult:
@@ -147,9 +187,12 @@ def merge_results(
     distributed: dict[str, Any] = {"time_scale": cfg.runtime.time_scale, "missing_vehicles": missing}
     if restarts is not None:
         distributed["restarts"] = dict(restarts)
+    tr = dict(traffic["traffic"]) if traffic is not None else None
+    if tr is not None:
+        counts = {n: v.extra.get("runtime", {}).get("counts", {}) for n, v in vehicles.items()}
+        tr["accounting"] = accounting(tr, counts)
     result = MissionResult.for_mission(
-        cfg, vehicles, distributed=distributed,
-        traffic=traffic["traffic"] if traffic is not None else None,
+        cfg, vehicles, distributed=distributed, traffic=tr,
         emulator=traffic.get("router", {}) if traffic is not None else None,
     )
     result.write(out / "result.json")
@@ -169,6 +212,17 @@ def traffic_line(tr: Mapping[str, Any]) -> str:
     )
 
 
+def accounting_line(acc: Mapping[str, Any]) -> str:
+    """The accounting in one line: every transmission and copy in one place, or what does not add up."""
+    here = {k: v for k, v in acc["refused"].items() if k.startswith("agent_") and v}
+    return (
+        f"accounting: {acc['attempted']} transmissions attempted = {acc['transmitted']} on the water + "
+        f"{sum(v for k, v in acc['refused'].items() if not k.startswith('agent_'))} refused by the channel + "
+        f"{sum(here.values())} refused at the agents ({', '.join(f'{k[6:]} {v}' for k, v in here.items()) or 'none'})"
+        f" + {acc['unreported']} lost with the emulator; {'balanced' if acc['balanced'] else 'NOT balanced'}"
+    )
+
+
 def print_summary(result: MissionResult, out: Path) -> None:
     """One line per vehicle, the traffic, and where the results are."""
     for name, v in result.vehicles.items():
@@ -183,4 +237,7 @@ def print_summary(result: MissionResult, out: Path) -> None:
         )
     if result.traffic is not None:
         print(traffic_line(result.traffic))
+        acc = result.traffic.get("accounting")
+        if acc is not None:
+            print(accounting_line(acc))
     print(f"results: {out / 'result.json'}")

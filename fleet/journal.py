@@ -39,12 +39,13 @@ from __future__ import annotations
 import dataclasses
 import fcntl
 import hashlib
+import io
 import json
 import logging
 import os
 import re
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any, Final
@@ -61,7 +62,10 @@ __all__ = [
     "JournalRecord",
     "JournalWriter",
     "code_fingerprint",
+    "dump_state",
+    "load_state",
     "mission_id",
+    "open_journal",
 ]
 
 _log = logging.getLogger(__name__)
@@ -129,6 +133,56 @@ def code_fingerprint(*packages: str) -> str:
             h.update(str(p.relative_to(root)).encode())
             h.update(p.read_bytes())
     return h.hexdigest()[:16]
+
+
+def _config_refs(cfg: Config, extra: Mapping[str, Any]) -> dict[str, Any]:
+    """The shared, read-only objects a checkpoint refers to instead of copying them: the config, its
+    sections and vehicles, and ``extra`` (a reading model, a sensor curve)."""
+    refs: dict[str, Any] = {"cfg": cfg, "cfg.vehicles": cfg.vehicles, **extra}
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        if dataclasses.is_dataclass(value):
+            refs[f"cfg.{f.name}"] = value
+    for name, v in cfg.vehicles.items():
+        refs[f"vehicle:{name}"] = v
+        refs[f"mavlink:{name}"] = v.mavlink
+    return refs
+
+
+def dump_state(obj: Any, cfg: Config, extra_refs: Mapping[str, Any] | None = None) -> bytes:
+    """``obj`` pickled (the config and ``extra_refs`` by reference) and compressed: a checkpoint's state."""
+    import pickle
+
+    import zstandard
+
+    ids = {id(v): k for k, v in _config_refs(cfg, extra_refs or {}).items()}
+
+    class _Pickler(pickle.Pickler):
+        def persistent_id(self, o: Any) -> str | None:
+            return ids.get(id(o))
+
+    buf = io.BytesIO()
+    _Pickler(buf, protocol=pickle.HIGHEST_PROTOCOL).dump(obj)
+    return bytes(zstandard.ZstdCompressor(level=1).compress(buf.getvalue()))
+
+
+def load_state(data: bytes, cfg: Config, extra_refs: Mapping[str, Any] | None = None) -> Any:
+    """What :func:`dump_state` wrote, its references bound to this process's ``cfg`` and ``extra_refs``.
+
+    Raises:
+        Exception: Whatever unpickling raises (the caller replays the journal without the checkpoint).
+    """
+    import pickle
+
+    import zstandard
+
+    refs = _config_refs(cfg, extra_refs or {})
+
+    class _Unpickler(pickle.Unpickler):
+        def persistent_load(self, pid: Any) -> Any:
+            return refs[pid]
+
+    return _Unpickler(io.BytesIO(zstandard.ZstdDecompressor().decompress(data))).load()
 
 
 @dataclass(frozen=True, slots=True)
@@ -465,3 +519,41 @@ class Journal:
         self.folder.rename(target)
         return target
 
+
+
+def open_journal(
+    cfg: Config, identity: JournalIdentity, folder: Path | None, *, code: str, fresh: bool,
+    epoch_wall_s: float | None, say: Callable[[str], None],
+) -> tuple[Journal | None, JournalContents | None, float | None]:
+    """A process's journal, locked, what it holds (None when empty), and the mission epoch to run on (the
+    journal's when none was given); (None, None, epoch) when journals are off or there is nowhere to keep one.
+
+    Raises:
+        JournalError: The journal is another mission's or process's, of another format, not a journal, or
+            in use; or its epoch is not the one given (one line; ``fresh`` sets it aside first).
+    """
+    if folder is None or not cfg.journal.enabled:
+        why = "journal.enabled is false" if not cfg.journal.enabled else "no --out or --journal"
+        say(f"{identity.label}: no journal ({why}): a crash would start it again from the start")
+        return None, None, epoch_wall_s
+    journal = Journal(folder, identity, code=code)
+    if fresh:
+        moved = journal.set_aside()
+        if moved is not None:
+            say(f"{identity.label}: --fresh: the journal is set aside as {moved}; starting anew")
+    journal.lock()
+    try:
+        contents = journal.read()
+        if contents.epoch_wall_s is not None and not contents.empty:
+            if epoch_wall_s is None:
+                epoch_wall_s = contents.epoch_wall_s
+            elif abs(epoch_wall_s - contents.epoch_wall_s) > 1e-3:
+                raise JournalError(
+                    f"journal {folder} is of the mission whose time 0 was {contents.epoch_wall_s!r}, not "
+                    f"--epoch {epoch_wall_s!r}; give that epoch, or --fresh to set the journal aside")
+    except BaseException:
+        journal.unlock()
+        raise
+    for note in contents.notes:
+        say(f"{identity.label}: journal {note}")
+    return journal, (None if contents.empty else contents), epoch_wall_s

@@ -54,13 +54,24 @@ from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 import numpy as np
 
 from fleet import process_kit
 from fleet.clock import Clock
 from fleet.config import Config
+from fleet.journal import (
+    Journal,
+    JournalContents,
+    JournalIdentity,
+    JournalWriter,
+    code_fingerprint,
+    dump_state,
+    load_state,
+    mission_id,
+    open_journal,
+)
 from fleet.keys import FleetKeys
 from fleet.rejections import RejectionCounter
 from fleet.seeds import vehicle_rngs
@@ -78,6 +89,18 @@ _log = logging.getLogger(__name__)
 
 _HISTORY_BATCH = 256  # frames per history reply (a reply stays well under Zenoh's batch sizes)
 _FRESH_KEYFRAMES = 5  # how old a setpoint may be and still end a drift (keyframes)
+_CMD: Final = {"type": "array", "prefixItems": [{"type": "number"}, {"type": "number"}, {"type": "boolean"},
+                                                 {"type": "boolean"}, {"enum": ["agent", "held", "adrift"]}]}
+_RECORD_SCHEMAS: Final = {
+    "step": {"title": "fleet.journal.sim_step", "type": "object", "properties": {
+        "k": {"type": "integer"}, "cmd": {"type": "object", "additionalProperties": _CMD},
+        "finished": {"type": "object", "additionalProperties": {"type": "integer"}}},
+        "required": ["k", "cmd", "finished"]},
+    "finish": {"title": "fleet.journal.sim_finish", "type": "object",
+               "properties": {"name": {"type": "string"}, "index": {"type": "integer"}}, "required": ["name", "index"]},
+}
+"""The simulator's journal: per keyframe step, what each vehicle flew (yaw, speed, surface, recording, and
+whether its agent commanded it, it waited at the surface for one, or it was adrift), and finishes."""
 
 
 @dataclass
@@ -107,10 +130,12 @@ class FleetSimulator:
         keys: The fleet's key expressions.
         clock: The shared mission clock.
         strict: Rejections raise (None: from ``FLEET_STRICT``).
+        journal: The simulator's journal, locked by the caller (None: none).
     """
 
     def __init__(
-        self, cfg: Config, transport: Transport, keys: FleetKeys, clock: Clock, *, strict: bool | None = None
+        self, cfg: Config, transport: Transport, keys: FleetKeys, clock: Clock, *, strict: bool | None = None,
+        journal: Journal | None = None,
     ) -> None:
         from vehicle_agent.sensor_curve import SensorCurve
 
@@ -149,13 +174,78 @@ class FleetSimulator:
             n: collections.deque(maxlen=64) for n in self.vehicles
         }
         self._inbox_bad: Counter[str] = Counter()
-        self._left: set[str] = set()  # agents whose liveliness token left since the last step (_mail_lock)
+        self._left: dict[str, float] = {}  # agent -> wall time its liveliness token left (_mail_lock)
         self._agent_keys = {keys.alive("agent", n): n for n in self.vehicles}
         self._latest: dict[str, Setpoint] = {}
         self._history_lock = threading.Lock()  # guards every vehicle's history deque
         self._handles: list[Handle] = []
         self.stats: Counter[str] = Counter()
         self.timing = process_kit.Durations()
+        self._journal_folder = journal
+        self._journal: JournalWriter | None = None
+        self._next_checkpoint_s = cfg.journal.checkpoint_every_s
+        self.resumed_frames = 0
+
+    # --------------------------------------------------------------------------------- journal
+
+    def open_journal(self, *, first_seq: int, epoch_wall_s: float | None) -> None:
+        """Start this run's segment of the journal (after a resume: after the records replayed)."""
+        if self._journal_folder is not None:
+            self._journal = self._journal_folder.open_writer(
+                first_seq=first_seq, epoch_wall_s=epoch_wall_s, schemas=_RECORD_SCHEMAS,
+                fsync_interval_s=self.cfg.journal.fsync_interval_s)
+
+    def resume(self, contents: JournalContents) -> int:
+        """Step every vehicle again as the journal says, publishing nothing (the truth, the truth map and the
+        keyframe history as they were); the keyframes replayed. Before :meth:`start`."""
+        if contents.checkpoint is not None:
+            state = load_state(contents.checkpoint, self.cfg)
+            self.vehicles, self._latest = state["vehicles"], state["latest"]
+            self.stats.update(state["stats"])
+        frames = 0
+        for rec in contents.records:
+            if rec.kind == "finish":
+                self.vehicles[str(rec.body["name"])].finished_index = int(rec.body["index"])
+                continue
+            k = int(rec.body["k"])
+            for name, idx in rec.body["finished"].items():
+                self.vehicles[name].finished_index = int(idx)
+            cmds: dict[str, list[Any]] = rec.body["cmd"]
+            self._record_truth(k, [self._advance(name, k, c, publish=False) for name, c in cmds.items()])
+            for name, c in cmds.items():
+                self._held_from(name, k, c)
+            frames += len(cmds)
+        self.resumed_frames = frames
+        return frames
+
+    def _held_from(self, name: str, k: int, c: list[Any]) -> None:
+        """The setpoint a replayed command came from, held again until its agent sends a newer one."""
+        v = self.vehicles[name]
+        v.adrift = c[4] == "adrift"
+        if c[4] != "held":
+            self._latest[name] = Setpoint(vehicle=name, t_s=(k - 1) * self._dt_s, seq=0, yaw_rad=float(c[0]),
+                                          speed_mps=float(c[1]), surface=bool(c[2]), recording=bool(c[3]))
+
+    def _maybe_checkpoint(self) -> None:
+        every = self.cfg.journal.checkpoint_every_s
+        folder, w = self._journal_folder, self._journal
+        if folder is None or w is None or every <= 0 or not self.vehicles:
+            return
+        t = max(v.index for v in self.vehicles.values()) * self._dt_s
+        if t < self._next_checkpoint_s:
+            return
+        t0 = time.perf_counter()
+        with self._history_lock:
+            state = dump_state({"vehicles": self.vehicles, "latest": self._latest, "stats": self.stats}, self.cfg)
+        w.commit(force_fsync=True)
+        folder.write_checkpoint(w.seq, state)
+        self._next_checkpoint_s = (math.floor(t / every) + 1) * every
+        self.timing.add("checkpoint", time.perf_counter() - t0)
+
+    def close_journal(self) -> None:
+        if self._journal is not None:
+            self._journal.close()
+            self._journal = None
 
     # --------------------------------------------------------------------------------- lifecycle
 
@@ -194,7 +284,7 @@ class FleetSimulator:
         name = self._agent_keys.get(key)
         if name is not None:
             with self._mail_lock:
-                self._left.add(name)
+                self._left[name] = time.time()
 
     def _history_reply(self, selector: str) -> list[tuple[str, bytes]]:
         parsed = self._keys.parse_history_index(selector)
@@ -217,12 +307,18 @@ class FleetSimulator:
             mail = [(name, p) for name, box in self._mail.items() for p in box]
             for box in self._mail.values():
                 box.clear()
-            left, self._left = self._left, set()
-        for name in left:  # before this step's mail: a setpoint that came after the leave still counts
+            left, self._left = self._left, {}
+        # Mail from before an agent left is flown as usual; from then on its vehicle is adrift.
+        before = [(n, m) for n, m in mail if m[0] < left.get(n, math.inf)]
+        self._take_setpoints(before)
+        for name in left:
             v = self.vehicles[name]
             if v.finished_index is None and not v.adrift:
                 v.adrift = True
                 v.stats["agent_left"] += 1
+        self._take_setpoints([(n, m) for n, m in mail if m[0] >= left.get(n, math.inf)])
+
+    def _take_setpoints(self, mail: list[tuple[str, tuple[float, bytes]]]) -> None:
         for name, (received_wall, payload) in mail:
             msg = self._decoder.decode(payload, Setpoint)
             if msg is None:
@@ -253,53 +349,75 @@ class FleetSimulator:
     def step(self, k: int) -> None:
         """Step every running vehicle over keyframe interval ``k`` (ending at ``k * keyframe_s``).
 
-        Every vehicle's frame (and truth) is published before the ground-truth coverage is recorded.
+        The commands are journaled first; every vehicle's frame (and truth) is published before the
+        ground-truth coverage is recorded.
         """
         self._take_guidance()
+        cmds, finished = self._commands(k)
+        if self._journal is not None:
+            self._journal.append("step", {"k": k, "cmd": cmds, "finished": finished}, log_time_ns=round(k * self._dt_s * 1e9))
+            self._journal.commit()
+        stepped = [self._advance(name, k, c, publish=True) for name, c in cmds.items()]
+        self._record_truth(k, stepped)
+        self._maybe_checkpoint()
+
+    def _commands(self, k: int) -> tuple[dict[str, list[Any]], dict[str, int]]:
+        """What each running vehicle flies over interval ``k``: ``[yaw, speed, surface, recording, mode]``
+        (mode ``agent``, ``held`` (no setpoint yet: at the surface) or ``adrift``); and the vehicles whose
+        agent said it finished, with the keyframe they finished at."""
         t_start = (k - 1) * self._dt_s
-        stepped: list[tuple[_Vehicle, TruthState, bool]] = []
+        cmds: dict[str, list[Any]] = {}
+        finished: dict[str, int] = {}
         for name, v in self.vehicles.items():
             if v.finished_index is not None:
                 continue
             g = self._latest.get(name)
             if g is not None and g.finished:
-                v.finished_index = max(0, min(v.index, round(g.t_s / self._dt_s)))
+                v.finished_index = finished[name] = max(0, min(v.index, round(g.t_s / self._dt_s)))
                 continue
             if g is None:
-                cmd = HelmCommand(v.prev.yaw_rad, 0.0, True)  # waiting for its agent, at the surface
+                cmds[name] = [v.prev.yaw_rad, 0.0, True, False, "held"]  # waiting for its agent, at the surface
                 v.stats["held_no_guidance"] += 1
-                recording = False
             elif v.adrift:
-                cmd = HelmCommand(v.prev.yaw_rad, 0.0, g.surface)  # no propeller: the current carries it
+                cmds[name] = [v.prev.yaw_rad, 0.0, g.surface, False, "adrift"]  # no propeller: the current carries it
                 v.stats["adrift_steps"] += 1
-                recording = False
             else:
-                cmd = HelmCommand(g.yaw_rad, g.speed_mps, g.surface)
-                recording = g.recording
+                cmds[name] = [g.yaw_rad, g.speed_mps, g.surface, g.recording, "agent"]
                 if g.t_s < t_start - 1e-6:
                     v.stats["late_guidance"] += 1
                     v.late_by[round((t_start - g.t_s) / self._dt_s)] += 1
-            frame = v.sim.step(self._dt_s, cmd)
-            if not v.gps and frame.gps is not None:  # as the in-process runner: this GPS never gives a fix
-                frame = replace(frame, gps=None)
-            v.index = k
-            now = v.sim.truth
-            msg = frame_to_message(name, k, frame)
-            with self._history_lock:
-                v.history.append(msg)
-            try:
-                self._transport.publish(self._keys.sim_frames(name), encode(msg), reliable=True)
-                v.published_wall[k] = time.time()
-                truth = Truth(
-                    vehicle=name, t_s=now.t_s, east_m=now.east_m, north_m=now.north_m, depth_m=now.depth_m,
-                    heading_rad=now.yaw_rad,
-                )
-                self._transport.publish(self._keys.truth(name), encode(truth), reliable=False)
-            except TransportError as exc:  # the router is away: the history keeps the frame
-                v.stats["publish_failed"] += 1
-                _log.debug("publish for %s failed: %s", name, exc)
-            v.stats["frames"] += 1
-            stepped.append((v, now, recording))
+        return cmds, finished
+
+    def _advance(self, name: str, k: int, c: list[Any], *, publish: bool) -> tuple[_Vehicle, TruthState, bool]:
+        """One vehicle over interval ``k`` under command ``c``; its frame into the history (and out)."""
+        v = self.vehicles[name]
+        frame = v.sim.step(self._dt_s, HelmCommand(float(c[0]), float(c[1]), bool(c[2])))
+        if not v.gps and frame.gps is not None:  # as the in-process runner: this GPS never gives a fix
+            frame = replace(frame, gps=None)
+        v.index = k
+        now = v.sim.truth
+        msg = frame_to_message(name, k, frame)
+        with self._history_lock:
+            v.history.append(msg)
+        v.stats["frames"] += 1
+        if publish:
+            self._publish_frame(v, k, msg, now)
+        return v, now, bool(c[3])
+
+    def _publish_frame(self, v: _Vehicle, k: int, msg: SimFrame, now: TruthState) -> None:
+        try:
+            self._transport.publish(self._keys.sim_frames(v.name), encode(msg), reliable=True)
+            v.published_wall[k] = time.time()
+            truth = Truth(
+                vehicle=v.name, t_s=now.t_s, east_m=now.east_m, north_m=now.north_m, depth_m=now.depth_m,
+                heading_rad=now.yaw_rad,
+            )
+            self._transport.publish(self._keys.truth(v.name), encode(truth), reliable=False)
+        except TransportError as exc:  # the router is away: the history keeps the frame
+            v.stats["publish_failed"] += 1
+            _log.debug("publish for %s failed: %s", v.name, exc)
+
+    def _record_truth(self, k: int, stepped: list[tuple[_Vehicle, TruthState, bool]]) -> None:
         for v, now, recording in stepped:
             if recording:
                 p = v.prev
@@ -338,6 +456,9 @@ class FleetSimulator:
                 g = self._latest.get(name)
                 if v.finished_index is None and g is not None and g.finished:
                     v.finished_index = max(0, min(v.index, round(g.t_s / self._dt_s)))
+                    if self._journal is not None:
+                        self._journal.append("finish", {"name": name, "index": v.finished_index})
+                        self._journal.commit()
             if self.all_finished or time.monotonic() >= deadline or stop.wait(0.02):
                 break
 
@@ -387,13 +508,13 @@ def _parser() -> argparse.ArgumentParser:
         prog="fleet sim", description="The simulated vehicles of the fleet (truth and sensors), over Zenoh."
     )
     process_kit.add_common_args(p)
+    p.add_argument("--journal", help="the simulator's journal folder (default OUT/journal/sim)")
+    p.add_argument("--fresh", action="store_true",
+                   help="set an existing journal aside (renamed, never deleted) and start the vehicles anew")
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from fleet.transport.zenoh_config import shore_config
-    from fleet.transport.zenoh_transport import ZenohTransport
-
     args = _parser().parse_args(argv)
     process_kit.setup_logging(args.verbose)
     cfg = process_kit.config_from_args(args)
@@ -405,6 +526,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not names:
         process_kit.say("fleet sim: no vehicle of this config has driver = \"sim\"; nothing to simulate")
         return 0
+    folder = Path(args.journal) if args.journal else (out / "journal" / "sim" if out is not None else None)
+    journal, contents, epoch = open_journal(
+        cfg, JournalIdentity(kind="sim", name="sim", mission=mission_id(cfg)), folder,
+        code=code_fingerprint("fleet", "simulation", "vehicle_agent"), fresh=args.fresh, epoch_wall_s=epoch,
+        say=process_kit.say)
+    try:
+        return _simulate(cfg, keys, ep, epoch, out, names, journal, contents, args)
+    finally:
+        if journal is not None:
+            journal.unlock()
+
+
+def _simulate(cfg: Config, keys: FleetKeys, ep: str, epoch: float | None, out: Path | None, names: list[str],
+              journal: Journal | None, contents: JournalContents | None, args: argparse.Namespace) -> int:
+    from fleet.transport.zenoh_config import shore_config
+    from fleet.transport.zenoh_transport import ZenohTransport
+
     with process_kit.StopOnSignal() as sig, ZenohTransport(
         shore_config(router=ep, name="sim", shared_memory=cfg.runtime.shared_memory), name="sim"
     ) as transport:
@@ -416,9 +554,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         else:
             clock = process_kit.clock_from_epoch(cfg, epoch)
         process_kit.say(f"sim: {', '.join(names)} at {clock.scale:g}x real time, router {ep}")
-        sim = FleetSimulator(cfg, transport, keys, clock)
-        with sim:
-            sim.run(sig.event)
+        sim = FleetSimulator(cfg, transport, keys, clock, journal=journal)
+        if contents is not None:
+            t0 = time.perf_counter()
+            frames = sim.resume(contents)
+            process_kit.say(f"sim: resumed from its journal: {contents.total - contents.checkpoint_seq} records, "
+                            f"{frames} keyframes stepped again in {time.perf_counter() - t0:.2f} s")
+        sim.open_journal(first_seq=contents.total if contents is not None else 0, epoch_wall_s=clock.epoch_wall_s)
+        try:
+            with sim:
+                sim.run(sig.event)
+        finally:
+            sim.close_journal()
         summary = sim.write(out) if out is not None else sim.summary()
     for name, v in summary["vehicles"].items():
         process_kit.say(

@@ -66,15 +66,16 @@ from typing import TYPE_CHECKING, Any, Final
 import numpy as np
 
 from fleet import process_kit
+from fleet.clock import Clock
 from fleet.config import Config
 from fleet.errors import ConfigError, FleetError
 from fleet.journal import (
     Journal,
     JournalContents,
-    JournalError,
     JournalIdentity,
     code_fingerprint,
     mission_id,
+    open_journal,
 )
 from fleet.keys import FleetKeys
 from fleet.rejections import RejectionCounter
@@ -90,7 +91,7 @@ if TYPE_CHECKING:  # loaded when the agent runs, so that ``fleet agent --help`` 
     from vehicle_agent.agent_core import VehicleCore
     from vehicle_agent.runtime.journaled_core import FrameStep, JournaledCore, ResumeInfo
 
-__all__ = ["AgentSettings", "VehicleAgent", "main", "make_driver", "open_journal"]
+__all__ = ["AgentSettings", "VehicleAgent", "main", "make_driver"]
 
 _log = logging.getLogger(__name__)
 
@@ -110,6 +111,8 @@ class AgentSettings:
         journal: The vehicle's journal, locked by the caller (None: no journal).
         resume: What the journal held, to resume from (None: a new survey).
         epoch_wall_s: The mission epoch, written into the journal (None: not known).
+        clock: The fleet's mission clock when the agent knows it (``--epoch``): a slot whose packet could no
+            longer reach the channel in time is then known to be past even when the vehicle's data lag.
     """
 
     router_connected: Callable[[], bool] | None = None
@@ -118,6 +121,7 @@ class AgentSettings:
     journal: Journal | None = None
     resume: JournalContents | None = None
     epoch_wall_s: float | None = None
+    clock: Clock | None = None
 
 
 _JOURNALED_COUNTS: Final = frozenset({
@@ -322,8 +326,11 @@ class VehicleAgent:
             for ev in poll.events:
                 _log.info("%s: vehicle link %s", self.name, ev)
             self._drain_rx()
+            live_t_s = poll.newest_t_s
+            if self.settings.clock is not None:
+                live_t_s = max(self.settings.clock.now_s(), live_t_s if math.isfinite(live_t_s) else -math.inf)
             for i, frame in enumerate(poll.frames):
-                self._frame_step(frame, newest=i == len(poll.frames) - 1, live_t_s=poll.newest_t_s)
+                self._frame_step(frame, newest=i == len(poll.frames) - 1, live_t_s=live_t_s)
                 if self.done:
                     break
             self._check_router()
@@ -422,11 +429,12 @@ class VehicleAgent:
     # --------------------------------------------------------------------------------- acoustics
 
     def _transmit(self, slot: int, payload: bytes, live_t_s: float) -> None:
-        """Publish the slot's packet, unless the slot is long past (met while catching up on history: counted
-        ``tx_late``) or no router can take it (``tx_no_router``): both are transmissions refused here."""
-        slot_s = self.cfg.channel.tdma_slot_s
-        send_time_s = slot * slot_s
-        if math.isfinite(live_t_s) and live_t_s - send_time_s > slot_s:
+        """Publish the slot's packet, unless the slot is past (met while catching up on history, too late for
+        the packet to fit its slot: counted ``tx_late``) or no router can take it (``tx_no_router``): both are
+        transmissions refused here."""
+        ch = self.cfg.channel
+        send_time_s = slot * ch.tdma_slot_s
+        if math.isfinite(live_t_s) and live_t_s - send_time_s > ch.tdma_slot_s - ch.guard_s:
             self._count("tx_late")
             return
         if self._router_connected is not None and not self._router_up():
@@ -616,44 +624,6 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def open_journal(
-    cfg: Config, name: str, folder: Path | None, *, fresh: bool, epoch_wall_s: float | None
-) -> tuple[Journal | None, JournalContents | None, float | None]:
-    """The vehicle's journal (locked), what it holds, and the mission epoch to run on (the journal's when
-    none was given). None when journals are off or there is nowhere to keep one.
-
-    Raises:
-        JournalError: The journal is another mission's or vehicle's, of another format, not a journal, or
-            in use; or its epoch is not the one given (one line; ``--fresh`` sets it aside).
-    """
-    if folder is None or not cfg.journal.enabled:
-        why = "journal.enabled is false" if not cfg.journal.enabled else "no --out or --journal"
-        process_kit.say(f"agent {name}: no journal ({why}): a crash would start the survey again")
-        return None, None, epoch_wall_s
-    journal = Journal(folder, JournalIdentity(kind="agent", name=name, mission=mission_id(cfg)),
-                      code=code_fingerprint("fleet", "vehicle_agent"))
-    if fresh:
-        moved = journal.set_aside()
-        if moved is not None:
-            process_kit.say(f"agent {name}: --fresh: the journal is set aside as {moved}; a new survey starts")
-    journal.lock()
-    try:
-        contents = journal.read()
-        if contents.epoch_wall_s is not None and not contents.empty:
-            if epoch_wall_s is None:
-                epoch_wall_s = contents.epoch_wall_s
-            elif abs(epoch_wall_s - contents.epoch_wall_s) > 1e-3:
-                raise JournalError(
-                    f"journal {folder} is of the mission whose time 0 was {contents.epoch_wall_s!r}, not "
-                    f"--epoch {epoch_wall_s!r}; give that epoch, or --fresh to set the journal aside")
-    except BaseException:
-        journal.unlock()
-        raise
-    for note in contents.notes:
-        process_kit.say(f"agent {name}: journal {note}")
-    return journal, (None if contents.empty else contents), epoch_wall_s
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     from fleet.transport.zenoh_config import agent_config
     from fleet.transport.zenoh_transport import ZenohTransport
@@ -670,8 +640,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     ep = process_kit.router_endpoint(cfg, args.router)
     out = process_kit.out_dir(args.out)
     folder = Path(args.journal) if args.journal else (out / "journal" / f"agent-{name}" if out is not None else None)
-    journal, contents, epoch = open_journal(cfg, name, folder, fresh=args.fresh,
-                                            epoch_wall_s=process_kit.parse_epoch(args.epoch))
+    journal, contents, epoch = open_journal(
+        cfg, JournalIdentity(kind="agent", name=name, mission=mission_id(cfg)), folder,
+        code=code_fingerprint("fleet", "vehicle_agent"), fresh=args.fresh,
+        epoch_wall_s=process_kit.parse_epoch(args.epoch), say=process_kit.say)
     if epoch is not None:  # the fleet's mission clock stamps this agent's log from the start
         process_kit.clock_from_epoch(cfg, epoch)
     try:
@@ -694,7 +666,8 @@ def _run(cfg: Config, name: str, keys: FleetKeys, ep: str, out: Path | None, set
 
         driver = make_driver(name, cfg, transport, keys, clock_factory)
         process_kit.say(f"agent {name}: driver {cfg.vehicles[name].driver}, router {ep}")
-        settings = dataclasses.replace(settings, router_connected=transport.router_connected)
+        clock = process_kit.clock_from_epoch(cfg, epoch) if epoch is not None else None
+        settings = dataclasses.replace(settings, router_connected=transport.router_connected, clock=clock)
         agent = VehicleAgent(name, cfg, transport, driver, keys, settings=settings)
         with agent:
             finished = agent.run(sig.event)

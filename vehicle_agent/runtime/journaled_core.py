@@ -28,10 +28,8 @@ Not thread-safe: owned by the agent's owner thread.
 
 from __future__ import annotations
 
-import io
 import logging
 import math
-import pickle
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -39,7 +37,7 @@ from typing import TYPE_CHECKING, Any, Final
 
 from fleet.config import Config
 from fleet.errors import FleetError
-from fleet.journal import Journal, JournalContents, JournalWriter
+from fleet.journal import Journal, JournalContents, JournalWriter, dump_state, load_state
 from fleet.wire.json_form import from_json, json_schema, to_json
 from fleet.wire.messages import AcousticRx
 from vehicle_agent.beliefs import PositionFix, SensorFrame
@@ -119,18 +117,6 @@ class ResumeInfo:
     t_s: float
     wall_s: float
     extra: Mapping[str, Any]
-
-
-def _shared(cfg: Config, model: SingleReadingModel) -> dict[int, str]:
-    """Objects a checkpoint refers to instead of copying: the config, its sections, its vehicles, the model."""
-    out = {id(cfg): "cfg", id(model): "model", id(cfg.vehicles): "cfg.vehicles"}
-    for name in ("mission", "sensor", "coverage", "noise", "current", "estimator", "planner", "channel",
-                 "runtime", "journal"):
-        out[id(getattr(cfg, name))] = f"cfg.{name}"
-    for name, v in cfg.vehicles.items():
-        out[id(v)] = f"vehicle:{name}"
-        out[id(v.mavlink)] = f"mavlink:{name}"
-    return out
 
 
 class JournaledCore:
@@ -239,46 +225,24 @@ class JournaledCore:
 
     def checkpoint(self, extra: Mapping[str, Any]) -> int:
         """Write a checkpoint of the core and ``extra`` after every record so far; its size (bytes)."""
-        import zstandard
-
         assert self.journal is not None and self._writer is not None
-        shared = _shared(self.cfg, self.model)
-        buf = io.BytesIO()
-
-        class _Pickler(pickle.Pickler):
-            def persistent_id(self, obj: Any) -> str | None:
-                return shared.get(id(obj))
-
-        _Pickler(buf, protocol=pickle.HIGHEST_PROTOCOL).dump({"core": self.core, "extra": dict(extra)})
+        state = dump_state({"core": self.core, "extra": dict(extra)}, self.cfg, {"model": self.model})
         self._writer.commit(force_fsync=True)  # the records it covers are on the disk before it
-        size = self.journal.write_checkpoint(self._writer.seq, zstandard.ZstdCompressor(level=1).compress(
-            buf.getvalue()))
-        every = self.cfg.journal.checkpoint_every_s
-        self._next_checkpoint_s = (math.floor(self.core.t_s / every) + 1) * every
+        size = self.journal.write_checkpoint(self._writer.seq, state)
+        self._set_next_checkpoint()
         self.checkpoints += 1
         self.checkpoint_bytes = size
         return size
 
-    def _restore(self, data: bytes) -> dict[str, Any]:
-        import zstandard
-
-        refs: dict[str, Any] = {"cfg": self.cfg, "model": self.model, "cfg.vehicles": self.cfg.vehicles}
-        for name in ("mission", "sensor", "coverage", "noise", "current", "estimator", "planner", "channel",
-                     "runtime", "journal"):
-            refs[f"cfg.{name}"] = getattr(self.cfg, name)
-        for name, v in self.cfg.vehicles.items():
-            refs[f"vehicle:{name}"] = v
-            refs[f"mavlink:{name}"] = v.mavlink
-
-        class _Unpickler(pickle.Unpickler):
-            def persistent_load(self, pid: Any) -> Any:
-                return refs[pid]
-
-        state: dict[str, Any] = _Unpickler(io.BytesIO(zstandard.ZstdDecompressor().decompress(data))).load()
-        self._core = state["core"]
+    def _set_next_checkpoint(self) -> None:
         every = self.cfg.journal.checkpoint_every_s
         if every > 0:
             self._next_checkpoint_s = (math.floor(self.core.t_s / every) + 1) * every
+
+    def _restore(self, data: bytes) -> dict[str, Any]:
+        state: dict[str, Any] = load_state(data, self.cfg, {"model": self.model})
+        self._core = state["core"]
+        self._set_next_checkpoint()
         return dict(state["extra"])
 
     # ------------------------------------------------------------------------------------- resuming
@@ -322,9 +286,7 @@ class JournaledCore:
                 on_count(str(rec.body["name"]), int(rec.body["n"]))
         if self._core is None:
             raise FleetError(f"agent {self.name}: the journal has no start record")
-        if self.cfg.journal.checkpoint_every_s > 0:
-            every = self.cfg.journal.checkpoint_every_s
-            self._next_checkpoint_s = (math.floor(self.core.t_s / every) + 1) * every
+        self._set_next_checkpoint()
         return ResumeInfo(records=len(contents.records), checkpoint_seq=contents.checkpoint_seq, frames=frames,
                           t_s=self.core.t_s, wall_s=time.perf_counter() - t0, extra=extra)
 
