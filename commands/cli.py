@@ -6,6 +6,7 @@
 ``fleet up CONFIG``                 the whole fleet as separate processes: emulator, agents, simulator, dashboard
 ``fleet emulator|agent|sim|dashboard --config X``   one piece of the fleet, for deployment
 ``fleet faults set|clear|show``     change the acoustic channel of a running fleet
+``fleet record --config X --out F`` record the fleet's bus into an MCAP file for Foxglove
 
 Each subcommand after ``replay`` lives in its own module with its own ``main(argv)`` (:data:`_MODULES`).
 
@@ -39,6 +40,7 @@ _MODULES: dict[str, tuple[str, str]] = {
     "sim": ("simulation.sim_process", "the fleet simulator over Zenoh (truth and sensors of every sim-driven vehicle)"),
     "dashboard": ("shoreside.dashboard_process", "the shoreside dashboard in the browser"),
     "faults": ("commands.faults", "set, clear or show acoustic channel faults of a running fleet"),
+    "record": ("commands.record", "record the fleet's bus into an MCAP file (opens in Foxglove)"),
     "mavsim": ("simulation.mavsim_process", "a simulated vehicle that speaks MAVLink"),
 }
 

@@ -119,6 +119,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="runs/up", help="output folder (default runs/up)")
     p.add_argument("--time-scale", type=float, help="mission seconds per wall second (default runtime.time_scale)")
     p.add_argument("--no-dashboard", action="store_true", help="do not start the dashboard")
+    p.add_argument("--record", metavar="FILE.mcap", help="record the fleet's bus into this MCAP file (fleet record)")
     p.add_argument(
         "--mavsim", action="store_true",
         help="simulate every MAVLink vehicle with fleet mavsim on its endpoint (else those with mavlink.mavsim = true)",
@@ -208,9 +209,19 @@ def _start_dashboard(launch: _Launch) -> Child | None:
     return dash
 
 
-def _start_pieces(launch: _Launch, pieces: _Pieces, simulated: Sequence[str], *, dashboard: bool) -> None:
-    """Start the mavsims, the agents, the simulator and the dashboard (the emulator is already running)."""
+def _start_recorder(launch: _Launch, path: str) -> Child:
+    argv = ["record", *launch.common(), "--out", path]
+    rec = launch.start("recorder", "recorder", argv)
+    print(f"recorder: {path} (pid {rec.proc.pid}, log {rec.log_path})", flush=True)
+    return rec
+
+
+def _start_pieces(launch: _Launch, pieces: _Pieces, simulated: Sequence[str], *, dashboard: bool,
+                  record: str | None) -> None:
+    """Start the recorder, the mavsims, the agents, the simulator and the dashboard (the emulator is running)."""
     cfg = launch.cfg
+    if record is not None:
+        pieces.others.append(_start_recorder(launch, record))
     pieces.mavsims.extend(_start_mavsims(launch, simulated))
     for name, v in cfg.vehicles.items():
         a = launch.start("agent", name, ["agent", *launch.common(), "--vehicle", name])
@@ -315,6 +326,11 @@ def _prepare(args: argparse.Namespace) -> _Launch:
         raise ConfigError(f"--restart-delay must be in [0, 600] s, got {args.restart_delay}")
     out = process_kit.out_dir(args.out)
     assert out is not None
+    if args.record is not None:
+        rec = Path(args.record)
+        if rec.exists():
+            raise ConfigError(f"--record {rec} exists: a new mission needs a new file (move it, or choose another)")
+        rec.resolve().parent.mkdir(parents=True, exist_ok=True)
     for stale in [*out.glob("agent_*"), *out.glob("sim*"), *out.glob("mavsim_*"), out / "traffic.json",
                   out / "result.json"]:
         stale.unlink(missing_ok=True)
@@ -336,7 +352,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             pieces = _Pieces(emulator=launch.start("emulator", "emulator", ["emulator", *launch.common()]))
             emu = pieces.emulator
             print(f"emulator: router {cfg.runtime.router_listen} (pid {emu.proc.pid}, log {emu.log_path})", flush=True)
-            _start_pieces(launch, pieces, simulated, dashboard=not args.no_dashboard)
+            _start_pieces(launch, pieces, simulated, dashboard=not args.no_dashboard, record=args.record)
             print(f"mission time 0 in {max(0.0, launch.epoch - time.time()):.1f} s; Ctrl-C stops the fleet", flush=True)
             code = _watch(pieces, sig.event, args.timeout, supervisor)
         finally:

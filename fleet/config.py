@@ -333,8 +333,9 @@ class JournalConfig:
 
     Attributes:
         enabled: Journals on (off: a crashed process starts its survey again from the start).
-        fsync_interval_s: Longest wall time between two fsyncs of a journal: a power cut loses at most this
-            much; a killed process loses nothing it committed (every input is committed before it acts).
+        fsync_interval_s: Longest wall time between two fsyncs of a journal (by a thread of its own): a power
+            cut loses at most this much; a killed process loses nothing it committed (every input is
+            committed before it acts). 0: fsync at every commit.
         checkpoint_every_s: Mission seconds between two checkpoints of a process's state, from which a
             replay starts instead of the journal's first record; 0: never.
     """

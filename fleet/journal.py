@@ -11,7 +11,8 @@ same state. One folder per process (``OUT/journal/agent-auv1/``)::
 
 **Segments** are MCAP files written without chunks, so each record is on the disk the moment it is
 committed: :meth:`JournalWriter.commit` flushes to the operating system (a ``kill -9`` loses nothing
-committed) and ``fsync``\\ s at most every ``fsync_interval_s`` (a power cut loses at most that much).
+committed) and a thread of its own fsyncs it every ``fsync_interval_s`` (a power cut loses at most that much;
+a slow disk never stalls the process).
 Each segment starts with a metadata record ``fleet.journal`` (:class:`JournalIdentity`: format, kind,
 name, mission, and the segment's epoch and first sequence number); each record is one MCAP message on
 channel ``/journal/<kind>``, JSON with a JSON Schema (so a journal opens in Foxglove like a recording),
@@ -44,6 +45,7 @@ import json
 import logging
 import os
 import re
+import threading
 import time
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
@@ -55,6 +57,7 @@ from fleet.errors import FleetError
 
 __all__ = [
     "JOURNAL_FORMAT",
+    "Fsyncer",
     "Journal",
     "JournalContents",
     "JournalError",
@@ -303,6 +306,51 @@ def _read_checkpoint(path: Path, identity: JournalIdentity, code: str) -> tuple[
 # ----------------------------------------------------------------------------------------- writing
 
 
+class Fsyncer:
+    """fsyncs a file every ``interval_s`` from a thread of its own, so that a slow disk never stalls the
+    owner thread that writes it (the owner only hands its writes to the operating system, which already
+    survives a killed process; the fsync is for a power cut).
+
+    Concurrency: the thread only calls ``os.fsync`` on a file descriptor (of ``fd``, or of ``path`` opened
+    read-only, whichever inode it names at that moment); :meth:`close` stops it before the file closes.
+    """
+
+    def __init__(self, interval_s: float, *, fd: int | None = None, path: Path | None = None) -> None:
+        self._fd, self._path = fd, path
+        self._interval_s = interval_s
+        self._stop = threading.Event()
+        self.fsyncs = 0
+        self._thread: threading.Thread | None = None
+        if interval_s > 0:
+            self._thread = threading.Thread(target=self._run, name="journal-fsync", daemon=True)
+            self._thread.start()
+
+    def _once(self) -> None:
+        try:
+            if self._fd is not None:
+                os.fsync(self._fd)
+            elif self._path is not None and self._path.exists():
+                fd = os.open(self._path, os.O_RDONLY)
+                try:
+                    os.fsync(fd)
+                finally:
+                    os.close(fd)
+            self.fsyncs += 1
+        except OSError as exc:  # a file replaced under us, or a disk error: the next round tries again
+            _log.debug("fsync failed: %s", exc)
+
+    def _run(self) -> None:
+        while not self._stop.wait(self._interval_s):
+            self._once()
+
+    def close(self) -> None:
+        """Stop the thread and fsync once more."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=30.0)
+        self._once()
+
+
 class JournalWriter:
     """Appends records to one segment; see the module docstring for what is durable when.
 
@@ -341,10 +389,9 @@ class JournalWriter:
             self._channels[kind] = self._writer.register_channel(f"/journal/{kind}", "json", sid)
         self.seq = first_seq
         self.bytes_written = 0
-        self._fsync_interval_s = fsync_interval_s
-        self._last_fsync = time.monotonic()
         self._dirty = False
         self.commit(force_fsync=True)
+        self._fsyncer = Fsyncer(fsync_interval_s, fd=self._file.fileno()) if fsync_interval_s > 0 else None
 
     def append(self, kind: str, body: Mapping[str, Any], *, log_time_ns: int = 0) -> int:
         """Append one record (not yet committed); its sequence number."""
@@ -357,20 +404,21 @@ class JournalWriter:
         return self.seq - 1
 
     def commit(self, *, force_fsync: bool = False) -> None:
-        """Hand every appended record to the operating system; fsync when the interval is over."""
+        """Hand every appended record to the operating system (the fsync thread makes them durable within
+        its interval; ``force_fsync`` here and now, or with no interval: every commit)."""
         if self._dirty or force_fsync:
             self._file.flush()
             self._dirty = False
-        now = time.monotonic()
-        if force_fsync or now - self._last_fsync >= self._fsync_interval_s:
+        if force_fsync or getattr(self, "_fsyncer", None) is None:
             os.fsync(self._file.fileno())
-            self._last_fsync = now
 
     def close(self) -> None:
         """Finish the segment (its summary and footer) and close it; idempotent."""
         if self._file.closed:
             return
         try:
+            if self._fsyncer is not None:
+                self._fsyncer.close()
             self._writer.finish()
             self.commit(force_fsync=True)
         finally:

@@ -30,9 +30,9 @@ __all__ = [
 ]
 
 TelemetryTopic = Literal["map", "graph", "plan", "status"]
-Role = Literal["agent", "emulator", "sim", "dashboard"]
+Role = Literal["agent", "emulator", "sim", "dashboard", "recorder"]
 TELEMETRY_TOPICS: Final[tuple[str, ...]] = ("map", "graph", "plan", "status")
-ROLES: Final[tuple[str, ...]] = ("agent", "emulator", "sim", "dashboard")
+ROLES: Final[tuple[str, ...]] = ("agent", "emulator", "sim", "dashboard", "recorder")
 _NAME = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 
 
@@ -93,6 +93,10 @@ class FleetKeys:
 
     def sim_frames(self, name: str) -> str:
         return f"{self.root}/sim/frames/{validate_name(name, 'vehicle name')}"
+
+    @property
+    def all_sim_frames(self) -> str:
+        return f"{self.root}/sim/frames/*"
 
     def sim_history(self, name: str, first_index: int) -> str:
         if isinstance(first_index, bool) or not isinstance(first_index, int) or first_index < 0:

@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import math
 import pickle
 import threading
 import time
@@ -42,7 +41,7 @@ from channel_emulator.runtime.router import ChannelRouter, RouterSettings
 from fleet import process_kit
 from fleet.clock import ScaledClock
 from fleet.config import Config
-from fleet.journal import Journal, JournalError, JournalIdentity, code_fingerprint, mission_id
+from fleet.journal import Fsyncer, Journal, JournalError, JournalIdentity, code_fingerprint, mission_id
 from fleet.keys import FleetKeys
 from fleet.seeds import channel_rng
 from fleet.transport.port import LatestState
@@ -185,7 +184,7 @@ class _Checkpoint:
                                code=code_fingerprint("fleet", "channel_emulator"))
         self._watch = watch
         self._interval_s = cfg.journal.fsync_interval_s
-        self._last_fsync = -math.inf
+        self._fsyncer: Fsyncer | None = None
         self.epoch_wall_s: float | None = None
         self.writes = 0
 
@@ -211,13 +210,18 @@ class _Checkpoint:
         return state
 
     def write(self, router_state: bytes) -> None:
-        now = time.monotonic()
-        fsync = now - self._last_fsync >= self._interval_s
+        """Replace the checkpoint (on the router's owner thread: no fsync here, a thread of its own does that)."""
         state = {"router": router_state, "done": self._watch.snapshot(), "epoch_wall_s": self.epoch_wall_s}
-        self.journal.write_checkpoint(0, pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL), fsync=fsync)
-        if fsync:
-            self._last_fsync = now
+        self.journal.write_checkpoint(0, pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL),
+                                      fsync=self._interval_s == 0)
+        if self._fsyncer is None and self._interval_s > 0:
+            self._fsyncer = Fsyncer(self._interval_s, path=self.journal.folder / "checkpoint.mcap")
         self.writes += 1
+
+    def close(self) -> None:
+        if self._fsyncer is not None:
+            self._fsyncer.close()
+        self.journal.unlock()
 
 
 def _open_checkpoint(
@@ -254,7 +258,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _serve(cfg, args, listen, clock, keys, summary_path, watch, ckpt, state)
     finally:
         if ckpt is not None:
-            ckpt.journal.unlock()
+            ckpt.close()
 
 
 def _serve(cfg: Config, args: argparse.Namespace, listen: str, clock: ScaledClock, keys: FleetKeys,

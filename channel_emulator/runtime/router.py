@@ -612,7 +612,7 @@ class ChannelRouter:
     # -------------------------------------------------------------------------------- checkpoints
 
     _SNAPSHOT_FIELDS = ("_positions", "_truth_t_s", "_last_now_s", "_floor_s", "_stats", "_lateness_max_s",
-                        "_lateness_sum_s", "_sched_max_s", "_sched_sum_s", "_taken_at")
+                        "_lateness_sum_s", "_sched_max_s", "_sched_sum_s")  # not the lateness samples
 
     def snapshot(self) -> bytes:
         """The channel's state (model, counters, faults, copies on the water) as bytes (owner thread)."""

@@ -72,8 +72,9 @@ __all__ = [
 ]
 
 DEFAULT_ROUTER_ENDPOINT: Final = "tcp/127.0.0.1:7447"
-DEFAULT_SHORE_PROCESSES: Final[tuple[str, ...]] = ("dashboard", "sim")
-"""Long-lived shoreside peers the router accepts by default, each in its own region."""
+DEFAULT_SHORE_PROCESSES: Final[tuple[str, ...]] = ("dashboard", "sim", "recorder")
+"""Long-lived shoreside peers the router accepts by default, each in its own region (the recorder,
+``fleet record``, only listens)."""
 
 _ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/\S+$")
 

@@ -108,7 +108,8 @@ def test_fleet_up_survey_through_the_emulator_with_a_fault(tmp_path: Path) -> No
         refused = sum(traffic["refused_by"].get(name, {}).values())
         assert counts["tx_published"] == traffic["transmitted_by"].get(name, 0) + refused > 0
         assert counts["tx_published"] == counts.get("tx_accepted", 0) + counts.get("tx_refused", 0)
-        assert v["acomms"]["sent"] == counts["tx_published"]
+        # The core made a packet for every slot; those met too late (catching up) or with no router stayed here.
+        assert v["acomms"]["sent"] == counts["tx_published"] + counts.get("tx_late", 0) + counts.get("tx_no_router", 0)
         # Every arrival an agent got was delivered by the emulator on its link, and all of them arrived.
         other = next(n for n in result["vehicles"] if n != name)
         link = traffic["links"][f"{other}>{name}"]
