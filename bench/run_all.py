@@ -12,6 +12,7 @@ for name in (
     "bench.bench_dashboard",
     "bench.bench_runtime",
     "bench.bench_fleet",
+    "bench.bench_journal",
 ):
     print(f"==> {name}")
     runpy.run_module(name, run_name="__main__")

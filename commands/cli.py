@@ -1,6 +1,7 @@
 """The ``fleet`` command line.
 
 ``fleet run CONFIG --out DIR``      seeded, in-process simulated survey, as fast as the CPU allows
+``fleet replay --mcap FILE``        a recorded mission played back into the dashboard (play, pause, seek)
 ``fleet replay --alog FILE ...``    coverage map and metrics of a logged survey
 ``fleet mavsim --config X ...``     a simulated vehicle that speaks MAVLink (see ``fleet mavsim --help``)
 ``fleet up CONFIG``                 the whole fleet as separate processes: emulator, agents, simulator, dashboard
@@ -81,6 +82,16 @@ def _pair(text: str, what: str) -> tuple[str, str]:
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
+    if args.mcap is not None:
+        if args.alog is not None:
+            raise ConfigError("give either --mcap (a recorded mission) or --alog (a MOOS log), not both")
+        from commands.playback import run
+
+        return run(args)
+    if args.alog is None:
+        raise ConfigError("fleet replay needs --mcap FILE (a recorded mission) or --alog FILE (a MOOS log)")
+    if args.workspace is None or args.sensor_curve is None:
+        raise ConfigError("fleet replay --alog needs --workspace and --sensor-curve")
     from commands.pictures import save_map_png
     from commands.replay import replay_alog, write_authors_csv
     from vehicle_agent.sensor_curve import SensorCurve, find_curve
@@ -141,19 +152,23 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=_cmd_run)
 
-    q = sub.add_parser("replay", help="coverage map and metrics of a MOOS alog")
-    q.add_argument("--alog", required=True)
+    q = sub.add_parser("replay", help="a recorded mission into the dashboard (--mcap), or the coverage of a MOOS alog")
+    q.add_argument("--alog", help="a MOOS alog: its coverage map and metrics")
     q.add_argument("--xy", default="RTK_X,RTK_Y", help="x,y variable names (default RTK_X,RTK_Y)")
     q.add_argument("--sigma", type=float, help="fixed position sigma per axis (m); default 1.0")
     q.add_argument("--sigma-alog", help="alog with position variances")
     q.add_argument("--sigma-keys", default="SIGMA_XX,SIGMA_YY", help="variance variable names (m^2)")
-    q.add_argument("--workspace", required=True, help="MOOS polygon, e.g. 50,-60:250,-60:250,-310:50,-310")
-    q.add_argument("--sensor-curve", required=True, help="CSV of y_m,confidence, or a built-in curve by name")
+    q.add_argument("--workspace", help="MOOS polygon, e.g. 50,-60:250,-60:250,-310:50,-310 (with --alog)")
+    q.add_argument("--sensor-curve", help="CSV of y_m,confidence, or a built-in curve by name (with --alog)")
     q.add_argument("--pass-credit", choices=["per-pass", "per-sample"], default="per-pass")
     q.add_argument("--levels", type=int, default=64, help="confidence levels (default 64)")
     q.add_argument("--json", help="write the metrics as JSON")
     q.add_argument("--png", help="write a picture of the map")
     q.add_argument("--csv", help="write the map in the authors' CSV layout")
+    from commands.playback import add_arguments
+
+    add_arguments(q)
+    q.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a value of the recording's config")
     q.set_defaults(func=_cmd_replay, sigma=None)
 
     for name, (_, text) in _MODULES.items():
@@ -204,7 +219,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             module = importlib.import_module(_MODULES[rest[0]][0])
             return int(module.main(rest[1:] + (["-v"] if verbose and _takes_verbose(rest[0]) else [])))
         args = _parser().parse_args(rest)
-        if args.command == "replay" and args.sigma is None and args.sigma_alog is None:
+        if args.command == "replay" and args.alog and args.sigma is None and args.sigma_alog is None:
             args.sigma = 1.0
         return int(args.func(args))
     except FleetError as exc:

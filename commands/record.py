@@ -139,9 +139,10 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _meta(cfg: Config, clock: ScaledClock) -> RecordingMeta:
+def _meta(cfg: Config, clock: ScaledClock, overrides: Sequence[str]) -> RecordingMeta:
     return RecordingMeta(mission=cfg.mission.name, mission_id=mission_id(cfg), fleet_id=cfg.runtime.fleet_id,
-                         epoch_wall_s=clock.epoch_wall_s, time_scale=clock.scale, vehicles=tuple(cfg.vehicles))
+                         epoch_wall_s=clock.epoch_wall_s, time_scale=clock.scale, vehicles=tuple(cfg.vehicles),
+                         overrides=tuple(overrides))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -172,7 +173,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         else:
             clock = process_kit.clock_from_epoch(cfg, epoch)
         config_text = Path(args.config).read_text() if Path(args.config).is_file() else None
-        writer = RecordingWriter(out, _meta(cfg, clock), config_text=config_text, flush_s=args.flush_s)
+        writer = RecordingWriter(out, _meta(cfg, clock, args.set or []), config_text=config_text,
+                                 flush_s=args.flush_s)
         try:
             how = f"continuing after {writer.continued} messages" if writer.continued else "new file"
             process_kit.say(f"recorder: recording fleet {cfg.runtime.fleet_id} into {out} ({how}), router {ep}")

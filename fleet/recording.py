@@ -81,20 +81,23 @@ class RecordingMeta:
     epoch_wall_s: float
     time_scale: float
     vehicles: tuple[str, ...]
+    overrides: tuple[str, ...] = ()  # the --set overrides the mission ran with (over mission.toml)
     format: int = RECORDING_FORMAT
 
     def as_metadata(self) -> dict[str, str]:
         return {"format": str(self.format), "mission": self.mission, "mission_id": self.mission_id,
                 "fleet_id": self.fleet_id, "epoch_wall_s": repr(self.epoch_wall_s),
-                "time_scale": repr(self.time_scale), "vehicles": ",".join(self.vehicles)}
+                "time_scale": repr(self.time_scale), "vehicles": ",".join(self.vehicles),
+                "overrides": json.dumps(list(self.overrides))}
 
     @classmethod
     def from_metadata(cls, m: Mapping[str, str]) -> RecordingMeta:
         try:
             return cls(mission=m["mission"], mission_id=m["mission_id"], fleet_id=m["fleet_id"],
                        epoch_wall_s=float(m["epoch_wall_s"]), time_scale=float(m["time_scale"]),
-                       vehicles=tuple(v for v in m["vehicles"].split(",") if v), format=int(m["format"]))
-        except (KeyError, ValueError) as exc:
+                       vehicles=tuple(v for v in m["vehicles"].split(",") if v), format=int(m["format"]),
+                       overrides=tuple(json.loads(m.get("overrides", "[]"))))
+        except (KeyError, ValueError, TypeError) as exc:
             raise RecordingError(f"the recording's {_META} record is incomplete: {exc}") from exc
 
 
@@ -303,12 +306,14 @@ class RecordingReader:
     Attributes:
         path: The file.
         meta: The mission (None: a recording without the fleet's metadata, as another tool might write).
+        config_text: The mission config it carries (``mission.toml``), or None.
         notes: What was dropped (an unfinished file's torn tail).
         rejected: Messages that did not decode, by reason (counted, never fatal).
     """
 
     path: Path
     meta: RecordingMeta | None = None
+    config_text: str | None = None
     notes: list[str] = field(default_factory=list)
     rejected: Counter[str] = field(default_factory=Counter)
     _items: list[tuple[int, str, bytes, str]] = field(default_factory=list)  # (log time, key, JSON, schema)
@@ -320,7 +325,7 @@ class RecordingReader:
         Raises:
             RecordingError: Not a file, or not an MCAP file (one line).
         """
-        from mcap.records import Channel, Message, Schema
+        from mcap.records import Attachment, Channel, Message, Schema
 
         p = Path(path)
         if not p.is_file():
@@ -336,6 +341,8 @@ class RecordingReader:
                 schemas[rec.id] = rec
             elif isinstance(rec, Channel):
                 channels[rec.id] = rec
+            elif isinstance(rec, Attachment) and rec.name == "mission.toml":
+                r.config_text = bytes(rec.data).decode(errors="replace")
             elif isinstance(rec, Message):
                 ch = channels.get(rec.channel_id)
                 sc = schemas.get(ch.schema_id) if ch is not None else None
@@ -353,6 +360,10 @@ class RecordingReader:
         if not self._items:
             return 0, 0
         return self._items[0][0], self._items[-1][0]
+
+    @property
+    def overrides(self) -> tuple[str, ...]:
+        return self.meta.overrides if self.meta is not None else ()
 
     def mission_t_s(self, log_time_ns: int) -> float:
         """The mission time of a log time."""
