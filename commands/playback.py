@@ -42,15 +42,18 @@ class Playback:
         transport: Where to publish (the dashboard's bus; not closed here).
         speed: Mission seconds per wall second.
         reset: Called (on the playback thread) before a seek backwards, to start the receiver's state again.
+        pace: Called with the mission seconds per wall second the receiver should carry its clock on at
+            (the speed; 0 while paused), whenever that changes.
     """
 
     def __init__(self, reader: RecordingReader, transport: Transport, *, speed: float = 10.0,
-                 reset: Callable[[], None] | None = None) -> None:
+                 reset: Callable[[], None] | None = None, pace: Callable[[float], None] | None = None) -> None:
         if not speed > 0:
             raise ConfigError(f"--speed must be > 0, got {speed}")
         self.reader = reader
         self._transport = transport
         self._reset = reset
+        self._pace = pace
         self._lock = threading.Lock()  # guards _speed, _playing, _seek_to
         self._speed = speed
         self._playing = True
@@ -70,12 +73,20 @@ class Playback:
     def play(self) -> None:
         with self._lock:
             self._playing = True
+        self._paced()
         self._wake.set()
 
     def pause(self) -> None:
         with self._lock:
             self._playing = False
+        self._paced()
         self._wake.set()
+
+    def _paced(self) -> None:
+        if self._pace is not None:
+            with self._lock:
+                rate = self._speed if self._playing else 0.0
+            self._pace(rate)
 
     @property
     def playing(self) -> bool:
@@ -86,6 +97,7 @@ class Playback:
         if speed > 0:
             with self._lock:
                 self._speed = speed
+            self._paced()
             self._wake.set()
 
     @property
@@ -238,7 +250,8 @@ class ReplaySession:
         self.bus = InMemoryBus()
         self._host, self._port = host, port
         self.dashboard: Any = None
-        self.playback = Playback(reader, self.bus.transport("playback"), speed=speed, reset=self._restart_dashboard)
+        self.playback = Playback(reader, self.bus.transport("playback"), speed=speed, reset=self._restart_dashboard,
+                                 pace=self._pace)
         self._controls: Any = None
 
     def _open_dashboard(self) -> None:
@@ -252,6 +265,12 @@ class ReplaySession:
 
         self._controls = PlaybackPanel(self.dashboard.app.server, self.playback).start()
 
+    def _pace(self, rate: float) -> None:
+        """The dashboard carries its mission clock on between messages at the replay's pace (0: paused)."""
+        app = self.dashboard.app if self.dashboard is not None else None
+        if app is not None:
+            app.state.time_scale = rate  # a float the render thread reads each pass
+
     def _restart_dashboard(self) -> None:
         """A fresh dashboard on the same port (the browser reconnects): the state from the start again."""
         old = self.dashboard
@@ -260,6 +279,7 @@ class ReplaySession:
         if old is not None:
             old.close()
         self._open_dashboard()
+        self._pace(self.playback.speed if self.playback.playing else 0.0)
 
     @property
     def url(self) -> str:
@@ -268,6 +288,7 @@ class ReplaySession:
     def __enter__(self) -> ReplaySession:
         self._open_dashboard()
         self.playback.start()
+        self._pace(self.playback.speed)
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -33,13 +33,13 @@ class PlaybackPanel:
     def start(self) -> PlaybackPanel:
         g, p = self._server.gui, self._p
         span = max(1.0, p.end_s - p.start_s)
-        with g.add_folder("Replay"):
-            self._readout = g.add_markdown(self._text())
+        with g.add_folder("Replay", order=-1.0):  # first in the panel; its readout last, so nothing moves
             self._toggle = g.add_button("Pause")
             speed = f"{p.speed:g}" if f"{p.speed:g}" in SPEEDS else "10"
             self._speed = g.add_dropdown("Speed (x)", SPEEDS, initial_value=speed)
             self._slider = g.add_slider("Mission time (s)", min=p.start_s, max=p.start_s + span,
                                         step=max(1.0, round(span / 500.0)), initial_value=p.position_s)
+            self._readout = g.add_markdown(self._text())
         self._handles = [self._readout, self._toggle, self._speed, self._slider]
         self._toggle.on_click(lambda _: self._on_toggle())
         self._speed.on_update(lambda _: self._p.set_speed(float(self._speed.value)))

@@ -205,8 +205,10 @@ def test_the_emulator_killed_for_a_minute_comes_back_with_its_counts_and_faults(
     ep = next(s for s in sets if s.startswith("runtime.router_listen")).split("=", 1)[1].strip('"')
     scale = 20.0
     # The first restart waits 60 mission seconds; the emulator's own start adds a little.
+    record = out / "mission.mcap"
     argv = fleet_argv("up", str(TWO), "--out", str(out), "--time-scale", str(scale), "--no-dashboard",
-                      "--start-delay", "6", "--timeout", "200", "--restart-delay", str(60.0 / scale), *with_sets(sets))
+                      "--start-delay", "6", "--timeout", "200", "--restart-delay", str(60.0 / scale),
+                      "--record", str(record), *with_sets(sets))
     log = tmp_path / "up.log"
     keys = FleetKeys("emukill")
     with started(argv, log, env=env()) as up:
@@ -262,6 +264,36 @@ def test_the_emulator_killed_for_a_minute_comes_back_with_its_counts_and_faults(
     for v in result["vehicles"].values():
         assert v["complete"] and v["truth"]["fraction_covered"] >= 0.99
         assert v["acomms"]["factors"].get("packets_used", 0) > 0
+    _check_recording(record, ("auv1", "auv2"))
+
+
+def _check_recording(path: Path, vehicles: tuple[str, ...]) -> None:
+    """The recording of ``fleet up --record`` (which lived through the emulator's crash): the mcap reader opens
+    it, every vehicle's map, pose graph and the acoustic events are on schema'd channels, and a sample of
+    every channel's messages is valid against its JSON Schema (Foxglove's own for its well-known types)."""
+    import jsonschema
+    from mcap.reader import make_reader
+
+    per: dict[str, int] = {}
+    with path.open("rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        validators: dict[int, jsonschema.Draft202012Validator] = {}
+        for schema, ch, m in reader.iter_messages():
+            per[ch.topic] = per.get(ch.topic, 0) + 1
+            if per[ch.topic] > 5:
+                continue
+            assert schema is not None and schema.encoding == "jsonschema" and ch.message_encoding == "json"
+            v = validators.setdefault(schema.id, jsonschema.Draft202012Validator(json.loads(schema.data)))
+            v.validate(json.loads(m.data))
+        names = {s.name for s in summary.schemas.values()}
+    assert {"foxglove.Grid", "foxglove.SceneUpdate", "foxglove.PosesInFrame", "foxglove.Log", "fleet.PacketEvent",
+            "fleet.MapImage", "fleet.PoseGraph"} <= names, names
+    for name in vehicles:
+        for topic in (f"/{name}/coverage", f"/{name}/pose_graph", f"/{name}/trajectory", f"/{name}/truth"):
+            assert per.get(topic, 0) > 3, (topic, sorted(per))
+    assert per.get("/fleet/emukill/emulator/events", 0) > 10 and per.get("/acoustic/log", 0) > 10
 
 
 def _wall(line: str) -> float:
