@@ -15,7 +15,8 @@ its vehicle adrift: no propeller, at its depth, carried by the current, as a rea
 stopped sending setpoints (counted ``adrift_steps``). It flies again on the first setpoint computed for a
 keyframe at most ``_FRESH_KEYFRAMES`` old; older ones (a restarted agent catching up on the history) are
 dropped and counted ``stale_guidance``. Setpoints are ordered by the keyframe they were computed for, then
-by the agent's counter (a resend), so a restarted agent's counter starting again at 1 is no problem.
+by the agent's counter (a resend); while adrift any fresh one is taken, so a restarted agent, whose
+counter starts again at 1, steers at once.
 
 Pacing: keyframe ``k`` is stepped at the wall time of mission time ``k * keyframe_s``, an absolute
 deadline (a slow step does not push the later ones back; when behind, the simulator steps at once and
@@ -327,16 +328,18 @@ class FleetSimulator:
                 self.rejections.reject("guidance_vehicle_mismatch", f"{msg.vehicle!r} on {name!r}'s key")
                 continue
             old = self._latest.get(name)
-            if old is not None and (old.finished or (msg.t_s, msg.seq) <= (old.t_s, old.seq)):
+            v = self.vehicles[name]
+            if old is not None and old.finished:
                 continue
+            if not v.adrift and old is not None and (msg.t_s, msg.seq) <= (old.t_s, old.seq):
+                continue  # older than what is flown (a restarted agent's counter starts again: see adrift)
             if not all(math.isfinite(x) for x in (msg.yaw_rad, msg.speed_mps)) or not 0 <= msg.speed_mps <= 10:
                 self.rejections.reject("guidance_out_of_range", f"{msg!r}")
                 continue
-            v = self.vehicles[name]
             if v.adrift and not msg.finished and msg.t_s < (v.index - _FRESH_KEYFRAMES) * self._dt_s - 1e-6:
                 v.stats["stale_guidance"] += 1
                 continue
-            v.adrift = False
+            v.adrift = False  # a fresh setpoint from whoever steers it now
             self._latest[name] = msg
             sent = v.published_wall.pop(round(msg.t_s / self._dt_s), None)
             if sent is not None and not msg.finished:

@@ -2,13 +2,24 @@
 
 :class:`VehicleAgent` runs the loop of :mod:`vehicle_agent.agent_core` against a
 :class:`~vehicle_agent.drivers.port.VehicleDriver` (``sim``: :class:`~vehicle_agent.drivers.sim.SimDriver`;
-``mavlink``: ``vehicle_agent.drivers.mavlink.driver.MavlinkVehicleDriver``)::
+``mavlink``: ``vehicle_agent.drivers.mavlink.driver.MavlinkVehicleDriver``), every input of the core
+going through its journal first (:class:`~vehicle_agent.runtime.journaled_core.JournaledCore`)::
 
     out = core.command()  ->  driver.command(out)
-    for each keyframe the driver measured: core.on_frame(frame); out = core.command() -> driver.command(out);
-                                           a TDMA slot due? transmit core.make_packet(slot);
+    for each keyframe the driver measured: core.on_frame(frame); out = core.command();
+                                           a TDMA slot due? packet = core.make_packet(slot)
+                                           newest frame of the poll? driver.command(out); transmit packet
                                            every arrival up to the frame's time -> core.on_arrival(rx)
-    then at most one telemetry message
+    then a checkpoint when due, and at most one telemetry message
+
+**Resuming.** With a journal (``OUT/journal/agent-<name>/``, ``--journal``), a restarted agent replays it
+into its core before anything else (the driver follows: the sim driver asks the simulator's history for
+the keyframes after the last one replayed; the MAVLink driver stretches its first keyframe back over the
+gap, as unmeasured motion), publishes its resumed telemetry at once, and carries on. Only the newest
+keyframe of a poll sends its guidance (older ones are history being caught up on), and a slot met too late
+for its packet to fit the slot on the channel is not sent (``tx_late``): no stale setpoints, no catch-up
+burst. A transmission with no router to take it is refused here too (``tx_no_router``). The counters the
+traffic accounting needs are journaled with the inputs, so they survive the restart.
 
 The guidance for the next keyframe goes out before anything that can take long: an arrival's global
 update (window re-solve and coverage recompute) or telemetry encoding. The simulator steps the next
