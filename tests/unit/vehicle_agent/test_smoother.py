@@ -368,6 +368,10 @@ def test_fix_before_the_window_start_is_rejected() -> None:
 
 def test_gtsam_failure_is_an_estimator_error(monkeypatch: pytest.MonkeyPatch) -> None:
     sm, truth = _dead_reckoned(20)
+    # A teammate's pose hands the window to GTSAM.
+    sm.add_foreign_node(int(gtsam.symbol("A", 0)), gtsam.Pose2(5.0, 5.0, 0.0), anchor=20)
+    sm.add_factor(gtsam.PriorFactorPose2(int(gtsam.symbol("A", 0)), gtsam.Pose2(5.0, 5.0, 0.0), gtsam.noiseModel.Isotropic.Sigma(3, 1.0)))
+    assert sm.uses_graph
     sm.add_position_fix(20, _fix(np.random.default_rng(1), 20, truth[20]))
 
     def broken(*args: object) -> object:
@@ -382,3 +386,103 @@ def test_gtsam_failure_is_an_estimator_error(monkeypatch: pytest.MonkeyPatch) ->
     assert sm.global_update_pending and sm.window_size == 21
     monkeypatch.undo()
     assert sm.optimize() is not None
+
+
+def test_a_diverging_chain_solve_is_an_estimator_error(monkeypatch: pytest.MonkeyPatch) -> None:
+    import vehicle_agent.smoother as smoother_module
+
+    sm, truth = _dead_reckoned(20)
+    sm.add_position_fix(20, _fix(np.random.default_rng(1), 20, truth[20]))
+    monkeypatch.setattr(smoother_module, "_chain_solve", lambda *args: -1)
+    with pytest.raises(EstimatorError, match="diverged"):
+        sm.optimize()
+    assert sm.global_update_pending and sm.window_size == 21
+    monkeypatch.undo()
+    assert sm.optimize() is not None
+
+
+# ---------------------------------------------------------------------------------------------- back-ends
+
+
+def _graph_twin(sm: TrajectorySmoother) -> TrajectorySmoother:
+    """The same smoother handed to GTSAM (a teammate's pose with a prior of its own, unconnected)."""
+    key = int(gtsam.symbol("A", 0))
+    sm.add_foreign_node(key, gtsam.Pose2(), anchor=sm.num_keyframes - 1)
+    sm.add_factor(gtsam.PriorFactorPose2(key, gtsam.Pose2(), gtsam.noiseModel.Isotropic.Sigma(3, 1.0)))
+    return sm
+
+
+def test_the_chain_back_end_solves_what_gtsam_solves() -> None:
+    """Same mission, one smoother solving its window as a chain, one with GTSAM: the same estimate, the same
+    marginals, the same window moves, before and after marginalisation (the prior a chain leaves)."""
+    rng = np.random.default_rng(77)
+    odos, truth = _mission(rng, 900, turn_sigma_rad=0.03)
+    chain, graph = _smoother(), _graph_twin(_smoother())
+    graph.optimize()  # the teammate's prior alone
+    for k, odo in enumerate(odos, start=1):
+        chain.add_odometry(odo)
+        graph.add_odometry(odo)
+        if k % 150 in (0, 5, 10):
+            fix = _fix(rng, k, truth[k])
+            chain.add_position_fix(k, fix)
+            graph.add_position_fix(k, fix)
+            uc, ug = chain.optimize(), graph.optimize()
+            assert uc is not None and ug is not None
+            assert (uc.window_start_before, uc.window_start) == (ug.window_start_before, ug.window_start)
+            np.testing.assert_allclose(uc.information_gain_nats, ug.information_gain_nats, atol=1e-6)
+            for j in range(chain.window_start, k + 1):
+                bc, bg = chain.belief(j), graph.belief(j)
+                # LM stops at a relative error change of 1e-10, so the two marginalise at points a little apart:
+                # 0.1 mm apart after 900 keyframes.
+                assert math.hypot(bc.east_m - bg.east_m, bc.north_m - bg.north_m) < 1e-3
+                np.testing.assert_allclose(chain.cov_pose(j), graph.cov_pose(j), rtol=1e-3, atol=1e-6)
+    assert not chain.uses_graph and graph.uses_graph and chain.window_start > 400
+
+
+# ---------------------------------------------------------------------------------------------- keyframe cap
+
+
+def test_the_window_never_exceeds_its_cap_and_marginalising_a_chain_changes_no_belief() -> None:
+    rng = np.random.default_rng(21)
+    odos, _ = _mission(rng, 400)
+    capped, free = _smoother(max_window_keyframes=64), _smoother(max_window_keyframes=1000)
+    sizes = []
+    for odo in odos:
+        capped.add_odometry(odo)
+        free.add_odometry(odo)
+        sizes.append(capped.window_size)
+    assert max(sizes) == 64 and min(sizes[100:]) >= 64 - 64 // 8
+    assert capped.window_start > 300 and free.window_start == 0
+    # Dead reckoning only: the marginal prior on the start reproduces the chain exactly.
+    for k in range(capped.window_start, 401):
+        np.testing.assert_allclose(capped.cov_pose(k), free.cov_pose(k), rtol=1e-9, atol=1e-12)
+        bc, bf = capped.belief(k), free.belief(k)
+        assert (bc.east_m, bc.north_m, bc.yaw_rad) == pytest.approx((bf.east_m, bf.north_m, bf.yaw_rad), abs=1e-9)
+
+
+def test_a_capped_window_stays_consistent() -> None:
+    """NEES of the newest position over missions with rare fixes, cap far below the time between fixes."""
+    nees, rel = [], []
+    for seed in range(40):
+        rng = np.random.default_rng(1000 + seed)
+        odos, truth = _mission(rng, 600)
+        sm = _smoother(max_window_keyframes=48)
+        sm_ref = _smoother(max_window_keyframes=1000)
+        for k, odo in enumerate(odos, start=1):
+            sm.add_odometry(odo)
+            sm_ref.add_odometry(odo)
+            if k % 200 == 0:
+                fix = _fix(rng, k, truth[k])
+                for s in (sm, sm_ref):
+                    s.add_position_fix(k, fix)
+                    s.optimize()
+        b = sm.belief(600)
+        d = np.array([b.east_m - truth[600].x(), b.north_m - truth[600].y()])
+        nees.append(float(d @ np.linalg.solve(b.cov_en_m2, d)))
+        ref = sm_ref.belief(600)
+        assert math.hypot(b.east_m - ref.east_m, b.north_m - ref.north_m) < 0.05
+        rel.append(float(np.linalg.norm(b.cov_en_m2 - ref.cov_en_m2) / np.linalg.norm(ref.cov_en_m2)))
+    # The cap fixes old linearisation points: the newest covariance moves by under 2 % (0.6 % measured).
+    assert max(rel) < 0.02, max(rel)
+    # 40 draws of a chi-square with 2 degrees of freedom: the mean is 2 within about +-0.9 (3 sigma).
+    assert 2.0 - 0.9 < float(np.mean(nees)) < 2.0 + 0.9, float(np.mean(nees))
