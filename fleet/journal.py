@@ -47,6 +47,7 @@ import os
 import re
 import threading
 import time
+import weakref
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -152,8 +153,17 @@ def _config_refs(cfg: Config, extra: Mapping[str, Any]) -> dict[str, Any]:
     return refs
 
 
+def _weak_set(items: list[Any]) -> weakref.WeakSet[Any]:
+    return weakref.WeakSet(items)
+
+
 def dump_state(obj: Any, cfg: Config, extra_refs: Mapping[str, Any] | None = None) -> bytes:
-    """``obj`` pickled (the config and ``extra_refs`` by reference) and compressed: a checkpoint's state."""
+    """``obj`` pickled (the config and ``extra_refs`` by reference) and compressed: a checkpoint's state.
+
+    A ``weakref.WeakSet`` (the coverage map keeps its live snapshots in one) is written as the objects it
+    holds at that moment and read back as a weak set of them: they are alive after reading exactly when
+    something else in the state holds them, as before.
+    """
     import pickle
 
     import zstandard
@@ -163,6 +173,11 @@ def dump_state(obj: Any, cfg: Config, extra_refs: Mapping[str, Any] | None = Non
     class _Pickler(pickle.Pickler):
         def persistent_id(self, o: Any) -> str | None:
             return ids.get(id(o))
+
+        def reducer_override(self, o: Any) -> Any:
+            if isinstance(o, weakref.WeakSet):
+                return _weak_set, (list(o),)
+            return NotImplemented
 
     buf = io.BytesIO()
     _Pickler(buf, protocol=pickle.HIGHEST_PROTOCOL).dump(obj)

@@ -292,6 +292,7 @@ def test_router_lists_one_south_region_per_vehicle_and_denies_relaying_tx() -> N
         ["vehicle-b"],
         ["shore-dashboard"],
         ["shore-sim"],
+        ["shore-recorder"],
         None,
     ]
     assert south[-1]["filters"][0]["modes"] == ["client"]
