@@ -28,6 +28,7 @@ __all__ = [
     "CoverageConfig",
     "CurrentConfig",
     "EstimatorConfig",
+    "JournalConfig",
     "MissionConfig",
     "NoiseConfig",
     "PlannerConfig",
@@ -109,10 +110,16 @@ class CoverageConfig:
     pass_credit: PassCredit = "per-pass"
     sample_step_m: float = 0.5
     tile_cells: int = 32
+    # After a global update (per-pass crediting), recompute only the cells of segments whose poses moved
+    # (position, or yaw at the swath edge) or whose position sigma changed by more than this (m); 0 = every
+    # change counts (the same map as a full recompute).
+    recompute_tolerance_m: float = 0.0
 
     def problems(self) -> Iterator[tuple[str, Any, str]]:
         if not self.cell_m > 0:
             yield "cell_m", self.cell_m, "a cell size > 0"
+        if not 0.0 <= self.recompute_tolerance_m <= 1.0:
+            yield "recompute_tolerance_m", self.recompute_tolerance_m, "a distance in [0, 1] m"
         if not 16 <= self.levels <= 1024:
             yield "levels", self.levels, "an integer in [16, 1024]"
         if not 0.5 < self.w_th <= 1.0:
@@ -169,10 +176,15 @@ class EstimatorConfig:
     prior_sigma_deg: float = 2.0
     full_batch: bool = False
     max_contact_age_s: float = 300.0
+    # The most keyframes the window holds, whatever the channel does (none of its contact points, no GPS):
+    # beyond it the oldest are marginalised, an eighth of the cap at a time. Ignored with full_batch.
+    max_window_keyframes: int = 1800
 
     def problems(self) -> Iterator[tuple[str, Any, str]]:
         if not self.max_contact_age_s > 0:
             yield "max_contact_age_s", self.max_contact_age_s, "a duration > 0"
+        if not (isinstance(self.max_window_keyframes, int) and self.max_window_keyframes >= 16):
+            yield "max_window_keyframes", self.max_window_keyframes, "an integer >= 16"
         if not 0.05 <= self.keyframe_s <= 60:
             yield "keyframe_s", self.keyframe_s, "a keyframe interval in [0.05, 60] s"
         if not self.window_epsilon_nats > 0:
@@ -376,6 +388,31 @@ class RuntimeConfig:
 
 
 @dataclass(frozen=True, kw_only=True)
+class JournalConfig:
+    """What makes a crash resumable (the ``[journal]`` table): every agent and the simulator append their
+    inputs to a journal in ``OUT/journal/`` and resume from it; the emulator keeps a checkpoint there.
+
+    Attributes:
+        enabled: Journals on (off: a crashed process starts its survey again from the start).
+        fsync_interval_s: Longest wall time between two fsyncs of a journal (by a thread of its own): a power
+            cut loses at most this much; a killed process loses nothing it committed (every input is
+            committed before it acts). 0: fsync at every commit.
+        checkpoint_every_s: Mission seconds between two checkpoints of a process's state, from which a
+            replay starts instead of the journal's first record; 0: never.
+    """
+
+    enabled: bool = True
+    fsync_interval_s: float = 1.0
+    checkpoint_every_s: float = 600.0
+
+    def problems(self) -> Iterator[tuple[str, Any, str]]:
+        if not 0.0 <= self.fsync_interval_s <= 600.0:
+            yield "fsync_interval_s", self.fsync_interval_s, "an interval in [0, 600] s"
+        if not self.checkpoint_every_s >= 0.0:
+            yield "checkpoint_every_s", self.checkpoint_every_s, "a duration >= 0 s (0: never)"
+
+
+@dataclass(frozen=True, kw_only=True)
 class VehicleConfig:
     """One vehicle: its workspace, start and dynamics (local frame, x east, y north, metres).
 
@@ -447,6 +484,7 @@ class Config:
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     channel: ChannelConfig = field(default_factory=ChannelConfig)
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
+    journal: JournalConfig = field(default_factory=JournalConfig)
     vehicles: Mapping[str, VehicleConfig] = field(default_factory=lambda: {"auv1": VehicleConfig()})
     base_dir: str = "."
 

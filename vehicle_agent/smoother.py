@@ -1,14 +1,22 @@
 """MAP trajectory smoother over Pose2 keyframes with the adaptive sliding window of Paull et al. (2018).
 
-The smoother holds a GTSAM factor graph over the keyframes of the current window ``[window_start, n - 1]``:
+The smoother holds the factor graph over the keyframes of the current window ``[window_start, n - 1]``:
 odometry ``BetweenFactorPose2`` factors, GPS ``PoseTranslationPrior2D`` factors, and one prior on the
 window start (the initial prior on keyframe 0, later the Schur-complement marginal of every state that was
-dropped, kept as a ``LinearContainerFactor``).
+dropped, a ``LinearContainerFactor``).
 
 Between global updates nothing is optimised: the newest pose is dead-reckoned and its marginal covariance
 propagated in O(1). A position fix makes a global update pending; :meth:`TrajectorySmoother.optimize` then
 re-solves the window, recovers every marginal, measures each pose's information gain, moves the window
 start forward (eq. 36/37 of the paper) and marginalises the states older than it.
+
+Two back-ends solve the same graph. While the window holds only the vehicle's own keyframes (one vehicle,
+or a team before its first packet, or one that hears nothing), the graph is a chain and a compiled
+block-tridiagonal Gauss-Newton solves it in place: every marginal comes from the same elimination, in
+O(window) with a small constant, and marginalising is one partial elimination of the chain
+(:mod:`vehicle_agent.chain_solver`). Once a teammate's pose joins (cooperative estimation), the window is
+handed to GTSAM as a factor graph (:mod:`vehicle_agent.window_graph`) and solved by Levenberg-Marquardt
+with ``gtsam.Marginals``.
 
 Frames and conventions: the local frame is x east, y north (metres); yaw is GTSAM's Pose2 theta,
 counter-clockwise from east. Covariances returned by :meth:`TrajectorySmoother.cov_pose` are in GTSAM's
@@ -21,7 +29,6 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
 from typing import Final
 
 import gtsam
@@ -31,43 +38,30 @@ import numpy.typing as npt
 from fleet.config import EstimatorConfig
 from fleet.errors import EstimatorError, NonFiniteReading
 from vehicle_agent.beliefs import Odometry, PoseBelief, PositionFix
+from vehicle_agent.chain_solver import chain_marginal_prior, chain_solve, load_kernels
+from vehicle_agent.window_graph import (
+    GTSAM_ERRORS,
+    WindowGraph,
+    chain_graph,
+    fix_factor,
+    joint_position_cov,
+    pose2,
+    rot,
+)
+from vehicle_agent.window_graph import key as _key
+from vehicle_agent.window_track import GlobalUpdate, WindowTrack
 
-__all__ = ["GlobalUpdate", "TrajectorySmoother"]
+__all__ = ["GlobalUpdate", "TrajectorySmoother", "WindowTrack"]
 
 _log = logging.getLogger(__name__)
 
-# The exceptions GTSAM's pybind11 bindings raise (std::exception subclasses are mapped onto these).
-_GTSAM_ERRORS: Final = (RuntimeError, ValueError, IndexError)
-_LM_RELATIVE_TOL: Final = 1e-10
-_LM_ABSOLUTE_TOL: Final = 1e-10
-_LM_MAX_ITERATIONS: Final = 100
+_GN_STEP_TOL: Final = 1e-10  # chain back-end: converged when no pose moves more than this (m, rad)
+_GN_MAX_ITERATIONS: Final = 50
+
+F64Array = npt.NDArray[np.float64]
 
 
-def _key(k: int) -> int:
-    """GTSAM key of keyframe ``k``."""
-    return int(gtsam.symbol("x", k))
-
-
-@dataclass(frozen=True, slots=True)
-class GlobalUpdate:
-    """What one global update changed, for the coverage engine to replay.
-
-    Attributes:
-        window_start_before: window start before the update; ``beliefs[i]`` is keyframe
-            ``window_start_before + i``.
-        window_start: the new window start t_sw (keyframes older than it were marginalised).
-        beliefs: beliefs of keyframes ``window_start_before .. n - 1`` after the update (before
-            marginalisation, so the oldest ones are still the smoothed MAP estimates).
-        information_gain_nats: (m,) entropy decrease of each of those poses' position, nats.
-    """
-
-    window_start_before: int
-    window_start: int
-    beliefs: tuple[PoseBelief, ...]
-    information_gain_nats: npt.NDArray[np.float64]
-
-
-def _checked_cov(cov: npt.ArrayLike, what: str) -> npt.NDArray[np.float64]:
+def _checked_cov(cov: npt.ArrayLike, what: str) -> F64Array:
     """A (3, 3) symmetric positive definite covariance, or EstimatorError / NonFiniteReading."""
     c = np.array(cov, dtype=np.float64)
     if c.shape != (3, 3):
@@ -84,11 +78,35 @@ def _checked_cov(cov: npt.ArrayLike, what: str) -> npt.NDArray[np.float64]:
     return c
 
 
-def _rot(yaw_rad: float) -> npt.NDArray[np.float64]:
-    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-    return np.array([[c, -s], [s, c]])
+def _sqrt_information(cov: F64Array) -> F64Array:
+    """Upper-triangular R with Rᵀ R = cov⁻¹ (the whitening GTSAM's Gaussian noise model applies)."""
+    out: F64Array = np.linalg.cholesky(np.linalg.inv(cov)).T
+    return out
 
 
+class _Rows:
+    """Growable (n, *shape) float64 rows, oldest first (the window's per-keyframe arrays)."""
+
+    def __init__(self, shape: tuple[int, ...], capacity: int = 256) -> None:
+        self._a: F64Array = np.zeros((capacity, *shape))
+        self.n = 0
+
+    @property
+    def a(self) -> F64Array:
+        """The rows in use (a view)."""
+        return self._a[: self.n]
+
+    def append(self, row: npt.ArrayLike) -> None:
+        if self.n == self._a.shape[0]:
+            grown = np.zeros((2 * self._a.shape[0], *self._a.shape[1:]))
+            grown[: self.n] = self._a[: self.n]
+            self._a = grown
+        self._a[self.n] = row
+        self.n += 1
+
+    def drop_front(self, count: int) -> None:
+        self._a[: self.n - count] = self._a[count : self.n]
+        self.n -= count
 class TrajectorySmoother:
     """MAP smoother over a Pose2 trajectory with an adaptive sliding window and real marginalisation.
 
@@ -97,9 +115,15 @@ class TrajectorySmoother:
 
     Concurrency: not thread-safe; owned by the one thread that runs the vehicle's estimator.
 
-    Cost: :meth:`add_odometry` is O(1) (appends one factor and one value, propagates one 3x3 covariance).
-    :meth:`optimize` is O(window size): a batch Levenberg–Marquardt solve, a Bayes-tree marginal for every
-    window pose, and a partial elimination of the dropped states.
+    Window cap: the window never holds more than ``cfg.max_window_keyframes`` keyframes. When a new keyframe
+    would exceed it, the oldest eighth of the cap is marginalised at once (as a global update marginalises),
+    so the cost of a global update stays bounded however long the vehicle goes without a fix or a packet.
+
+    Cost: :meth:`add_odometry` is O(1) (propagates one 3x3 covariance; amortised O(1) for the cap's
+    marginalisation). :meth:`optimize` is O(window size): on the chain back-end a compiled Gauss-Newton
+    (usually one or two iterations from the previous solution) and one backward pass for every marginal;
+    with teammates' poses a GTSAM Levenberg–Marquardt solve and a Bayes-tree marginal for every window pose.
+    Marginalising is a partial elimination of the dropped states.
     """
 
     def __init__(
@@ -115,7 +139,7 @@ class TrajectorySmoother:
         """Start the trajectory at keyframe 0.
 
         Args:
-            cfg: estimator settings (window threshold, default prior, full-batch switch).
+            cfg: estimator settings (window threshold, default prior, full-batch switch, window cap).
             t0_s: time of keyframe 0 (s).
             east_m, north_m: prior mean position, local frame (m).
             yaw_rad: prior mean yaw, counter-clockwise from east.
@@ -133,28 +157,36 @@ class TrajectorySmoother:
             prior_cov = np.diag([sm * sm, sm * sm, sr * sr])
         cov0 = _checked_cov(prior_cov, "prior")
         self._cfg = cfg
-        pose0 = gtsam.Pose2(east_m, north_m, yaw_rad)
         try:
-            prior = gtsam.PriorFactorPose2(_key(0), pose0, gtsam.noiseModel.Gaussian.Covariance(cov0))
-            self._graph = gtsam.NonlinearFactorGraph()
-            self._graph.add(prior)
-            self._values = gtsam.Values()
-            self._values.insert(_key(0), pose0)
-        except _GTSAM_ERRORS as exc:
+            pose0 = gtsam.Pose2(east_m, north_m, yaw_rad)
+        except GTSAM_ERRORS as exc:
             raise EstimatorError(f"gtsam rejected the prior: {exc}") from exc
-        # Every factor of the window with the keys it touches, in insertion order; marginalisation splits
-        # this list instead of querying the graph.
-        self._factors: list[tuple[frozenset[int], gtsam.NonlinearFactor]] = [(frozenset([_key(0)]), prior)]
-        # Foreign nodes (teammates' poses at communication times, cooperative estimation): GTSAM key ->
-        # the own keyframe they hang on for the window (marginalised with it unless marked live).
-        self._foreign: dict[int, int] = {}
-        self._live: set[int] = set()
         self._start = 0
-        # Per window keyframe (index k - window_start): time (s), mean pose, marginal covariance (3, 3) in
-        # Pose2 tangent order. Covariances are the last global update's marginals, propagated for newer ones.
-        self._times: list[float] = [float(t0_s)]
-        self._poses: list[gtsam.Pose2] = [pose0]
-        self._covs: list[npt.NDArray[np.float64]] = [cov0]
+        # Per window keyframe (row k - window_start): time (s), mean pose (x, y, theta), marginal covariance
+        # (3, 3) in Pose2 tangent order (the last global update's marginals, propagated for newer ones), and
+        # the odometry that reached it (row 0's is unused): value, covariance, square-root information.
+        self._times = _Rows(())
+        self._x = _Rows((3,))
+        self._covs = _Rows((3, 3))
+        self._odo = _Rows((3,))
+        self._odo_cov = _Rows((3, 3))
+        self._odo_l = _Rows((3, 3))
+        self._times.append(float(t0_s))
+        self._x.append((pose0.x(), pose0.y(), pose0.theta()))
+        self._covs.append(cov0)
+        self._odo.append(np.zeros(3))
+        self._odo_cov.append(np.eye(3))
+        self._odo_l.append(np.eye(3))
+        self._last = pose0  # the newest pose, composed as GTSAM composes
+        self._fixes: list[tuple[int, float, float, float]] = []  # (keyframe, east, north, sigma)
+        # The prior on the window start: R Log(anchor⁻¹ x) - b (square-root information R); until the first
+        # marginalisation, the initial prior (mean, covariance).
+        self._prior: tuple[F64Array, F64Array, F64Array] = (
+            np.array([pose0.x(), pose0.y(), pose0.theta()]), _sqrt_information(cov0), np.zeros(3)
+        )
+        self._initial_prior: tuple[gtsam.Pose2, F64Array] | None = (pose0, cov0)
+        # GTSAM back-end, from the first teammate's pose on (cooperative estimation).
+        self._graph: WindowGraph | None = None
         self._pending = False
 
     # ------------------------------------------------------------------------------------------ properties
@@ -162,7 +194,7 @@ class TrajectorySmoother:
     @property
     def num_keyframes(self) -> int:
         """Number of keyframes since the start of the mission, n (the newest is n - 1)."""
-        return self._start + len(self._poses)
+        return self._start + self._x.n
 
     @property
     def window_start(self) -> int:
@@ -172,12 +204,17 @@ class TrajectorySmoother:
     @property
     def window_size(self) -> int:
         """Number of keyframes in the window."""
-        return len(self._poses)
+        return self._x.n
 
     @property
     def global_update_pending(self) -> bool:
         """Whether a position fix arrived since the last :meth:`optimize`."""
         return self._pending
+
+    @property
+    def uses_graph(self) -> bool:
+        """Whether the window is solved by GTSAM (teammates' poses joined it) rather than as a chain."""
+        return self._graph is not None
 
     # ------------------------------------------------------------------------------------------ measurements
 
@@ -187,6 +224,9 @@ class TrajectorySmoother:
         O(1): no optimisation. The new mean is the previous mean composed with the odometry; its marginal
         covariance is ``Ad(Δ⁻¹) Σ_{n-1} Ad(Δ⁻¹)ᵀ + Q`` (GTSAM's right-perturbation convention), which is
         exactly what ``gtsam.Marginals`` gives on the same chain at the composed means.
+
+        When the window would exceed ``cfg.max_window_keyframes``, its oldest keyframes are marginalised
+        (the window start moves; the caller's map follows it, :class:`~vehicle_agent.coverage_estimator.CoverageEstimator`).
 
         Returns:
             The new keyframe's index.
@@ -199,21 +239,24 @@ class TrajectorySmoother:
             raise NonFiniteReading("odometry holds NaN or infinity")
         q = _checked_cov(odo.cov, "odometry")
         k = self.num_keyframes
-        delta = gtsam.Pose2(odo.dx_m, odo.dy_m, odo.dtheta_rad)
         try:
-            factor = gtsam.BetweenFactorPose2(
-                _key(k - 1), _key(k), delta, gtsam.noiseModel.Gaussian.Covariance(q)
-            )
-            pose = self._poses[-1].compose(delta)
-            self._graph.add(factor)
-            self._values.insert(_key(k), pose)
+            delta = gtsam.Pose2(odo.dx_m, odo.dy_m, odo.dtheta_rad)
+            pose = self._last.compose(delta)
             ad = delta.inverse().AdjointMap()
-        except _GTSAM_ERRORS as exc:
+            if self._graph is not None:
+                self._graph.add_odometry(k, delta, q, pose)
+        except GTSAM_ERRORS as exc:
             raise EstimatorError(f"gtsam rejected odometry to keyframe {k}: {exc}") from exc
-        self._factors.append((frozenset([_key(k - 1), _key(k)]), factor))
         self._times.append(float(odo.t_s))
-        self._poses.append(pose)
-        self._covs.append(ad @ self._covs[-1] @ ad.T + q)
+        self._x.append((pose.x(), pose.y(), pose.theta()))
+        self._covs.append(ad @ self._covs.a[-1] @ ad.T + q)
+        self._odo.append((delta.x(), delta.y(), delta.theta()))
+        self._odo_cov.append(q)
+        self._odo_l.append(_sqrt_information(q))
+        self._last = pose
+        cap = self._cfg.max_window_keyframes
+        if not self._cfg.full_batch and self.window_size > cap:
+            self._marginalize_before(self.num_keyframes - (cap - cap // 8))
         return k
 
     def add_position_fix(self, k: int, fix: PositionFix) -> None:
@@ -229,14 +272,12 @@ class TrajectorySmoother:
         if not fix.sigma_m > 0:
             raise EstimatorError(f"position fix sigma_m must be > 0, got {fix.sigma_m}")
         self._check_in_window(k, "position fix")
-        try:
-            factor = gtsam.PoseTranslationPrior2D(
-                _key(k), np.array([fix.east_m, fix.north_m]), gtsam.noiseModel.Isotropic.Sigma(2, fix.sigma_m)
-            )
-            self._graph.add(factor)
-        except _GTSAM_ERRORS as exc:
-            raise EstimatorError(f"gtsam rejected the position fix on keyframe {k}: {exc}") from exc
-        self._factors.append((frozenset([_key(k)]), factor))
+        if self._graph is not None:
+            try:
+                self._graph.add(frozenset([_key(k)]), fix_factor(k, fix.east_m, fix.north_m, fix.sigma_m))
+            except GTSAM_ERRORS as exc:
+                raise EstimatorError(f"gtsam rejected the position fix on keyframe {k}: {exc}") from exc
+        self._fixes.append((int(k), float(fix.east_m), float(fix.north_m), float(fix.sigma_m)))
         self._pending = True
 
     # ------------------------------------------------------------------------------------------ foreign nodes
@@ -254,30 +295,34 @@ class TrajectorySmoother:
         Raises:
             ValueError: the key exists, or ``anchor`` is not in the window.
         """
-        if key in self._foreign or self._values.exists(key):
+        if self.has_node(key):
             raise ValueError(f"foreign node {gtsam.DefaultKeyFormatter(key)} exists")
         self._check_in_window(anchor, "foreign node anchor")
-        try:
-            self._values.insert(key, pose)
-        except _GTSAM_ERRORS as exc:
-            raise EstimatorError(f"gtsam rejected foreign node {key}: {exc}") from exc
-        self._foreign[key] = int(anchor)
+        self._to_graph().add_foreign_node(key, pose, anchor)
 
     def has_node(self, key: int) -> bool:
         """Whether ``key`` (own or foreign) is a variable of the window."""
-        return bool(self._values.exists(key))
+        if self._graph is not None and key in self._graph.foreign:
+            return True
+        sym = gtsam.Symbol(key)
+        return sym.chr() == ord("x") and self._start <= sym.index() < self.num_keyframes
 
     def set_live_foreign(self, keys: set[int]) -> None:
         """The foreign nodes later factors may still attach to; they survive marginalisation."""
-        self._live = {k for k in keys if k in self._foreign}
+        if self._graph is not None:
+            self._graph.live = {k for k in keys if k in self._graph.foreign}
 
     def foreign_pose(self, key: int) -> gtsam.Pose2:
         """Current estimate of a foreign node."""
-        return self._values.atPose2(key)
+        if self._graph is None or key not in self._graph.foreign:
+            raise ValueError(f"foreign node {gtsam.DefaultKeyFormatter(key)} is not in the window")
+        return self._graph.values.atPose2(key)
 
     def foreign_nodes(self) -> dict[int, gtsam.Pose2]:
         """Every foreign node still in the window with its current estimate."""
-        return {k: self._values.atPose2(k) for k in self._foreign}
+        if self._graph is None:
+            return {}
+        return {k: self._graph.values.atPose2(k) for k in self._graph.foreign}
 
     def add_factor(self, factor: gtsam.NonlinearFactor) -> None:
         """Add a factor over own keyframes and/or foreign nodes of the window; a global update is pending.
@@ -287,11 +332,20 @@ class TrajectorySmoother:
         """
         keys = frozenset(int(k) for k in factor.keys())
         for k in keys:
-            if not self._values.exists(k):
+            if not self.has_node(k):
                 raise ValueError(f"factor touches {gtsam.DefaultKeyFormatter(k)}, which is not in the window")
-        self._graph.add(factor)
-        self._factors.append((keys, factor))
+        self._to_graph().add(keys, factor)
         self._pending = True
+
+    def _to_graph(self) -> WindowGraph:
+        """Hand the window to the GTSAM back-end (once): its graph and values, from the chain's state."""
+        if self._graph is None:
+            self._graph = self._chain_graph()
+        return self._graph
+
+    def _chain_graph(self) -> WindowGraph:
+        """The chain's factors and current estimate as a GTSAM graph (the same costs the chain solves)."""
+        return chain_graph(self._start, self._x.a, self._odo.a, self._odo_cov.a, self._fixes, self._prior, self._initial_prior)
 
     # ------------------------------------------------------------------------------------------ global update
 
@@ -308,30 +362,18 @@ class TrajectorySmoother:
             pending.
 
         Raises:
-            EstimatorError: GTSAM failed or produced a non-finite estimate. A failed solve leaves the
+            EstimatorError: the solve failed or produced a non-finite estimate. A failed solve leaves the
                 smoother as it was, with the fix still pending.
         """
         if not self._pending:
             return None
         start_before, n = self._start, self.num_keyframes
-        keys = [_key(k) for k in range(start_before, n)]
-        covs_before = np.array(self._covs)
-        try:
-            params = gtsam.LevenbergMarquardtParams()
-            params.setRelativeErrorTol(_LM_RELATIVE_TOL)
-            params.setAbsoluteErrorTol(_LM_ABSOLUTE_TOL)
-            params.setMaxIterations(_LM_MAX_ITERATIONS)
-            result = gtsam.LevenbergMarquardtOptimizer(self._graph, self._values, params).optimize()
-            marginals = gtsam.Marginals(self._graph, result)
-            covs_after = np.array([marginals.marginalCovariance(key) for key in keys])
-            poses = [result.atPose2(key) for key in keys]
-        except _GTSAM_ERRORS as exc:
-            raise EstimatorError(
-                f"window solve over keyframes {start_before}..{n - 1} failed: {exc}"
-            ) from exc
-        if not np.all(np.isfinite(covs_after)) or not all(
-            math.isfinite(p.x()) and math.isfinite(p.y()) and math.isfinite(p.theta()) for p in poses
-        ):
+        covs_before = self._covs.a.copy()
+        if self._graph is not None:
+            x, covs_after = self._graph.solve(start_before, n)
+        else:
+            x, covs_after = self._solve_chain()
+        if not (np.all(np.isfinite(covs_after)) and np.all(np.isfinite(x))):
             raise EstimatorError(f"window solve over keyframes {start_before}..{n - 1} is not finite")
 
         # Information gain per pose. The paper's eq. 37 thresholds the *difference* of covariance
@@ -345,11 +387,11 @@ class TrajectorySmoother:
             raise EstimatorError(f"window marginals over keyframes {start_before}..{n - 1} are degenerate")
         gain = 0.5 * np.log(det_before / det_after)
 
-        self._values = result
-        self._poses = poses
-        self._covs = list(covs_after)
+        self._x.a[:] = x
+        self._covs.a[:] = covs_after
+        self._last = pose2(x[-1])
         self._pending = False
-        beliefs = tuple(self.belief(k) for k in range(start_before, n))
+        track = self.track(start_before, n)
 
         t_sw = start_before
         if not self._cfg.full_batch:
@@ -367,63 +409,59 @@ class TrajectorySmoother:
             t_sw,
             float(gain.max()),
         )
-        return GlobalUpdate(
-            window_start_before=start_before, window_start=t_sw, beliefs=beliefs, information_gain_nats=gain
+        return GlobalUpdate(window_start_before=start_before, window_start=t_sw, track=track, information_gain_nats=gain)
+
+    def _fix_arrays(self) -> tuple[npt.NDArray[np.int64], F64Array, F64Array]:
+        """The window's fixes: (window row, (east, north), sigma)."""
+        m = len(self._fixes)
+        idx = np.array([k - self._start for k, _, _, _ in self._fixes], dtype=np.int64).reshape(m)
+        z = np.array([(e, n) for _, e, n, _ in self._fixes], dtype=np.float64).reshape(m, 2)
+        s = np.array([sg for _, _, _, sg in self._fixes], dtype=np.float64).reshape(m)
+        return idx, z, s
+
+    def _solve_chain(self) -> tuple[F64Array, F64Array]:
+        """Gauss-Newton on the chain from the current estimate; (poses (m, 3), marginals (m, 3, 3))."""
+        m = self.window_size
+        x = np.ascontiguousarray(self._x.a.copy())
+        covs = np.empty((m, 3, 3))
+        fi, fz, fs = self._fix_arrays()
+        anchor, r, b = self._prior
+        its = chain_solve(
+            x, m, np.ascontiguousarray(self._odo.a), np.ascontiguousarray(self._odo_l.a), fi, fz, fs, anchor, r, b,
+            self._initial_prior is None, covs, _GN_MAX_ITERATIONS, _GN_STEP_TOL,
         )
+        if its < 0:
+            raise EstimatorError(f"window solve over keyframes {self._start}..{self.num_keyframes - 1} diverged")
+        return x, covs
 
     def _marginalize_before(self, t_sw: int) -> None:
         """Marginalise keyframes ``window_start .. t_sw - 1`` (and the foreign nodes hanging on them).
 
         Linearises the factors touching the dropped states at the current estimate and eliminates those
         states (Schur complement); what remains is one Gaussian factor over ``t_sw`` and the live foreign
-        nodes those factors reach (the joint prior over every vehicle), kept as ``LinearContainerFactor``
-        anchored at their current estimates.
+        nodes those factors reach (the joint prior over every vehicle).
         """
-        dropped = {_key(k) for k in range(self._start, t_sw)}
-        dropped |= {k for k, anchor in self._foreign.items() if anchor < t_sw and k not in self._live}
-        old = gtsam.NonlinearFactorGraph()
-        kept: list[tuple[frozenset[int], gtsam.NonlinearFactor]] = []
-        frontier: set[int] = set()
-        for keys, factor in self._factors:
-            if keys & dropped:
-                old.add(factor)
-                frontier |= keys - dropped
-            else:
-                kept.append((keys, factor))
-        try:
-            linear = old.linearize(self._values)
-            ordering = gtsam.Ordering()
-            for k in range(self._start, t_sw):
-                ordering.push_back(_key(k))
-            for k in sorted(dropped - {_key(k) for k in range(self._start, t_sw)}):
-                ordering.push_back(k)
-            _, remaining = linear.eliminatePartialMultifrontal(ordering)
-            anchor = gtsam.Values()
-            for k in sorted(frontier):
-                anchor.insert(k, self._values.atPose2(k))
-            priors: list[tuple[frozenset[int], gtsam.NonlinearFactor]] = []
-            for i in range(remaining.size()):
-                gf = remaining.at(i)
-                if gf is not None:
-                    lcf = gtsam.LinearContainerFactor(gf, anchor)
-                    priors.append((frozenset(int(k) for k in lcf.keys()), lcf))
-            graph = gtsam.NonlinearFactorGraph()
-            for _, factor in priors + kept:
-                graph.add(factor)
-            for k in dropped:
-                self._values.erase(k)
-        except _GTSAM_ERRORS as exc:
-            raise EstimatorError(f"marginalising keyframes {self._start}..{t_sw - 1} failed: {exc}") from exc
-        if not priors:
-            raise EstimatorError(f"marginalising keyframes {self._start}..{t_sw - 1} left no prior on {t_sw}")
         drop = t_sw - self._start
-        self._graph = graph
-        self._factors = priors + kept
-        for k in dropped:
-            self._foreign.pop(k, None)
-        for k in self._foreign:  # live nodes older than the window now hang on its start
-            self._foreign[k] = max(self._foreign[k], t_sw)
-        del self._times[:drop], self._poses[:drop], self._covs[:drop]
+        if self._graph is None:
+            fi, fz, fs = self._fix_arrays()
+            anchor, r, b = self._prior
+            lam, grad = chain_marginal_prior(
+                np.ascontiguousarray(self._x.a), drop, np.ascontiguousarray(self._odo.a),
+                np.ascontiguousarray(self._odo_l.a), fi, fz, fs, anchor, r, b, self._initial_prior is None,
+            )
+            try:
+                r_new: F64Array = np.asarray(np.linalg.cholesky(lam).T, dtype=np.float64)  # Rᵀ R = Λ
+            except np.linalg.LinAlgError as exc:
+                raise EstimatorError(f"marginalising keyframes {self._start}..{t_sw - 1} left no prior on {t_sw}") from exc
+            # ½ ‖R δ − b‖² = ½ δᵀ Λ δ + gᵀ δ + const: b = −R⁻ᵀ g.
+            b_new: F64Array = np.asarray(np.linalg.solve(r_new.T, -grad), dtype=np.float64)
+            self._prior = (self._x.a[drop].copy(), r_new, b_new)
+            self._initial_prior = None
+        else:
+            self._graph.marginalize(self._start, t_sw)
+        self._fixes = [f for f in self._fixes if f[0] >= t_sw]
+        for rows in (self._times, self._x, self._covs, self._odo, self._odo_cov, self._odo_l):
+            rows.drop_front(drop)
         self._start = t_sw
 
     # ------------------------------------------------------------------------------------------ queries
@@ -435,27 +473,43 @@ class TrajectorySmoother:
             ValueError: ``k`` is not in the window.
         """
         i = self._check_in_window(k, "belief")
-        pose = self._poses[i]
-        yaw = pose.theta()
+        x = self._x.a[i]
+        yaw = float(x[2])
         # GTSAM's Pose2 marginal is in the body tangent frame (x = x_hat * Exp(xi)); the position part of xi
         # maps to the world as R(yaw) xi_xy, so Σ_en = R Σ_xy Rᵀ.
-        r = _rot(yaw)
-        cov_en = r @ self._covs[i][:2, :2] @ r.T
+        r = rot(yaw)
+        cov_en = r @ self._covs.a[i][:2, :2] @ r.T
         cov_en = 0.5 * (cov_en + cov_en.T)
         cov_en.flags.writeable = False
-        return PoseBelief(
-            t_s=self._times[i], east_m=pose.x(), north_m=pose.y(), yaw_rad=yaw, cov_en_m2=cov_en
-        )
+        return PoseBelief(t_s=float(self._times.a[i]), east_m=float(x[0]), north_m=float(x[1]), yaw_rad=yaw, cov_en_m2=cov_en)
 
-    def cov_pose(self, k: int) -> npt.NDArray[np.float64]:
+    def track(self, k0: int, k1: int) -> WindowTrack:
+        """Beliefs of keyframes ``k0 .. k1 - 1`` (in the window) as arrays, position covariance (east, north).
+
+        Raises:
+            ValueError: a keyframe is not in the window.
+        """
+        i0 = self._check_in_window(k0, "track")
+        i1 = self._check_in_window(k1 - 1, "track") + 1
+        x = self._x.a[i0:i1]
+        c = self._covs.a[i0:i1]
+        cs, sn = np.cos(x[:, 2]), np.sin(x[:, 2])
+        a, b, d = c[:, 0, 0], 0.5 * (c[:, 0, 1] + c[:, 1, 0]), c[:, 1, 1]
+        # R Σ Rᵀ with R = [[c, -s], [s, c]], written out.
+        ee = cs * cs * a - 2.0 * cs * sn * b + sn * sn * d
+        en = cs * sn * (a - d) + (cs * cs - sn * sn) * b
+        nn = sn * sn * a + 2.0 * cs * sn * b + cs * cs * d
+        return WindowTrack(self._times.a[i0:i1].copy(), x[:, 0].copy(), x[:, 1].copy(), x[:, 2].copy(), np.stack([ee, en, nn], axis=1))
+
+    def cov_pose(self, k: int) -> F64Array:
         """(3, 3) marginal covariance of keyframe ``k``, Pose2 tangent order (x, y, theta), body frame.
 
         Raises:
             ValueError: ``k`` is not in the window.
         """
-        return self._covs[self._check_in_window(k, "cov_pose")].copy()
+        return self._covs.a[self._check_in_window(k, "cov_pose")].copy()
 
-    def joint_position_cov(self, keys: list[int]) -> npt.NDArray[np.float64]:
+    def joint_position_cov(self, keys: list[int]) -> F64Array:
         """(2m, 2m) joint covariance of the positions of ``keys`` (own or foreign), local (east, north) frame.
 
         Solved from the window's graph at the current estimate (a full marginal computation: for tests and
@@ -466,24 +520,14 @@ class TrajectorySmoother:
             EstimatorError: GTSAM failed.
         """
         for k in keys:
-            if not self._values.exists(k):
+            if not self.has_node(k):
                 raise ValueError(f"joint_position_cov: {gtsam.DefaultKeyFormatter(k)} is not in the window")
-        m = len(keys)
-        out: npt.NDArray[np.float64] = np.zeros((2 * m, 2 * m))
-        try:
-            joint = gtsam.Marginals(self._graph, self._values).jointMarginalCovariance(gtsam.KeyVector(keys))
-            rots = [_rot(self._values.atPose2(k).theta()) for k in keys]
-            for i, ki in enumerate(keys):
-                for j, kj in enumerate(keys):
-                    block = np.asarray(joint.at(ki, kj))[:2, :2]
-                    out[2 * i : 2 * i + 2, 2 * j : 2 * j + 2] = rots[i] @ block @ rots[j].T
-        except _GTSAM_ERRORS as exc:
-            raise EstimatorError(f"joint marginal of {m} poses failed: {exc}") from exc
-        return 0.5 * (out + out.T)
+        graph = self._graph if self._graph is not None else self._chain_graph()
+        return joint_position_cov(graph.graph, graph.values, keys)
 
     def trace_position_cov(self, k: int) -> float:
         """Trace of keyframe ``k``'s position covariance (m²); the same in body and world frames."""
-        c = self._covs[self._check_in_window(k, "trace_position_cov")]
+        c = self._covs.a[self._check_in_window(k, "trace_position_cov")]
         return float(c[0, 0] + c[1, 1])
 
     def _check_in_window(self, k: int, what: str) -> int:
@@ -492,3 +536,6 @@ class TrajectorySmoother:
         if not isinstance(k, int | np.integer) or not self._start <= k < n:
             raise ValueError(f"{what}: keyframe {k!r} is not in the window [{self._start}, {n - 1}]")
         return int(k) - self._start
+
+
+load_kernels()
