@@ -54,7 +54,7 @@ def _truth_at(path: Path, t_s: float) -> tuple[float, float]:
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(200)
+@pytest.mark.timeout(240)
 def test_a_restarted_mavlink_agent_resumes_from_its_journal_not_from_the_configured_start(tmp_path: Path) -> None:
     ep = f"tcp/127.0.0.1:{free_port()}"
     sets = ['vehicles.auv1.workspace="50,-60:110,-60:110,-160:50,-160"',
@@ -66,14 +66,20 @@ def test_a_restarted_mavlink_agent_resumes_from_its_journal_not_from_the_configu
     argv = fleet_argv("up", str(CONFIG), "--out", str(out), "--no-dashboard", "--time-scale", "20",
                       "--start-delay", "5", "--timeout", "150", *with_sets(sets))
     log = tmp_path / "up.log"
+    start = (70.0, -30.0)  # vehicles.auv1's configured start: where a restart without a journal believed it was
+
+    def far(s: Status) -> bool:
+        return bool(np.hypot(s.east_m - start[0], s.north_m - start[1]) > 75.0)
+
     with started(argv, log, env=env()) as up:
         client = _client(ep)
         statuses = Recorder()
         client.subscribe(FleetKeys("mavresume").telemetry("auv1", "status"),
                          lambda k, p: statuses.add((time.monotonic(), decode(p, Status))))
         try:
-            assert wait_for(lambda: any(s.t_s > 200 and s.mode == "leg" for _, s in statuses.snapshot()), 90.0), \
-                log.read_text()
+            # Killed on a leg far from its configured start, so that a restart from the start would show.
+            assert wait_for(lambda: any(s.t_s > 200 and s.mode == "leg" and far(s) for _, s in statuses.snapshot()),
+                            120.0), log.read_text()
             pid = int(re.findall(r"^agent auv1: .*pid (\d+)", log.read_text(), flags=re.M)[-1])
             os.kill(pid, signal.SIGKILL)
             killed = time.monotonic()
@@ -93,7 +99,6 @@ def test_a_restarted_mavlink_agent_resumes_from_its_journal_not_from_the_configu
     e, n = _truth_at(out / "mavsim_auv1.csv", after.t_s)
     err = float(np.hypot(after.east_m - e, after.north_m - n))
     sigma = float(np.sqrt(np.trace(after.cov_xy_m2)))
-    start = (70.0, -30.0)  # vehicles.auv1's configured start: where a restart without a journal believed it was
     truth_from_start = float(np.hypot(e - start[0], n - start[1]))
     print(f"resumed estimate {err:.1f} m from the truth (sigma {sigma:.1f} m), truth {truth_from_start:.0f} m from the start")
     assert truth_from_start > 60.0  # far from the start, so the check below means something
