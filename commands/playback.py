@@ -255,11 +255,12 @@ class ReplaySession:
         self._controls: Any = None
 
     def _open_dashboard(self) -> None:
+        from shoreside.dashboard_access import DashboardAccess
         from shoreside.dashboard_process import Dashboard
 
         self.dashboard = Dashboard(self.cfg, host=self._host, port=self._port,
                                    transport=self.bus.transport(f"dashboard-{time.monotonic_ns()}"),
-                                   catch_up=False).start()
+                                   catch_up=False, access=DashboardAccess.on_local_bus(self.cfg)).start()
         self._port = self.dashboard.port
         from commands.playback_panel import PlaybackPanel
 

@@ -18,6 +18,7 @@ import os
 import secrets
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from fleet import process_kit
 from fleet.config import Config
@@ -72,15 +73,26 @@ class DashboardAccess:
                 enabled = False
                 _log.warning("fault console: no credential of operator %s on this host, it cannot change the "
                              "channel: %s", operator, exc)
-        password = os.environ.get("FLEET_DASHBOARD_PASSWORD") or rt.dashboard_password
-        cert = certificate or (str(cfg.resolve(rt.dashboard_certificate)) if rt.dashboard_certificate else None)
-        key = private_key or (str(cfg.resolve(rt.dashboard_private_key)) if rt.dashboard_private_key else None)
-        return cls(
-            credentials=own, operator=operator, operator_credentials=op_creds, console_enabled=enabled,
-            secret=password or secrets.token_urlsafe(18), secret_is_token=not password,
-            certificate=Path(cert) if cert else None, private_key=Path(key) if key else None,
-        )
+        return cls(credentials=own, operator=operator, operator_credentials=op_creds, console_enabled=enabled,
+                   **_login(cfg, certificate, private_key))
+
+    @classmethod
+    def on_local_bus(cls, cfg: Config) -> DashboardAccess:
+        """A dashboard on an in-memory bus (``fleet replay --mcap``): no identity to join as and no channel to
+        change, so no fault console; the login and HTTPS as :meth:`from_config` has them."""
+        return cls(credentials=None, operator=cfg.runtime.console_operator, operator_credentials=None,
+                   console_enabled=False, **_login(cfg, None, None))
 
     @property
     def https(self) -> bool:
         return self.certificate is not None
+
+
+def _login(cfg: Config, certificate: str | None, private_key: str | None) -> dict[str, Any]:
+    """The operator's login secret and the HTTPS files, from the environment, ``[runtime]`` or the options."""
+    rt = cfg.runtime
+    password = os.environ.get("FLEET_DASHBOARD_PASSWORD") or rt.dashboard_password
+    cert = certificate or (str(cfg.resolve(rt.dashboard_certificate)) if rt.dashboard_certificate else None)
+    key = private_key or (str(cfg.resolve(rt.dashboard_private_key)) if rt.dashboard_private_key else None)
+    return {"secret": password or secrets.token_urlsafe(18), "secret_is_token": not password,
+            "certificate": Path(cert) if cert else None, "private_key": Path(key) if key else None}

@@ -259,7 +259,7 @@ class FleetSimulator:
     def start(self) -> FleetSimulator:
         t = self._transport
         self._handles.append(t.subscribe(self._keys.all_setpoints, self._on_setpoint))
-        self._handles.append(t.liveliness_subscribe(self._keys.all_alive, lambda key: None, self._on_leave))
+        self._handles.append(t.liveliness_subscribe(self._keys.alive_expr("agent"), lambda key: None, self._on_leave))
         for name in self.vehicles:
             self._handles.append(t.declare_queryable(self._keys.sim_history_expr(name), self._history_reply))
         self._handles.append(t.declare_liveliness(self._keys.alive("sim", "sim")))

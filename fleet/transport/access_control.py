@@ -100,6 +100,7 @@ def _shoreside(k: FleetKeys, identity: Identity) -> Grant:
             serves=(k.all_sim_history,),
             asked_with=(k.all_sim_history,),
             tokens=(k.alive_expr("sim"),),
+            watches=(k.alive_expr("agent"),),  # a vehicle whose agent is gone drifts
         )
     if identity.role == "dashboard":
         return Grant(

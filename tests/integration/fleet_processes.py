@@ -16,11 +16,14 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import psutil
 
 from tests.conftest import REPO
+
+if TYPE_CHECKING:
+    from fleet.transport.zenoh_transport import ZenohTransport
 
 TWO = REPO / "configs" / "two_vehicles.toml"
 ONE = REPO / "configs" / "single_auv.toml"
@@ -61,6 +64,27 @@ def make_credentials(
     names = [i.name for i in fleet_identities(vehicles, operators)] + list(extra)
     issue_fleet_credentials(folder, names)
     return folder
+
+
+def open_client(ep: str, timeout_s: float, credentials: Path, identity: str = "dashboard") -> ZenohTransport:
+    """A Zenoh client of the router at ``ep`` joining as ``identity`` from ``credentials`` (retried until the
+    router is up and ``fleet up`` has written its credentials, at most ``timeout_s``)."""
+    from fleet.credentials import load_credentials
+    from fleet.errors import ConfigError
+    from fleet.transport.port import TransportError
+    from fleet.transport.zenoh_config import tool_config
+    from fleet.transport.zenoh_transport import ZenohTransport
+
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            creds = load_credentials(credentials, identity)
+            return ZenohTransport(tool_config(router=ep, timeout_ms=1000, shared_memory=False, credentials=creds),
+                                  name="test").start()
+        except (TransportError, ConfigError):  # not up yet, or fleet up is still writing its credentials
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.2)
 
 
 def router_of(sets: Sequence[str]) -> str:

@@ -14,7 +14,16 @@ import pytest
 from fleet.config import load_config
 from fleet.journal import Journal, JournalIdentity, code_fingerprint, mission_id
 from tests.conftest import REPO
-from tests.integration.fleet_processes import TWO, env, fleet_argv, free_port, started, wait_for, with_sets
+from tests.integration.fleet_processes import (
+    TWO,
+    env,
+    fleet_argv,
+    free_port,
+    make_credentials,
+    started,
+    wait_for,
+    with_sets,
+)
 from tests.unit.vehicle_agent.runtime.test_journaled_core import drive
 
 SETS = ['vehicles.auv1.workspace="50,-60:110,-60:110,-130:50,-130"',
@@ -39,8 +48,11 @@ def journals(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def _agent(out: Path, *extra: str, sets: list[str] | None = None) -> list[str]:
-    closed = f'runtime.router_listen="tcp/127.0.0.1:{free_port()}"'  # nobody listens: the agent waits
-    return fleet_argv("agent", "--config", str(TWO), "--vehicle", "auv1", "--out", str(out),
+    closed = f'runtime.router_listen="tls/127.0.0.1:{free_port()}"'  # nobody listens: the agent waits
+    creds = out.parent / f"{out.name}-credentials"
+    if not creds.exists():
+        make_credentials(creds)
+    return fleet_argv("agent", "--config", str(TWO), "--vehicle", "auv1", "--out", str(out), "--credentials", str(creds),
                       *with_sets([*(sets or SETS), closed]), *extra)
 
 

@@ -20,13 +20,8 @@ from pathlib import Path
 
 import pytest
 
-from fleet.credentials import load_credentials
-from fleet.errors import ConfigError
 from fleet.keys import FleetKeys
 from fleet.process_kit import TIME_PREFIX
-from fleet.transport.port import TransportError
-from fleet.transport.zenoh_config import tool_config
-from fleet.transport.zenoh_transport import ZenohTransport
 from fleet.wire.codec import decode
 from fleet.wire.messages import PacketEvent
 from tests.integration.fleet_processes import (
@@ -37,6 +32,7 @@ from tests.integration.fleet_processes import (
     env,
     fleet_argv,
     make_credentials,
+    open_client,
     processes_mentioning,
     started,
     wait_for,
@@ -44,19 +40,6 @@ from tests.integration.fleet_processes import (
 )
 
 TIME_SCALE = 40.0
-
-
-def _open_client(ep: str, timeout_s: float, credentials: Path, identity: str = "dashboard") -> ZenohTransport:
-    deadline = time.monotonic() + timeout_s
-    while True:
-        try:
-            creds = load_credentials(credentials, identity)
-            return ZenohTransport(tool_config(router=ep, timeout_ms=1000, shared_memory=False, credentials=creds),
-                                  name="test").start()
-        except (TransportError, ConfigError):  # not up yet, or fleet up is still writing its credentials
-            if time.monotonic() > deadline:
-                raise
-            time.sleep(0.2)
 
 
 @pytest.mark.slow
@@ -70,7 +53,7 @@ def test_fleet_up_survey_through_the_emulator_with_a_fault(tmp_path: Path) -> No
                       "--start-delay", "3", "--timeout", "200", *with_sets(sets))
     events = Recorder()
     with started(argv, tmp_path / "up.log", env=env()) as up:
-        client = _open_client(ep, 30.0, out / "credentials")
+        client = open_client(ep, 30.0, out / "credentials")
         try:
             client.subscribe(keys.emulator_events, lambda k, p: events.add(decode(p, PacketEvent)))
 

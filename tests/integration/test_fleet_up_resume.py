@@ -19,8 +19,6 @@ import pytest
 
 from fleet.config import load_config
 from fleet.keys import FleetKeys
-from fleet.transport.port import TransportError
-from fleet.transport.zenoh_config import tool_config
 from fleet.transport.zenoh_transport import ZenohTransport
 from fleet.wire.codec import decode
 from fleet.wire.messages import MapImage, PacketEvent, Status
@@ -31,6 +29,7 @@ from tests.integration.fleet_processes import (
     endpoint_sets,
     env,
     fleet_argv,
+    open_client,
     processes_mentioning,
     started,
     wait_for,
@@ -56,17 +55,6 @@ KILL_SMALL = [
     "planner.turn_margin_m=15.0",
     "journal.checkpoint_every_s=60.0",
 ]
-
-
-def _client(ep: str, timeout_s: float) -> ZenohTransport:
-    deadline = time.monotonic() + timeout_s
-    while True:
-        try:
-            return ZenohTransport(tool_config(router=ep, timeout_ms=1000, shared_memory=False), name="test").start()
-        except TransportError:
-            if time.monotonic() > deadline:
-                raise
-            time.sleep(0.2)
 
 
 def _pid(log: Path, label: str) -> int:
@@ -153,7 +141,7 @@ def test_an_agent_killed_three_times_resumes_each_time_and_the_mission_completes
     log = tmp_path / "up.log"
     kills: list[tuple[str, float]] = []
     with started(argv, log, env=env()) as up:
-        client = _client(ep, 30.0)
+        client = open_client(ep, 30.0, out / "credentials")
         try:
             watch = Watch(client, FleetKeys("resume"))
             last = 0.0  # mission time of the last kill's resumption
@@ -212,13 +200,13 @@ def test_the_emulator_killed_for_a_minute_comes_back_with_its_counts_and_faults(
     log = tmp_path / "up.log"
     keys = FleetKeys("emukill")
     with started(argv, log, env=env()) as up:
-        client = _client(ep, 30.0)
+        client = open_client(ep, 30.0, out / "credentials")
         events = Recorder()
         client.subscribe(keys.emulator_events, lambda k, p: events.add(decode(p, PacketEvent)))
         assert wait_for(lambda: sum(1 for e in events.snapshot() if e.kind == "rx" and e.fate == "delivered") >= 4,
                         90.0), log.read_text()
         fault = subprocess.run(
-            fleet_argv("faults", "set", "--config", str(TWO), "--loss", "0.5", "--model", "bernoulli", "--timeout",
+            fleet_argv("faults", "set", "--config", str(TWO), "--credentials", str(out / "credentials"), "--loss", "0.5", "--model", "bernoulli", "--timeout",
                        "15", *with_sets(sets)),
             capture_output=True, text=True, timeout=30, cwd=REPO, env=env(),
         )
@@ -229,11 +217,11 @@ def test_the_emulator_killed_for_a_minute_comes_back_with_its_counts_and_faults(
         killed_wall = time.monotonic()
         assert wait_for(lambda: "emulator: exited with -9 (SIGKILL); restarted" in log.read_text(), 30.0)
         restarted_wall = time.monotonic()
-        client = _client(ep, 30.0)
+        client = open_client(ep, 30.0, out / "credentials")
         try:
             after = Recorder()
             client.subscribe(keys.emulator_events, lambda k, p: after.add(decode(p, PacketEvent)))
-            shown = subprocess.run(fleet_argv("faults", "show", "--config", str(TWO), "--timeout", "15",
+            shown = subprocess.run(fleet_argv("faults", "show", "--config", str(TWO), "--credentials", str(out / "credentials"), "--timeout", "15",
                                               *with_sets(sets)),
                                    capture_output=True, text=True, timeout=30, cwd=REPO, env=env())
             assert "loss bernoulli (p=0.5)" in shown.stdout, shown.stdout + shown.stderr

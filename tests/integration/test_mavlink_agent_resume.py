@@ -15,35 +15,24 @@ import numpy as np
 import pytest
 
 from fleet.keys import FleetKeys
-from fleet.transport.port import TransportError
-from fleet.transport.zenoh_config import tool_config
-from fleet.transport.zenoh_transport import ZenohTransport
 from fleet.wire.codec import decode
 from fleet.wire.messages import Status
 from tests.conftest import REPO
 from tests.integration.fleet_processes import (
     Recorder,
+    endpoint_sets,
     env,
     fleet_argv,
     free_port,
+    open_client,
     processes_mentioning,
+    router_of,
     started,
     wait_for,
     with_sets,
 )
 
 CONFIG = REPO / "configs" / "two_vehicles_mavlink.toml"
-
-
-def _client(ep: str) -> ZenohTransport:
-    deadline = time.monotonic() + 30.0
-    while True:
-        try:
-            return ZenohTransport(tool_config(router=ep, timeout_ms=1000, shared_memory=False), name="test").start()
-        except TransportError:
-            if time.monotonic() > deadline:
-                raise
-            time.sleep(0.2)
 
 
 def _truth_at(path: Path, t_s: float) -> tuple[float, float]:
@@ -56,10 +45,9 @@ def _truth_at(path: Path, t_s: float) -> tuple[float, float]:
 @pytest.mark.slow
 @pytest.mark.timeout(240)
 def test_a_restarted_mavlink_agent_resumes_from_its_journal_not_from_the_configured_start(tmp_path: Path) -> None:
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    sets = ['vehicles.auv1.workspace="50,-60:110,-60:110,-160:50,-160"',
-            'vehicles.auv2.workspace="250,-60:310,-60:310,-160:250,-160"', f'runtime.router_listen="{ep}"',
-            'runtime.fleet_id="mavresume"', "journal.checkpoint_every_s=60.0"]
+    sets = [*endpoint_sets("mavresume"), 'vehicles.auv1.workspace="50,-60:110,-60:110,-160:50,-160"',
+            'vehicles.auv2.workspace="250,-60:310,-60:310,-160:250,-160"', "journal.checkpoint_every_s=60.0"]
+    ep = router_of(sets)
     for name in ("auv1", "auv2"):
         sets.append(f'vehicles.{name}.mavlink.endpoint="tcp:127.0.0.1:{free_port()}"')
     out = tmp_path / "up"
@@ -72,7 +60,7 @@ def test_a_restarted_mavlink_agent_resumes_from_its_journal_not_from_the_configu
         return bool(np.hypot(s.east_m - start[0], s.north_m - start[1]) > 75.0)
 
     with started(argv, log, env=env()) as up:
-        client = _client(ep)
+        client = open_client(ep, 30.0, out / "credentials")
         statuses = Recorder()
         client.subscribe(FleetKeys("mavresume").telemetry("auv1", "status"),
                          lambda k, p: statuses.add((time.monotonic(), decode(p, Status))))

@@ -132,6 +132,10 @@ def test_the_dashboard_publishes_nothing_and_watches_the_fleet() -> None:
     assert who_may("egress", "query", K.all_state) == {"auv1", "auv2"}  # the asker's selector reaches them
     assert decide(POLICY, "dashboard", "ingress", "declare_liveliness_subscriber", K.all_alive)
     assert decide(POLICY, "dashboard", "egress", "liveliness_token", K.alive("agent", "auv1"))
+    # The simulator watches the agents (a vehicle whose agent is gone drifts), and nobody else's tokens.
+    assert decide(POLICY, "sim", "ingress", "declare_liveliness_subscriber", K.alive_expr("agent"))
+    assert decide(POLICY, "sim", "egress", "liveliness_token", K.alive("agent", "auv2"))
+    assert not decide(POLICY, "sim", "ingress", "declare_liveliness_subscriber", K.all_alive)
 
 
 def test_every_publisher_learns_the_subscriptions() -> None:
