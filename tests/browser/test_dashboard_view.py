@@ -1,6 +1,7 @@
 """The dashboard's first view in a real browser: every workspace framed on screen, left of the panel.
 
-The dashboard runs with no fleet behind it (its router endpoint has nobody listening), so the scene
+The dashboard runs with no fleet behind it (its router endpoint has nobody listening; it joins as its identity
+all the same), so the scene
 holds only what it draws from the config: each workspace's outline in its vehicle's colour. The page is
 a 1600 x 1000 browser (16:10, taller than the other tests' 16:9). The outlines are found on the screen
 by their colour, independently of the dashboard's view maths, and then compared with them.
@@ -35,8 +36,12 @@ VIEWPORT_16_10 = {"width": 1600, "height": 1000}
 
 
 @pytest.fixture(scope="module")
-def empty_dashboard(browser: Any) -> Iterator[tuple[Any, SceneWire]]:
-    dash = DashboardProcess(TWO_VEHICLES, f"tcp/127.0.0.1:{free_port()}", free_port(), ["--no-catch-up"])
+def empty_dashboard(browser: Any, tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Any, SceneWire]]:
+    from tests.integration.fleet_processes import make_credentials
+
+    creds = make_credentials(tmp_path_factory.mktemp("view") / "credentials")
+    dash = DashboardProcess(TWO_VEHICLES, f"tls/127.0.0.1:{free_port()}", free_port(),
+                            ["--no-catch-up", "--credentials", str(creds)])
     wire = SceneWire()
     ctx, page = open_page(browser, dash.url, wire=wire, viewport=VIEWPORT_16_10)
     try:
