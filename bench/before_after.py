@@ -31,6 +31,7 @@ code's figures, in the fields of ``bench.bench_coverage`` and ``bench.bench_smoo
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import os
 import subprocess
@@ -121,7 +122,13 @@ def _probe_runtime() -> dict[str, Any]:
                 assert br.start_delay_s(n) == RUNTIME_START_DELAY_S[n]
             else:  # the old tree: its run_up reads this at each call
                 br.START_DELAY_S = RUNTIME_START_DELAY_S[n]
-            sweeps.append(br.sweep(n, RUNTIME_SCALES[n], RUNTIME_DURATION_S, Path(d), dashboard=False))
+            if "securities" in inspect.signature(br.sweep).parameters:
+                # Plain TCP, as the old tree runs: the engine's change alone (mutual TLS has its own benchmark,
+                # bench_runtime --security both).
+                sweeps.append(br.sweep(n, RUNTIME_SCALES[n], RUNTIME_DURATION_S, Path(d), dashboard=False,
+                                       securities=("none",))[0])
+            else:
+                sweeps.append(br.sweep(n, RUNTIME_SCALES[n], RUNTIME_DURATION_S, Path(d), dashboard=False))
     return {"duration_s": RUNTIME_DURATION_S, "start_delay_s": RUNTIME_START_DELAY_S, "sweeps": sweeps}
 
 

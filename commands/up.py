@@ -10,9 +10,12 @@ only when the dashboard is installed). Every piece gets the same config, overrid
 that mission time). It prints one line per process with where it runs.
 
 The mission ends when every agent has exited (each exits when its survey is finished); the simulator and
-the emulator then end by themselves, and the mavsims and the dashboard are stopped. A mavsim that exits
-before its agent is an error (its vehicle is gone), as an agent that fails is. Ctrl-C (or SIGTERM) stops everything
-early. Stopping a process: SIGINT to its group, then SIGTERM, then SIGKILL, each after a timeout. No child
+the emulator then end by themselves, and the mavsims and the dashboard are stopped. A piece that crashes
+(an agent, the emulator, the simulator, the dashboard) is started again with the same arguments, at most
+``--max-restarts`` times with back-off, one printed line per restart (:mod:`commands.supervisor`); an
+agent resumes from its journal in ``OUT/journal/``, which a new launch removes with the last mission's
+results. A mavsim that exits before its agent is an error (its vehicle is gone), as a piece that crashed
+once too often is. Ctrl-C (or SIGTERM) stops everything early. Stopping a process: SIGINT to its group, then SIGTERM, then SIGKILL, each after a timeout. No child
 outlives the launcher even if the launcher is killed: each child asks the kernel for SIGTERM when its
 parent dies (``PR_SET_PDEATHSIG``).
 
@@ -23,6 +26,12 @@ the pieces' own files (``traffic.json``, ``sim.json``, ``agent_<name>.json``, ``
 The ground truth of a vehicle run by ``fleet mavsim`` comes from its truth log and the recording intervals
 its agent's driver noted (:mod:`simulation.mavsim_truth`); a real vehicle has none.
 
+Security: with ``runtime.security = "mtls"`` (the default) every piece joins the router over mutual TLS
+as its own identity. Given no credentials (``--credentials``, ``FLEET_CREDENTIALS``,
+``runtime.credentials``), ``fleet up`` makes throwaway ones for this run in ``OUT/credentials`` (a new CA
+and one certificate per identity, :func:`throwaway_credentials`), so the one command is secure too; with
+``"none"`` it says that nothing is.
+
 Concurrency: one thread; it only starts, watches and signals processes and reads their files.
 """
 
@@ -31,6 +40,7 @@ from __future__ import annotations
 import argparse
 import os
 import re
+import shutil
 import signal
 import socket
 import sys
@@ -42,13 +52,14 @@ from pathlib import Path
 from typing import Final
 
 from commands.children import Child, report_exits, start_child, stop_all, wait_for_line
+from commands.supervisor import RestartPolicy, Supervisor
 from commands.up_results import merge_results, print_summary
 from fleet import process_kit
 from fleet.config import Config
 from fleet.errors import ConfigError, FleetError
 from fleet.mavlink.endpoint import parse_endpoint
 
-__all__ = ["main", "mavsim_args", "mavsim_vehicles"]
+__all__ = ["main", "mavsim_args", "mavsim_vehicles", "throwaway_credentials"]
 
 _AGENT_WRITE_GRACE_S = 30.0  # wall s an agent may still run after the emulator saw every survey finished
 
@@ -114,6 +125,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="runs/up", help="output folder (default runs/up)")
     p.add_argument("--time-scale", type=float, help="mission seconds per wall second (default runtime.time_scale)")
     p.add_argument("--no-dashboard", action="store_true", help="do not start the dashboard")
+    p.add_argument("--record", metavar="FILE.mcap", help="record the fleet's bus into this MCAP file (fleet record)")
     p.add_argument(
         "--mavsim", action="store_true",
         help="simulate every MAVLink vehicle with fleet mavsim on its endpoint (else those with mavlink.mavsim = true)",
@@ -124,6 +136,11 @@ def _parser() -> argparse.ArgumentParser:
         help="wall seconds from launch to mission time 0 (default 4, or 8 with the dashboard, which starts slowly)",
     )
     p.add_argument("--timeout", type=float, help="stop the fleet after this many wall seconds")
+    process_kit.add_credentials_arg(p)
+    p.add_argument("--max-restarts", type=int, default=3, metavar="N",
+                   help="start a crashed piece again at most N times, with back-off (default 3; 0: never)")
+    p.add_argument("--restart-delay", type=float, default=0.0, metavar="S",
+                   help="wall seconds before the first restart of a piece (default 0); later ones back off from 1 s")
     p.add_argument("-v", "--verbose", action="store_true", help="pieces log at INFO level")
     return p
 
@@ -153,6 +170,7 @@ class _Launch:
     epoch: float
     verbose: bool
     env: dict[str, str]
+    credentials: str | None = None
 
     @property
     def logs(self) -> Path:
@@ -162,7 +180,11 @@ class _Launch:
         argv = ["--config", self.config_path, "--epoch", repr(self.epoch), "--out", str(self.out)]
         for o in self.overrides:
             argv += ["--set", o]
-        return [*argv, "-v"] if self.verbose else argv
+        return [*argv, *self.identity(), "-v"] if self.verbose else [*argv, *self.identity()]
+
+    def identity(self) -> list[str]:
+        """``--credentials DIR`` for a piece (each finds its own identity's files there)."""
+        return ["--credentials", self.credentials] if self.credentials else []
 
     def start(self, role: str, name: str, argv: list[str]) -> Child:
         return start_child(role, name, argv, self.logs, self.env)
@@ -172,7 +194,8 @@ def _start_mavsims(launch: _Launch, names: Sequence[str]) -> list[Child]:
     cfg, mavsims = launch.cfg, []
     for name in names:
         argv = ["mavsim", "--config", launch.config_path, "--epoch", repr(launch.epoch), *mavsim_args(cfg, name),
-                "--router", process_kit.router_endpoint(cfg, None), "--truth-log", str(launch.out / f"mavsim_{name}.csv")]
+                "--router", process_kit.router_endpoint(cfg, None), "--truth-log", str(launch.out / f"mavsim_{name}.csv"),
+                *launch.identity()]
         for o in launch.overrides:
             argv += ["--set", o]
         mavsims.append(launch.start("mavsim", name, argv))
@@ -190,7 +213,7 @@ def _start_dashboard(launch: _Launch) -> Child | None:
     if importlib.util.find_spec("shoreside.dashboard_process") is None:
         print("dashboard: not installed (shoreside.dashboard_process); running without it", flush=True)
         return None
-    argv = ["dashboard", "--config", launch.config_path]
+    argv = ["dashboard", "--config", launch.config_path, *launch.identity()]
     for o in launch.overrides:
         argv += ["--set", o]
     dash = launch.start("dashboard", "dashboard", argv)
@@ -199,9 +222,19 @@ def _start_dashboard(launch: _Launch) -> Child | None:
     return dash
 
 
-def _start_pieces(launch: _Launch, pieces: _Pieces, simulated: Sequence[str], *, dashboard: bool) -> None:
-    """Start the mavsims, the agents, the simulator and the dashboard (the emulator is already running)."""
+def _start_recorder(launch: _Launch, path: str) -> Child:
+    argv = ["record", *launch.common(), "--out", path]
+    rec = launch.start("recorder", "recorder", argv)
+    print(f"recorder: {path} (pid {rec.proc.pid}, log {rec.log_path})", flush=True)
+    return rec
+
+
+def _start_pieces(launch: _Launch, pieces: _Pieces, simulated: Sequence[str], *, dashboard: bool,
+                  record: str | None) -> None:
+    """Start the recorder, the mavsims, the agents, the simulator and the dashboard (the emulator is running)."""
     cfg = launch.cfg
+    if record is not None:
+        pieces.others.append(_start_recorder(launch, record))
     pieces.mavsims.extend(_start_mavsims(launch, simulated))
     for name, v in cfg.vehicles.items():
         a = launch.start("agent", name, ["agent", *launch.common(), "--vehicle", name])
@@ -245,26 +278,36 @@ class _Progress:
         print(f"mission {t} s: estimated coverage {parts}", flush=True)
 
 
-def _watch(pieces: _Pieces, stop: threading.Event, timeout_s: float | None) -> int:
-    """Wait for the mission to end; 0 when every agent finished, 1 on a failure or the timeout, 130 on Ctrl-C."""
+def _agents_done(agents: Sequence[Child], supervisor: Supervisor) -> bool:
+    """Every agent has exited and none will be started again."""
+    return all(a.proc.poll() is not None and not supervisor.pending(a) for a in agents)
+
+
+def _watch(pieces: _Pieces, stop: threading.Event, timeout_s: float | None, supervisor: Supervisor) -> int:
+    """Wait for the mission to end, restarting what crashes; 0 when every agent finished, 1 on a failure
+    (a piece that crashed once too often, a mavsim gone) or the timeout, 130 on Ctrl-C."""
     emu, agents = pieces.emulator, pieces.agents
     deadline = None if timeout_s is None else time.monotonic() + timeout_s
     emu_ended: float | None = None  # when the emulator ended of itself (every agent reported done)
     progress = _Progress(agents)
     while not stop.is_set():
         progress.poll()
-        if emu.proc.poll() is not None and any(a.proc.poll() is None for a in agents):
+        given_up = supervisor.tick(pieces.all)
+        if given_up:
+            supervisor.give_up(given_up)
+            return 1
+        if emu.proc.poll() == 0 and any(a.proc.poll() is None for a in agents):
             # Ending of itself (0) it saw every survey finished: the agents are writing their results.
             emu_ended = emu_ended if emu_ended is not None else time.monotonic()
-            if emu.proc.returncode != 0 or time.monotonic() - emu_ended > _AGENT_WRITE_GRACE_S:
+            if time.monotonic() - emu_ended > _AGENT_WRITE_GRACE_S:
                 print(f"error: the emulator exited ({emu.proc.returncode}); see {emu.log_path}", file=sys.stderr)
                 return 1
-        # A mavsim gone before its agent finished is a vehicle gone; a failed agent a vehicle lost.
+        # A mavsim gone before its agent finished is a vehicle gone.
         gone = [m for m in pieces.mavsims if m.proc.poll() is not None
-                and any(a.proc.poll() is None for a in agents if a.name == m.name)]
-        if report_exits(gone + [a for a in agents if a.proc.poll() not in (None, 0)]):
+                and any(a.proc.poll() is None or supervisor.pending(a) for a in agents if a.name == m.name)]
+        if report_exits(gone):
             return 1
-        if all(a.proc.poll() is not None for a in agents):
+        if _agents_done(agents, supervisor):
             # The emulator and the simulator end by themselves once every agent finished; give them time.
             ending = [c for c in pieces.all if c.role in ("emulator", "sim")]
             t_end = time.monotonic() + 15.0
@@ -274,7 +317,7 @@ def _watch(pieces: _Pieces, stop: threading.Event, timeout_s: float | None) -> i
         if deadline is not None and time.monotonic() > deadline:
             print(f"fleet up: --timeout {timeout_s:g} s reached; stopping", flush=True)
             return 1
-        stop.wait(0.2)
+        stop.wait(0.05)  # a crashed piece is seen (and started again) within this
     print("fleet up: stopping the fleet", flush=True)
     return 130
 
@@ -290,13 +333,56 @@ def _prepare(args: argparse.Namespace) -> _Launch:
         args.start_delay = 4.0 if args.no_dashboard else 8.0
     if not 0 <= args.start_delay <= 600:
         raise ConfigError(f"--start-delay must be in [0, 600] s, got {args.start_delay}")
+    if not 0 <= args.max_restarts <= 100:
+        raise ConfigError(f"--max-restarts must be in [0, 100], got {args.max_restarts}")
+    if not 0 <= args.restart_delay <= 600:
+        raise ConfigError(f"--restart-delay must be in [0, 600] s, got {args.restart_delay}")
     out = process_kit.out_dir(args.out)
     assert out is not None
+    if args.record is not None:
+        rec = Path(args.record)
+        if rec.exists():
+            raise ConfigError(f"--record {rec} exists: a new mission needs a new file (move it, or choose another)")
+        rec.resolve().parent.mkdir(parents=True, exist_ok=True)
     for stale in [*out.glob("agent_*"), *out.glob("sim*"), *out.glob("mavsim_*"), out / "traffic.json",
                   out / "result.json"]:
         stale.unlink(missing_ok=True)
+    # A new launch is a new mission (a new epoch): the journals of the last one go with its results.
+    shutil.rmtree(out / "journal", ignore_errors=True)
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    return _Launch(cfg, str(args.config), tuple(overrides), out, time.time() + args.start_delay, args.verbose, env)
+    credentials = _credentials(cfg, args.credentials, out)
+    return _Launch(cfg, str(args.config), tuple(overrides), out, time.time() + args.start_delay, args.verbose, env,
+                   credentials)
+
+
+def throwaway_credentials(cfg: Config, folder: Path) -> Path:
+    """A new CA and one certificate per identity of ``cfg`` in ``folder`` (replacing what was there), naming
+    the hosts of the router's and the dashboard's endpoints; ``folder``."""
+    import shutil
+
+    from fleet.certificate_authority import IssueSettings, issue_fleet_credentials
+    from fleet.identities import fleet_identities
+
+    rt = cfg.runtime
+    hosts = {ep.split("/", 1)[1].rsplit(":", 1)[0] for ep in (rt.router_listen, rt.connect_endpoint)}
+    hosts.add(rt.dashboard_host)
+    hosts -= {"0.0.0.0", "::", ""}
+    shutil.rmtree(folder, ignore_errors=True)
+    names = [i.name for i in fleet_identities(cfg.vehicles, rt.operators)]
+    issue_fleet_credentials(folder, names, IssueSettings(hosts=tuple(sorted(hosts)), days=30))
+    return folder
+
+
+def _credentials(cfg: Config, given: str | None, out: Path) -> str | None:
+    """The credentials folder every piece is given (throwaway ones when none is); None without security."""
+    if cfg.runtime.security == "none":
+        print(process_kit.INSECURE_WARNING, flush=True)
+        return None
+    if given or cfg.runtime.credentials:
+        return given or str(cfg.resolve(cfg.runtime.credentials))
+    folder = throwaway_credentials(cfg, out / "credentials")
+    print(f"credentials: a throwaway fleet CA and one certificate per identity in {folder} (mutual TLS)", flush=True)
+    return str(folder)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -305,21 +391,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     cfg, out = launch.cfg, launch.out
     simulated = mavsim_vehicles(cfg, all_mavlink=args.mavsim)
     pieces: _Pieces | None = None
+    supervisor = Supervisor(RestartPolicy(max_restarts=args.max_restarts, first_delay_s=args.restart_delay))
     with process_kit.StopOnSignal() as sig:
         try:
             pieces = _Pieces(emulator=launch.start("emulator", "emulator", ["emulator", *launch.common()]))
             emu = pieces.emulator
             print(f"emulator: router {cfg.runtime.router_listen} (pid {emu.proc.pid}, log {emu.log_path})", flush=True)
-            _start_pieces(launch, pieces, simulated, dashboard=not args.no_dashboard)
+            _start_pieces(launch, pieces, simulated, dashboard=not args.no_dashboard, record=args.record)
             print(f"mission time 0 in {max(0.0, launch.epoch - time.time()):.1f} s; Ctrl-C stops the fleet", flush=True)
-            code = _watch(pieces, sig.event, args.timeout)
+            code = _watch(pieces, sig.event, args.timeout, supervisor)
         finally:
             if pieces is not None:
                 stop_all(pieces.all)
     for c in pieces.all:
         if c.role != "dashboard" and c.proc.returncode not in (0, -signal.SIGINT, 130):
             print(f"{c.label}: exited with {c.proc.returncode} (see {c.log_path})", file=sys.stderr)
-    result = merge_results(cfg, out)
+    result = merge_results(cfg, out, restarts=supervisor.restarts(pieces.all))
     print_summary(result, out)
     missing = result.distributed["missing_vehicles"] if result.distributed else []
     if missing:

@@ -28,6 +28,7 @@ __all__ = [
     "CoverageConfig",
     "CurrentConfig",
     "EstimatorConfig",
+    "JournalConfig",
     "MissionConfig",
     "NoiseConfig",
     "PlannerConfig",
@@ -43,6 +44,7 @@ PlannerKind = Literal["adaptive", "zero-error", "worst-case"]
 PassCredit = Literal["per-pass", "per-sample"]
 LossModelKind = Literal["none", "bernoulli", "gilbert", "field"]
 DriverKind = Literal["sim", "mavlink"]
+SecurityKind = Literal["mtls", "none"]
 
 
 def parse_polygon(text: str, *, key: str = "workspace") -> tuple[tuple[float, float], ...]:
@@ -300,10 +302,25 @@ class RuntimeConfig:
         dashboard_host, dashboard_port: where the dashboard serves the browser.
         map_rate_hz, graph_rate_hz, status_rate_hz: highest telemetry rates per vehicle, per wall second.
         shared_memory: Zenoh shared memory between processes on one machine.
+        link_lease_ms: how long a silent Zenoh link to the router lives, wall ms (Zenoh's default 10 s): a
+            host out of reach is noticed after it, its liveliness tokens lapse, and it reconnects afresh.
+        security: ``"mtls"``: every Zenoh link is mutual TLS and the router's access control knows each
+            process by its certificate (docs/security.md); ``"none"``: plain TCP, anyone who reaches the
+            router may read and publish almost everything (asked for by name; every process warns).
+        credentials: folder of this host's credentials (``fleet keys init``), relative to the config
+            file; ``--credentials`` / ``FLEET_CREDENTIALS`` override it. Empty: ``fleet up`` makes
+            throwaway ones in its output folder.
+        operators: the operator identities: the only ones that may change the channel (fault commands).
+        revoked: identities whose certificates the router no longer honours (see docs/security.md).
+        dashboard_operator: the operator the dashboard's fault console acts as (default the first one).
+        dashboard_password: the operator's password for a dashboard bound to another address than
+            loopback (``FLEET_DASHBOARD_PASSWORD`` overrides it; empty: a token printed at start).
+        dashboard_certificate, dashboard_private_key: PEM files to serve the dashboard over HTTPS,
+            relative to the config file (both or neither).
     """
 
     fleet_id: str = "default"
-    router_listen: str = "tcp/127.0.0.1:7447"
+    router_listen: str = "tls/127.0.0.1:7447"
     router_connect: str = ""
     time_scale: float = 10.0
     dashboard_host: str = "127.0.0.1"
@@ -312,6 +329,20 @@ class RuntimeConfig:
     graph_rate_hz: float = 1.0
     status_rate_hz: float = 2.0
     shared_memory: bool = False
+    link_lease_ms: int = 10_000
+    security: SecurityKind = "mtls"
+    credentials: str = ""
+    operators: tuple[str, ...] = ("operator",)
+    revoked: tuple[str, ...] = ()
+    dashboard_operator: str = ""
+    dashboard_password: str = ""
+    dashboard_certificate: str = ""
+    dashboard_private_key: str = ""
+
+    @property
+    def console_operator(self) -> str:
+        """The operator identity the dashboard's fault console acts as."""
+        return self.dashboard_operator or self.operators[0]
 
     @property
     def connect_endpoint(self) -> str:
@@ -322,18 +353,63 @@ class RuntimeConfig:
 
         if not re.match(r"^[A-Za-z0-9_-]{1,64}$", self.fleet_id):
             yield "fleet_id", self.fleet_id, "1-64 letters, digits, '_' or '-'"
+        scheme = "tls" if self.security == "mtls" else "tcp"
         for name in ("router_listen", "router_connect"):
             v = getattr(self, name)
             if (v or name == "router_listen") and not re.match(r"^(tcp|udp|tls|quic)/[^:/]+:[0-9]{1,5}$", v):
-                yield name, v, "a Zenoh endpoint such as tcp/127.0.0.1:7447"
+                yield name, v, f"a Zenoh endpoint such as {scheme}/127.0.0.1:7447"
+            elif v and (self.security == "mtls") != v.startswith("tls/"):
+                yield name, v, (f'a {scheme}/HOST:PORT endpoint with security = "{self.security}"'
+                                + (' (or security = "none" for plain TCP)' if self.security == "mtls" else ""))
+        yield from self._security_problems()
         if not 0 < self.time_scale <= 1000:
             yield "time_scale", self.time_scale, "a time scale in (0, 1000]"
+        if not 500 <= self.link_lease_ms <= 600_000:
+            yield "link_lease_ms", self.link_lease_ms, "a lease in [500, 600000] ms"
         if not 0 <= self.dashboard_port <= 65535:
             yield "dashboard_port", self.dashboard_port, "a TCP port in [0, 65535] (0: any free port)"
         for name in ("map_rate_hz", "graph_rate_hz", "status_rate_hz"):
             v = getattr(self, name)
             if not 0 < v <= 50:
                 yield name, v, "a rate in (0, 50] Hz"
+
+    def _security_problems(self) -> Iterator[tuple[str, Any, str]]:
+        name_re = r"^[A-Za-z0-9_-]{1,64}$"
+        if not self.operators:
+            yield "operators", list(self.operators), "at least one operator identity"
+        for name in ("operators", "revoked"):
+            for v in getattr(self, name):
+                if not re.match(name_re, v):
+                    yield name, v, "identities of 1-64 letters, digits, '_' or '-'"
+        if self.dashboard_operator and self.dashboard_operator not in self.operators:
+            yield "dashboard_operator", self.dashboard_operator, f"one of runtime.operators {list(self.operators)}"
+        if bool(self.dashboard_certificate) != bool(self.dashboard_private_key):
+            yield "dashboard_certificate", self.dashboard_certificate, "given together with dashboard_private_key"
+
+
+@dataclass(frozen=True, kw_only=True)
+class JournalConfig:
+    """What makes a crash resumable (the ``[journal]`` table): every agent and the simulator append their
+    inputs to a journal in ``OUT/journal/`` and resume from it; the emulator keeps a checkpoint there.
+
+    Attributes:
+        enabled: Journals on (off: a crashed process starts its survey again from the start).
+        fsync_interval_s: Longest wall time between two fsyncs of a journal (by a thread of its own): a power
+            cut loses at most this much; a killed process loses nothing it committed (every input is
+            committed before it acts). 0: fsync at every commit.
+        checkpoint_every_s: Mission seconds between two checkpoints of a process's state, from which a
+            replay starts instead of the journal's first record; 0: never.
+    """
+
+    enabled: bool = True
+    fsync_interval_s: float = 1.0
+    checkpoint_every_s: float = 600.0
+
+    def problems(self) -> Iterator[tuple[str, Any, str]]:
+        if not 0.0 <= self.fsync_interval_s <= 600.0:
+            yield "fsync_interval_s", self.fsync_interval_s, "an interval in [0, 600] s"
+        if not self.checkpoint_every_s >= 0.0:
+            yield "checkpoint_every_s", self.checkpoint_every_s, "a duration >= 0 s (0: never)"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -408,6 +484,7 @@ class Config:
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     channel: ChannelConfig = field(default_factory=ChannelConfig)
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
+    journal: JournalConfig = field(default_factory=JournalConfig)
     vehicles: Mapping[str, VehicleConfig] = field(default_factory=lambda: {"auv1": VehicleConfig()})
     base_dir: str = "."
 
@@ -421,6 +498,10 @@ class Config:
                 yield f"vehicles.{name}", name, "a vehicle name of 1-64 letters, digits, '_' or '-'"
         if len(self.vehicles) > 32:
             yield "vehicles", len(self.vehicles), "at most 32 vehicles"
+        from fleet.identities import identity_problems
+
+        for problem in identity_problems(self.vehicles, self.runtime.operators):
+            yield "vehicles", list(self.vehicles), f"names distinct from the fleet's other identities: {problem}"
         ratio = self.channel.tdma_slot_s / self.estimator.keyframe_s
         if len(self.vehicles) > 1 and self.channel.comms and abs(ratio - round(ratio)) > 1e-9:
             yield "channel.tdma_slot_s", self.channel.tdma_slot_s, "a whole number of estimator.keyframe_s"
@@ -482,6 +563,11 @@ def _convert(tp: Any, value: Any, key: str) -> Any:
         if not isinstance(value, dict):
             raise ConfigError(f"{key} must be a table, got {value!r}")
         return {str(k): _convert(vt, v, f"{key}.{k}") for k, v in value.items()}
+    if origin is tuple:
+        (item, *rest) = typing.get_args(tp)
+        if rest != [Ellipsis] or not isinstance(value, list):
+            raise ConfigError(f"{key} must be a list, got {value!r}")
+        return tuple(_convert(item, v, f"{key}[{i}]") for i, v in enumerate(value))
     if origin is Literal:
         if value not in typing.get_args(tp):
             raise ConfigError(f"{key} must be {_describe(tp)}, got {value!r}")
