@@ -65,9 +65,14 @@ def test_two_vehicles_on_mavlink_complete_through_fleet_up(tmp_path: Path) -> No
         assert v["acomms"]["sent"] >= 0.8 * v["duration_s"] / 20.0
         assert v["acomms"]["received"] > 0
     traffic = result["traffic"]
-    # Every packet an agent sent is either on the water or refused by the channel (outside its slot, say).
-    assert traffic["transmitted"] + sum(traffic["refused"].values()) == sum(
-        v["acomms"]["sent"] for v in result["vehicles"].values())
+    # Every packet an agent sent is on the water, refused by the channel (outside its slot, say), or refused
+    # at the agent (no router to take it at that moment, or a slot long past): each in exactly one place.
+    acc = traffic["accounting"]
+    assert acc["balanced"] is True, acc
+    for name, v in result["vehicles"].items():
+        row = acc["by_sender"][name]
+        assert row["attempted"] == v["acomms"]["sent"], (name, row, v["acomms"])
+        assert row["unreported"] == 0, (name, row)
     assert traffic["delivered"] > 0.5 * traffic["sent"]
     assert traffic["delivered"] + traffic["range_only"] + traffic["partial"] + sum(traffic["dropped"].values()) \
         + traffic["pending"] == traffic["sent"]

@@ -77,6 +77,10 @@ def test_mavlink_agent_surveys_without_its_router_and_joins_when_it_starts(tmp_p
     assert summary["complete"] is True, summary
     assert summary["duration_s"] > 600.0
     assert counts["frames"] >= 0.95 * summary["duration_s"]
-    assert res["acomms"]["sent"] == counts["tx_published"] >= 0.8 * summary["duration_s"] / 20.0
-    # The emulator took the transmissions after the join, none of those sent while the router was absent.
-    assert 1 <= counts["tx_accepted"] < counts["tx_published"]
+    # Every slot it took is a packet published, or refused here while no router could take it.
+    refused_here = counts.get("tx_no_router", 0) + counts.get("tx_late", 0)
+    assert res["acomms"]["sent"] == counts["tx_published"] + refused_here >= 0.8 * summary["duration_s"] / 20.0
+    assert counts["tx_published"] > 0 and counts.get("tx_no_router", 0) > 0  # alone, and after it joined
+    # The emulator took every transmission published, all after the join: those of the slots while the
+    # router was absent were refused here (tx_no_router), never published into nothing.
+    assert 1 <= counts["tx_accepted"] == counts["tx_published"]
