@@ -6,7 +6,7 @@ OUT    ?= runs/latest
 # The code the benchmarks compare against (make bench): the engine before its speed work.
 BASELINE ?= 50e4cc9
 
-.PHONY: run survey test check bench bench-all results clean
+.PHONY: run survey test test-slow test-all check bench bench-all results clean
 
 $(BIN)/fleet: pyproject.toml
 	@test -n "$(PYTHON)" || { echo "error: no python3.11 on PATH; set PYTHON=/path/to/python3.11"; exit 1; }
@@ -24,9 +24,16 @@ run: $(BIN)/fleet
 survey: $(BIN)/fleet
 	$(BIN)/fleet run configs/two_vehicles.toml --out runs/survey
 
-## test: the whole test suite
+## test: the test suite without the end-to-end runs marked slow (under 15 minutes on 2 cores)
 test: $(BIN)/fleet
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -m "not slow"
+
+## test-slow: the end-to-end runs (real processes, MAVLink, crashes, namespaces, browsers); CI runs them too
+test-slow: $(BIN)/fleet
+	$(BIN)/python -m pytest -m slow
+
+## test-all: everything, as CI runs it
+test-all: test test-slow
 
 ## check: lint and type-check the packages
 check: $(BIN)/fleet

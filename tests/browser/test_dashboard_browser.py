@@ -37,7 +37,7 @@ from dashboard_helpers import (
 
 from simulation.synthetic_fleet import SyntheticFleet
 
-pytestmark = pytest.mark.timeout(300)
+pytestmark = [pytest.mark.timeout(300), pytest.mark.slow]
 TIME_SCALE = 20.0
 WAIT_S = 90.0
 

@@ -40,7 +40,7 @@ from shoreside.ui.drawing import LAYER_MEAN, LAYER_P, VEHICLE_RGB
 from simulation.synthetic_fleet import SyntheticFleet
 from vehicle_agent.runtime import telemetry
 
-pytestmark = pytest.mark.timeout(300)
+pytestmark = [pytest.mark.timeout(300), pytest.mark.slow]
 TIME_SCALE = 20.0
 WAIT_S = 90.0
 MATE_RGB = np.array(VEHICLE_RGB[1])  # the dashboard's colour of the second vehicle (auv2)

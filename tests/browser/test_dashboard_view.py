@@ -31,7 +31,7 @@ from dashboard_helpers import (
 from shoreside.ui import scene_paths as paths
 from shoreside.ui.drawing import VEHICLE_RGB
 
-pytestmark = pytest.mark.timeout(300)
+pytestmark = [pytest.mark.timeout(300), pytest.mark.slow]
 VIEWPORT_16_10 = {"width": 1600, "height": 1000}
 
 

@@ -30,6 +30,8 @@ from tests.integration.fleet_processes import (
     with_sets,
 )
 
+pytestmark = pytest.mark.slow  # an end-to-end run of tens of seconds: make test-slow (CI runs it)
+
 TIME_SCALE = "40.0"
 
 

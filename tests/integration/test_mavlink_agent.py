@@ -15,6 +15,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+import pytest
+
 from fleet.config import Config
 from simulation.runner import run_mission
 from tests.integration.mavlink_survey import (
@@ -29,6 +31,8 @@ from tests.integration.mavlink_survey import (
     truth_coverage,
 )
 from vehicle_agent.agent_core import VehicleCore
+
+pytestmark = pytest.mark.slow  # an end-to-end run of tens of seconds: make test-slow (CI runs it)
 
 # Simulated seconds per wall second, mavsim and agent clock alike. The agent's loop must keep up with the
 # autopilot for the path to be the sim runner's: on a slow 2-core machine at 20x, seed 1 sent 847

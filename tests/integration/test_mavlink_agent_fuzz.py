@@ -14,6 +14,7 @@ import socket
 import time
 
 import numpy as np
+import pytest
 
 from fleet.clock import SimClock
 from fleet.config import load_config
@@ -23,6 +24,8 @@ from tests.unit.vehicle_agent.drivers.test_mavlink_driver import _mutated_stream
 from vehicle_agent.beliefs import SensorFrame
 from vehicle_agent.drivers.mavlink.driver import MavlinkVehicleDriver
 from vehicle_agent.guidance import GuidanceOutput
+
+pytestmark = pytest.mark.slow  # an end-to-end run of tens of seconds: make test-slow (CI runs it)
 
 RANDOM_BYTES = 5_000_000
 MUTATED_BYTES = 5_500_000

@@ -29,6 +29,8 @@ from tests.integration.fleet_processes import (
     with_sets,
 )
 
+pytestmark = pytest.mark.slow  # an end-to-end run of tens of seconds: make test-slow (CI runs it)
+
 CONFIG = REPO / "configs" / "two_vehicles_mavlink.toml"
 SCALE = 20.0
 # auv1 alone in a 60 m x 100 m workspace: a survey of about 850 simulated seconds (about 45 s of wall time).

@@ -206,6 +206,7 @@ def test_joint_position_cov_holds_each_belief_and_their_correlation() -> None:
 # ---------------------------------------------------------------------------------------------- window vs batch
 
 
+@pytest.mark.slow
 def test_sliding_window_agrees_with_full_batch() -> None:
     rng = np.random.default_rng(2018)
     n = 1520
