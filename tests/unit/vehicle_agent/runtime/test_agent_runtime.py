@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import threading
 import time
+from typing import Any
 
 import numpy as np
 import pytest
@@ -162,13 +163,40 @@ class _Setpoints:
             return self.cond.wait_for(lambda: self.finished or self.t_s >= t_s - 1e-9, timeout_s)
 
 
+class _HeldFrames:
+    """The simulator's transport, with one vehicle's keyframes held back while ``holding`` (then released in
+    order); everything else passes straight through."""
+
+    def __init__(self, transport: Any, key: str) -> None:
+        self._t, self._key = transport, key
+        self.holding = False
+        self._held: list[tuple[str, bytes, bool]] = []
+
+    def publish(self, key: str, payload: bytes, reliable: bool) -> None:
+        if self.holding and key == self._key:
+            self._held.append((key, payload, reliable))
+        else:
+            self._t.publish(key, payload, reliable)
+
+    def release(self) -> None:
+        held, self._held = self._held, []
+        for key, payload, reliable in held:
+            self._t.publish(key, payload, reliable)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._t, name)
+
+
 def _survey_by_hand(late_keyframes: set[int]) -> tuple[dict, dict, FleetSimulator]:
     """Agent (own thread) and simulator over the in-memory bus; the simulator steps keyframe ``k`` once the
-    setpoint for it is in, except for the keyframes in ``late_keyframes``, stepped without waiting."""
+    setpoint for it is in, except for the keyframes in ``late_keyframes``, stepped without waiting: the
+    frame before each of those is held back from the agent until that keyframe is stepped, so its setpoint
+    is late however fast the agent answers."""
     from vehicle_agent.runtime.agent_process import VehicleAgent
 
     bus = InMemoryBus()
-    sim = FleetSimulator(SURVEY, bus.transport("sim"), KEYS, ScaledClock(1.0))
+    frames = _HeldFrames(bus.transport("sim"), KEYS.sim_frames("auv1"))
+    sim = FleetSimulator(SURVEY, frames, KEYS, ScaledClock(1.0))
     setpoints = _Setpoints()
     bus.transport("probe").subscribe(KEYS.setpoint("auv1"), setpoints.on_guidance)
     t = bus.transport("agent")
@@ -184,9 +212,14 @@ def _survey_by_hand(late_keyframes: set[int]) -> tuple[dict, dict, FleetSimulato
             for k in range(1, 5000):
                 if k not in late_keyframes:
                     assert setpoints.wait_for((k - 1) * dt), f"no setpoint for keyframe {k}"
+                frames.holding = (k + 1) in late_keyframes
                 sim.step(k)
+                if not frames.holding:
+                    frames.release()
                 if sim.all_finished:
                     break
+            frames.holding = False
+            frames.release()
             runner.join(timeout=60)
             assert not runner.is_alive()
         finally:
@@ -232,7 +265,8 @@ def test_late_setpoints_are_held_and_the_survey_still_flies_every_leg_and_ends_a
     late = set(range(17, 500, 17)) | set(range(120, 125)) | set(range(300, 305))
     res, sim_v, _ = _survey_by_hand(late_keyframes=late)
     stats = sim_v["stats"]
-    assert stats["late_guidance"] >= len(late) // 2
+    # Every keyframe stepped without its setpoint was flown on the one before, and counted.
+    assert stats["late_guidance"] == sum(1 for k in late if k <= sim_v["finished_index"])
     assert max(int(n) for n in stats["late_by_keyframes"]) >= 2
     s = res["summary"]
     # Every leg planned was flown, and the survey ends on the same decision as in process.
