@@ -258,6 +258,8 @@ class SimDriver:
                 if batch is None or batch.vehicle != self.name:
                     continue
                 self._newest_index = max(self._newest_index, batch.latest_index)
+                if batch.frames and batch.frames[0].index > self._next_index:
+                    self._history_rolled_past(batch.frames[0].index)
                 for msg in batch.frames:
                     before = len(self._pending)
                     self._accept(msg)
@@ -270,6 +272,15 @@ class SimDriver:
                 self._stats["history_misses"] += 1
                 self._next_fill = time.monotonic() + self._history_retry_s
                 break
+
+    def _history_rolled_past(self, oldest: int) -> None:
+        """The history no longer holds the keyframe the agent needs: it joined more than the history's
+        length (the mission's duration) after the simulator started. Said once; the vehicle stays held."""
+        self._stats["history_lost"] += 1
+        if self._stats["history_lost"] == 1:
+            _log.error("%s needs keyframe %d but the simulator's history starts at %d: the agent joined more "
+                       "than the mission's duration late; restart the simulator with it", self.name,
+                       self._next_index, oldest)
 
     def _drop_beyond(self, latest_index: int) -> None:
         """Reject waiting frames the simulator has not stepped yet (its history's latest is ``latest_index``)."""

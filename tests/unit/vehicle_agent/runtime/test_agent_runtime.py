@@ -61,6 +61,39 @@ def test_sim_driver_hands_on_every_frame_once_in_order_filling_gaps_from_the_his
     assert drv.poll(0.0).frames == []  # already handed on
 
 
+def test_sim_driver_says_once_when_the_history_has_rolled_past_the_frame_it_needs(caplog) -> None:
+    bus = InMemoryBus()
+    sim_side, agent_side = bus.transport("sim"), bus.transport("agent")
+    history = {k: _frame(k) for k in range(20, 31)}  # keyframes 1..19 fell off the bounded history
+
+    def reply(selector: str) -> list[tuple[str, bytes]]:
+        first = KEYS.parse_history_index(selector)[1]
+        frames = tuple(history[k] for k in sorted(history) if k >= first)
+        return [(selector, encode(FrameBatch(vehicle="auv1", first_index=first, frames=frames, latest_index=30)))]
+
+    sim_side.declare_queryable(KEYS.sim_history_expr("auv1"), reply)
+    drv = SimDriver("auv1", CFG, agent_side, KEYS, history_retry_s=0.0)
+    drv.start()
+    with caplog.at_level("ERROR"):
+        for k in (25, 26):
+            sim_side.publish(KEYS.sim_frames("auv1"), encode(history[k]), reliable=True)
+            assert drv.poll(0.0).frames == []  # nothing handed on out of order
+    assert drv.stats()["history_lost"] == 2 and drv.stats()["next_index"] == 1
+    said = [r.getMessage() for r in caplog.records if "history starts at 20" in r.getMessage()]
+    assert len(said) == 1 and "needs keyframe 1" in said[0]
+
+
+def _warm_agent() -> None:
+    """Build one agent core first, so the imports it loads (GTSAM among them) are not timed by a scaled clock."""
+    from vehicle_agent.runtime.agent_process import VehicleAgent
+
+    bus = InMemoryBus()
+    FleetSimulator(CFG, bus.transport("sim"), KEYS, ScaledClock(1.0)).start()
+    t = bus.transport("agent")
+    with VehicleAgent("auv1", CFG, t, SimDriver("auv1", CFG, t, KEYS), KEYS) as agent:
+        assert agent._build_core(threading.Event())
+
+
 def test_sim_driver_counts_garbage_and_raises_it_when_strict() -> None:
     bus = InMemoryBus()
     pub = bus.transport("x")
@@ -83,12 +116,14 @@ def test_sim_driver_counts_garbage_and_raises_it_when_strict() -> None:
 def test_agent_surveys_against_the_simulator_and_serves_its_latest_state() -> None:
     from vehicle_agent.runtime.agent_process import VehicleAgent
 
+    _warm_agent()  # at 400x the history (mission + 16 s) lasts 0.34 s: the agent must join well within it
     bus = InMemoryBus()
     clock = ScaledClock(400.0)
     sim = FleetSimulator(CFG, bus.transport("sim"), KEYS, clock)
     stop = threading.Event()
     sim.start()
-    runner = threading.Thread(target=sim.run, args=(stop,), daemon=True)
+    # An agent behind the 400x clock finishes after the simulator's time limit: wait for it, bounded.
+    runner = threading.Thread(target=sim.run, args=(stop,), kwargs={"finish_wait_s": 60.0}, daemon=True)
     runner.start()
     try:
         while sim.vehicles["auv1"].index < 10:  # stepped before its agent is up: the history fills the gap
@@ -102,7 +137,7 @@ def test_agent_surveys_against_the_simulator_and_serves_its_latest_state() -> No
             status = decode(replies[0][1], Status)
             assert status.done and status.vehicle == "auv1"
             assert bus.transport("dash").get(KEYS.state("auv1", "map"))
-        runner.join(timeout=30)
+        runner.join(timeout=70)
         assert not runner.is_alive()
     finally:
         stop.set()
