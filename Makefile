@@ -3,8 +3,10 @@ PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 OUT    ?= runs/latest
+# The code the benchmarks compare against (make bench): the engine before its speed work.
+BASELINE ?= 50e4cc9
 
-.PHONY: run survey test check bench results clean
+.PHONY: run survey test test-slow test-all check bench bench-all results clean
 
 $(BIN)/fleet: pyproject.toml
 	@test -n "$(PYTHON)" || { echo "error: no python3.11 on PATH; set PYTHON=/path/to/python3.11"; exit 1; }
@@ -22,22 +24,33 @@ run: $(BIN)/fleet
 survey: $(BIN)/fleet
 	$(BIN)/fleet run configs/two_vehicles.toml --out runs/survey
 
-## test: the whole test suite
+## test: the test suite without the end-to-end runs marked slow (under 15 minutes on 2 cores)
 test: $(BIN)/fleet
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -m "not slow"
+
+## test-slow: the end-to-end runs (real processes, MAVLink, crashes, namespaces, browsers); CI runs them too
+test-slow: $(BIN)/fleet
+	$(BIN)/python -m pytest -m slow
+
+## test-all: everything, as CI runs it
+test-all: test test-slow
 
 ## check: lint and type-check the packages
 check: $(BIN)/fleet
 	$(BIN)/ruff check fleet vehicle_agent channel_emulator shoreside simulation commands tests bench scripts
 	$(BIN)/mypy fleet vehicle_agent channel_emulator shoreside simulation commands
 
-## bench: speed and memory benchmarks, JSON under bench/out
+## bench: the speed goals before ($(BASELINE), checked out under bench/out) and after, in one run; JSON under bench/out
 bench: $(BIN)/fleet
+	$(BIN)/python -m bench.before_after --baseline $(BASELINE)
+
+## bench-all: every benchmark of the current code in turn (the dashboard's needs chromium), JSON under bench/out
+bench-all: $(BIN)/fleet
 	$(BIN)/python -m bench.run_all
 
-## results: regenerate docs/results.md
+## results: regenerate docs/results.md (SCHEDULER=tcp://HOST:8786: the missions on that running Dask cluster)
 results: $(BIN)/fleet
-	$(BIN)/python scripts/make_results.py
+	$(BIN)/python scripts/make_results.py $(if $(SCHEDULER),--scheduler $(SCHEDULER))
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .mypy_cache .ruff_cache

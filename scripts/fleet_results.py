@@ -24,6 +24,7 @@ import argparse
 import json
 import sys
 import time
+from concurrent.futures import Executor
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +34,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from scripts.nees_reference import consistent_reference  # noqa: E402
+from simulation.executors import open_executor  # noqa: E402
 from simulation.experiments import (  # noqa: E402
     Case,
     _cache_key,  # where run_cases keeps a mission: --cached-only reads only those
@@ -86,6 +88,7 @@ EXTRA: list[str] = []  # overrides for every mission
 CACHE: list[Path] = []  # --resume: where finished missions are kept (see simulation.experiments.run_cases)
 CACHED_ONLY: list[bool] = []  # --cached-only: build the section from the kept missions, run none
 OMITTED: list[str] = []  # with --cached-only: what was left out, per part
+EXECUTOR: Executor | None = None  # where the missions run (simulation.executors); None: local worker processes
 
 
 def _cache() -> Path | None:
@@ -101,7 +104,7 @@ def _run(part: str, cases: list[Case], *, history: bool = False, workers: int = 
         if note and len(keep) < len(cases):
             OMITTED.append(f"{part}: {len(cases) - len(keep)} of {len(cases)} missions")
         cases = keep
-    return run_cases(cases, history=history, workers=workers, cache_dir=cache) if cases else []
+    return run_cases(cases, history=history, workers=workers, cache_dir=cache, executor=EXECUTOR) if cases else []
 
 
 def _not_run(part: str) -> str:
@@ -214,7 +217,8 @@ def strict_table(seeds: list[int], out: Path) -> tuple[str, list[dict[str, Any]]
         search = f"bisection to 0.5 m, as far as it was run here: {tried}; its sigma lies in ({lo:.2f}, {hi:.2f}] m"
     elif np.isfinite(derived):
         tuned = tune_lawnmower(
-            CONFIG, seeds, hi_m=derived, overrides=("channel.comms=true", *EXTRA), tol_m=0.5, label=TUNED, cache_dir=_cache()
+            CONFIG, seeds, hi_m=derived, overrides=("channel.comms=true", *EXTRA), tol_m=0.5, label=TUNED, cache_dir=_cache(),
+            executor=EXECUTOR,
         )
         results += tuned.runs
         plot_tuned = True
@@ -604,6 +608,7 @@ def main() -> None:
     ap.add_argument("--max-duration", type=float, help="cut every mission short (s), for a quick check")
     ap.add_argument("--resume", metavar="DIR", help="keep finished missions in DIR and reuse them (an interrupted run resumes)")
     ap.add_argument("--cached-only", action="store_true", help="with --resume: build from the missions in DIR, run none")
+    ap.add_argument("--scheduler", help="run the missions on this Dask scheduler (tcp://HOST:PORT), not locally")
     args = ap.parse_args()
     if args.resume:
         CACHE.append(Path(args.resume))
@@ -612,7 +617,12 @@ def main() -> None:
     if args.max_duration is not None:
         EXTRA.append(f"mission.max_duration_s={args.max_duration}")
     out = Path(args.out)
-    text = fleet_section(args.seeds, args.paper_seeds, out)
+    if args.scheduler:
+        global EXECUTOR
+        with open_executor(args.scheduler) as EXECUTOR:
+            text = fleet_section(args.seeds, args.paper_seeds, out)
+    else:
+        text = fleet_section(args.seeds, args.paper_seeds, out)
     (out / "fleet_results.md").write_text(text)
     print(text)
 

@@ -1,11 +1,13 @@
 """Generate docs/results.md: the planners compared by ground truth on the same seeds, one vehicle and two.
 
 Run: ``python scripts/make_results.py [--seeds 10] [--fleet-seeds 20] [--paper-seeds 10] [--first-seed 1]
-[--docs DIR] [--no-fleet]`` (from the repository root, or ``make results``). ``--first-seed 11 --docs OUT``
-writes the single-vehicle report for seeds 11-20 to OUT instead. The two-vehicle sections come from
+[--docs DIR] [--no-fleet] [--scheduler tcp://HOST:8786]`` (from the repository root, or ``make results
+[SCHEDULER=tcp://HOST:8786]``). The missions run in local worker processes, or on the running Dask cluster
+whose scheduler is given (``simulation.executors``). ``--first-seed 11 --docs OUT`` writes the
+single-vehicle report for seeds 11-20 to OUT instead. The two-vehicle sections come from
 ``scripts/fleet_results.py`` (the strict table on seeds 1 to ``--fleet-seeds``, paper mode on seeds 1 to
-``--paper-seeds``); ``--no-fleet`` keeps the section already in ``DOCS/fleet_results.md``. The wall time of the
-whole run is written at the top of the report.
+``--paper-seeds``); ``--no-fleet`` keeps the section already in ``DOCS/fleet_results.md``. The wall time of
+the whole run is written at the top of the report.
 """
 
 from __future__ import annotations
@@ -16,6 +18,8 @@ import os
 import platform
 import sys
 import time
+from concurrent.futures import Executor
+from contextlib import nullcontext
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
@@ -23,6 +27,7 @@ sys.path.insert(0, str(REPO))
 
 from commands.run import run_and_write  # noqa: E402
 from fleet.config import load_config  # noqa: E402
+from simulation.executors import open_executor  # noqa: E402
 from simulation.experiments import PLANNERS, compare_planners, summarize  # noqa: E402
 
 
@@ -40,7 +45,14 @@ def main() -> None:
                     help="with --resume: build the two-vehicle section from the missions in DIR, run none of its own")
     ap.add_argument("--keep-single", action="store_true",
                     help="reuse DOCS/results/planners.json and its pictures instead of re-running the single-vehicle section")
+    ap.add_argument("--scheduler", help="run the missions on this Dask scheduler (tcp://HOST:PORT), not locally")
     args = ap.parse_args()
+    with open_executor(args.scheduler) if args.scheduler else nullcontext() as executor:
+        report(args, executor)
+
+
+def report(args: argparse.Namespace, executor: Executor | None) -> None:
+    """Run the missions (through ``executor``, or local worker processes) and write the report."""
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     t_all = time.perf_counter()
     docs = Path(args.docs)
@@ -50,7 +62,7 @@ def main() -> None:
     if kept is not None and kept["seeds"] != seeds:
         raise SystemExit(f"--keep-single: {pics / 'planners.json'} has seeds {kept['seeds']}, not {seeds}")
     t = time.perf_counter()
-    res = kept["runs"] if kept is not None else compare_planners(args.config, seeds, workers=2)
+    res = kept["runs"] if kept is not None else compare_planners(args.config, seeds, workers=2, executor=executor)
     wall = time.perf_counter() - t
     summ = summarize(res)
     if kept is None:
@@ -132,8 +144,10 @@ def main() -> None:
     lines += ["Per-run figures: `docs/results/planners.json`.", ""]
     fleet_md = docs / "fleet_results.md"
     if not args.no_fleet:
+        from scripts import fleet_results
         from scripts.fleet_results import CACHE, CACHED_ONLY, fleet_section
 
+        fleet_results.EXECUTOR = executor
         if args.resume:
             CACHE.append(Path(args.resume))
             if args.cached_only:

@@ -5,14 +5,14 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
-from collections.abc import Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Sequence
+from concurrent.futures import Executor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from fleet.config import load_config
+from simulation.executors import iter_jobs, map_jobs
 from simulation.runner import run_mission
 
 __all__ = [
@@ -41,14 +41,14 @@ def compare_planners(
     planners: Sequence[str] = PLANNERS,
     overrides: Sequence[str] = (),
     workers: int | None = None,
+    executor: Executor | None = None,
 ) -> list[dict[str, Any]]:
-    """Every planner on every seed; one result dict (as ``run_mission`` returns) per run."""
+    """Every planner on every seed; one result dict (as ``run_mission`` returns) per run.
+
+    ``executor``: where the runs go (:mod:`simulation.executors`); default a local pool of ``workers``.
+    """
     jobs = [(str(config), p, s, tuple(overrides)) for p in planners for s in seeds]
-    n = workers or min(len(jobs), os.cpu_count() or 1)
-    if n <= 1:
-        return [_one(j) for j in jobs]
-    with ProcessPoolExecutor(max_workers=n) as pool:
-        return list(pool.map(_one, jobs))
+    return map_jobs(_one, jobs, executor=executor, workers=workers)
 
 
 def _mean_std(xs: list[float]) -> tuple[float, float]:
@@ -89,13 +89,15 @@ def _case(args: tuple[Case, bool]) -> dict[str, Any]:
 
 
 def run_cases(
-    cases: Sequence[Case], *, history: bool = False, workers: int | None = None, cache_dir: Path | None = None
+    cases: Sequence[Case], *, history: bool = False, workers: int | None = None, cache_dir: Path | None = None,
+    executor: Executor | None = None,
 ) -> list[dict[str, Any]]:
-    """Run labelled missions (config, seed, overrides) in worker processes; results carry their ``label``.
+    """Run labelled missions (config, seed, overrides) in worker processes, or through ``executor``; results
+    carry their ``label``.
 
     With ``cache_dir``, a mission whose result is already there (same label, config text, seed, overrides and
-    history flag) is read instead of run, and every new result is written there: a long experiment that was
-    interrupted resumes where it stopped.
+    history flag) is read instead of run, and every new result is written there as it comes: a long
+    experiment that was interrupted resumes where it stopped.
     """
     out: list[dict[str, Any] | None] = [None] * len(cases)
     keys = [_cache_key(c, history) for c in cases] if cache_dir is not None else []
@@ -107,22 +109,11 @@ def run_cases(
         else:
             todo.append(i)
     jobs = [(cases[i], history) for i in todo]
-    n = workers or min(len(jobs), os.cpu_count() or 1)
-    if n <= 1 or len(jobs) <= 1:
-        done: Iterable[dict[str, Any]] = map(_case, jobs)
-        pool = None
-    else:
-        pool = ProcessPoolExecutor(max_workers=n)
-        done = pool.map(_case, jobs)
-    try:
-        for i, r in zip(todo, done, strict=True):
-            out[i] = r
-            if cache_dir is not None:
-                cache_dir.mkdir(parents=True, exist_ok=True)
-                (cache_dir / f"{keys[i]}.json").write_text(json.dumps(r))
-    finally:
-        if pool is not None:
-            pool.shutdown()
+    for i, r in zip(todo, iter_jobs(_case, jobs, executor=executor, workers=workers), strict=True):
+        out[i] = r
+        if cache_dir is not None:
+            cache_dir.mkdir(parents=True, exist_ok=True)
+            (cache_dir / f"{keys[i]}.json").write_text(json.dumps(r))
     return [r for r in out if r is not None]
 
 
@@ -171,6 +162,7 @@ def tune_lawnmower(
     label: str = "tuned lawnmower",
     workers: int = 2,
     cache_dir: Path | None = None,
+    executor: Executor | None = None,
 ) -> TunedLawnmower:
     """The smallest constant sigma whose worst-case lawnmower completes in truth on every seed, by bisection.
 
@@ -188,6 +180,7 @@ def tune_lawnmower(
         label: the label of the returned runs.
         workers: worker processes.
         cache_dir: as for :func:`run_cases`.
+        executor: as for :func:`run_cases` (``workers`` missions are still handed to it at a time).
     """
     fails: dict[int, int] = {}
     evaluations: list[tuple[float, bool, list[int]]] = []
@@ -199,7 +192,8 @@ def tune_lawnmower(
         for i in range(0, len(order), workers):
             batch = order[i : i + workers]
             rs = run_cases(
-                [(label, str(config), s, ov) for s in batch], workers=min(workers, len(batch)), cache_dir=cache_dir
+                [(label, str(config), s, ov) for s in batch], workers=min(workers, len(batch)), cache_dir=cache_dir,
+                executor=executor,
             )
             done += rs
             bad = [r["seed"] for r in rs if not complete_in_truth(r)]

@@ -1,4 +1,9 @@
-"""Helpers for tests that run the fleet's processes: free endpoints, short missions, process bookkeeping."""
+"""Helpers for tests that run the fleet's processes: free endpoints, credentials, short missions, process bookkeeping.
+
+Every run is mutual TLS (``runtime.security = "mtls"``, the default): :func:`endpoint_sets` gives ``tls/``
+endpoints, :func:`make_credentials` a fresh CA and one certificate per identity for processes started
+by hand (``fleet up`` makes its own in ``OUT/credentials``).
+"""
 
 from __future__ import annotations
 
@@ -11,11 +16,14 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import psutil
 
 from tests.conftest import REPO
+
+if TYPE_CHECKING:
+    from fleet.transport.zenoh_transport import ZenohTransport
 
 TWO = REPO / "configs" / "two_vehicles.toml"
 ONE = REPO / "configs" / "single_auv.toml"
@@ -39,10 +47,49 @@ def free_port() -> int:
 def endpoint_sets(fleet_id: str) -> list[str]:
     """Overrides giving a run its own router port, dashboard port and fleet id (parallel runs never clash)."""
     return [
-        f'runtime.router_listen="tcp/127.0.0.1:{free_port()}"',
+        f'runtime.router_listen="tls/127.0.0.1:{free_port()}"',
         f"runtime.dashboard_port={free_port()}",
         f'runtime.fleet_id="{fleet_id}"',
     ]
+
+
+def make_credentials(
+    folder: Path, vehicles: Sequence[str] = ("auv1", "auv2"), operators: Sequence[str] = ("operator",),
+    extra: Sequence[str] = (),
+) -> Path:
+    """A new fleet CA in ``folder`` with a certificate for every identity (and ``extra`` names); ``folder``."""
+    from fleet.certificate_authority import issue_fleet_credentials
+    from fleet.identities import fleet_identities
+
+    names = [i.name for i in fleet_identities(vehicles, operators)] + list(extra)
+    issue_fleet_credentials(folder, names)
+    return folder
+
+
+def open_client(ep: str, timeout_s: float, credentials: Path, identity: str = "dashboard") -> ZenohTransport:
+    """A Zenoh client of the router at ``ep`` joining as ``identity`` from ``credentials`` (retried until the
+    router is up and ``fleet up`` has written its credentials, at most ``timeout_s``)."""
+    from fleet.credentials import load_credentials
+    from fleet.errors import ConfigError
+    from fleet.transport.port import TransportError
+    from fleet.transport.zenoh_config import tool_config
+    from fleet.transport.zenoh_transport import ZenohTransport
+
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            creds = load_credentials(credentials, identity)
+            return ZenohTransport(tool_config(router=ep, timeout_ms=1000, shared_memory=False, credentials=creds),
+                                  name="test").start()
+        except (TransportError, ConfigError):  # not up yet, or fleet up is still writing its credentials
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.2)
+
+
+def router_of(sets: Sequence[str]) -> str:
+    """The router endpoint that :func:`endpoint_sets` chose."""
+    return next(s for s in sets if s.startswith("runtime.router_listen")).split("=", 1)[1].strip('"')
 
 
 def fleet_argv(*args: str) -> list[str]:

@@ -3,7 +3,9 @@
 One survey serves several checks (it is the expensive part): it completes and writes ``result.json``;
 every inter-vehicle packet crossed the emulator (its counters equal what the agents published and
 received); ``fleet faults set --loss 1.0`` in the middle stops deliveries from the next transmission on
-and the counters show it; and no process is left behind.
+and the counters show it; and no process is left behind. It all runs over mutual TLS with the throwaway
+credentials ``fleet up`` makes in ``OUT/credentials``; the test watches as the dashboard's identity and
+sets the fault as the operator's.
 """
 
 from __future__ import annotations
@@ -20,9 +22,6 @@ import pytest
 
 from fleet.keys import FleetKeys
 from fleet.process_kit import TIME_PREFIX
-from fleet.transport.port import TransportError
-from fleet.transport.zenoh_config import tool_config
-from fleet.transport.zenoh_transport import ZenohTransport
 from fleet.wire.codec import decode
 from fleet.wire.messages import PacketEvent
 from tests.integration.fleet_processes import (
@@ -32,6 +31,8 @@ from tests.integration.fleet_processes import (
     endpoint_sets,
     env,
     fleet_argv,
+    make_credentials,
+    open_client,
     processes_mentioning,
     started,
     wait_for,
@@ -39,17 +40,6 @@ from tests.integration.fleet_processes import (
 )
 
 TIME_SCALE = 40.0
-
-
-def _open_client(ep: str, timeout_s: float) -> ZenohTransport:
-    deadline = time.monotonic() + timeout_s
-    while True:
-        try:
-            return ZenohTransport(tool_config(router=ep, timeout_ms=1000, shared_memory=False), name="test").start()
-        except TransportError:
-            if time.monotonic() > deadline:
-                raise
-            time.sleep(0.2)
 
 
 @pytest.mark.slow
@@ -63,7 +53,7 @@ def test_fleet_up_survey_through_the_emulator_with_a_fault(tmp_path: Path) -> No
                       "--start-delay", "3", "--timeout", "200", *with_sets(sets))
     events = Recorder()
     with started(argv, tmp_path / "up.log", env=env()) as up:
-        client = _open_client(ep, 30.0)
+        client = open_client(ep, 30.0, out / "credentials")
         try:
             client.subscribe(keys.emulator_events, lambda k, p: events.add(decode(p, PacketEvent)))
 
@@ -72,7 +62,8 @@ def test_fleet_up_survey_through_the_emulator_with_a_fault(tmp_path: Path) -> No
 
             assert wait_for(lambda: len(delivered()) >= 6, 120.0), "no deliveries through the emulator"
             fault = subprocess.run(
-                fleet_argv("faults", "set", "--config", str(TWO), "--loss", "1.0", "--timeout", "15", *with_sets(sets)),
+                fleet_argv("faults", "set", "--config", str(TWO), "--loss", "1.0", "--timeout", "15",
+                           "--credentials", str(out / "credentials"), *with_sets(sets)),
                 capture_output=True, text=True, timeout=30, cwd=Path(__file__).parents[2], env=env(),
             )
             assert fault.returncode == 0, fault.stderr
@@ -108,7 +99,8 @@ def test_fleet_up_survey_through_the_emulator_with_a_fault(tmp_path: Path) -> No
         refused = sum(traffic["refused_by"].get(name, {}).values())
         assert counts["tx_published"] == traffic["transmitted_by"].get(name, 0) + refused > 0
         assert counts["tx_published"] == counts.get("tx_accepted", 0) + counts.get("tx_refused", 0)
-        assert v["acomms"]["sent"] == counts["tx_published"]
+        # The core made a packet for every slot; those met too late (catching up) or with no router stayed here.
+        assert v["acomms"]["sent"] == counts["tx_published"] + counts.get("tx_late", 0) + counts.get("tx_no_router", 0)
         # Every arrival an agent got was delivered by the emulator on its link, and all of them arrived.
         other = next(n for n in result["vehicles"] if n != name)
         link = traffic["links"][f"{other}>{name}"]
@@ -163,8 +155,10 @@ def test_ctrl_c_stops_every_process_and_still_writes_results(tmp_path: Path) -> 
 
 def test_faults_without_an_emulator_is_a_one_line_error(tmp_path: Path) -> None:
     sets = endpoint_sets("nofleet")
+    creds = make_credentials(tmp_path / "credentials")
     proc = subprocess.run(
-        fleet_argv("faults", "show", "--config", str(TWO), "--timeout", "1", *with_sets(sets)),
+        fleet_argv("faults", "show", "--config", str(TWO), "--timeout", "1", "--credentials", str(creds),
+                   *with_sets(sets)),
         capture_output=True, text=True, timeout=30, env=env(),
     )
     assert proc.returncode == 1  # a failure at run time, not a usage error

@@ -16,7 +16,11 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from tests.conftest import REPO
+
+pytestmark = pytest.mark.slow  # an end-to-end run of tens of seconds: make test-slow (CI runs it)
 
 CONFIG = REPO / "configs" / "two_vehicles_mavlink.toml"
 SCALE = 20.0
@@ -34,7 +38,7 @@ def free_port() -> int:
 
 
 def test_two_vehicles_on_mavlink_complete_through_fleet_up(tmp_path: Path) -> None:
-    overrides = [*SHORT, f'runtime.router_listen="tcp/127.0.0.1:{free_port()}"']
+    overrides = [*SHORT, f'runtime.router_listen="tls/127.0.0.1:{free_port()}"']
     for name in ("auv1", "auv2"):
         overrides.append(f'vehicles.{name}.mavlink.endpoint="tcp:127.0.0.1:{free_port()}"')
     out = tmp_path / "up"
@@ -65,9 +69,14 @@ def test_two_vehicles_on_mavlink_complete_through_fleet_up(tmp_path: Path) -> No
         assert v["acomms"]["sent"] >= 0.8 * v["duration_s"] / 20.0
         assert v["acomms"]["received"] > 0
     traffic = result["traffic"]
-    # Every packet an agent sent is either on the water or refused by the channel (outside its slot, say).
-    assert traffic["transmitted"] + sum(traffic["refused"].values()) == sum(
-        v["acomms"]["sent"] for v in result["vehicles"].values())
+    # Every packet an agent sent is on the water, refused by the channel (outside its slot, say), or refused
+    # at the agent (no router to take it at that moment, or a slot long past): each in exactly one place.
+    acc = traffic["accounting"]
+    assert acc["balanced"] is True, acc
+    for name, v in result["vehicles"].items():
+        row = acc["by_sender"][name]
+        assert row["attempted"] == v["acomms"]["sent"], (name, row, v["acomms"])
+        assert row["unreported"] == 0, (name, row)
     assert traffic["delivered"] > 0.5 * traffic["sent"]
     assert traffic["delivered"] + traffic["range_only"] + traffic["partial"] + sum(traffic["dropped"].values()) \
         + traffic["pending"] == traffic["sent"]

@@ -19,7 +19,17 @@ import pytest
 from commands.up import mavsim_args
 from fleet.config import load_config
 from tests.conftest import REPO
-from tests.integration.fleet_processes import env, fleet_argv, free_port, started, wait_for, with_sets
+from tests.integration.fleet_processes import (
+    env,
+    fleet_argv,
+    free_port,
+    make_credentials,
+    started,
+    wait_for,
+    with_sets,
+)
+
+pytestmark = pytest.mark.slow  # an end-to-end run of tens of seconds: make test-slow (CI runs it)
 
 CONFIG = REPO / "configs" / "two_vehicles_mavlink.toml"
 SCALE = 20.0
@@ -29,13 +39,14 @@ SHORT = ['vehicles.auv1.workspace="50,-60:110,-60:110,-160:50,-160"', "mission.m
 
 @pytest.mark.timeout(240)
 def test_mavlink_agent_surveys_without_its_router_and_joins_when_it_starts(tmp_path: Path) -> None:
-    router = f"tcp/127.0.0.1:{free_port()}"
+    router = f"tls/127.0.0.1:{free_port()}"
     port = free_port()
     out = tmp_path / "out"
     sets = [*SHORT, f'runtime.router_listen="{router}"', f"runtime.time_scale={SCALE}",
             f'runtime.fleet_id="norouter{port}"', f'vehicles.auv1.mavlink.endpoint="tcp:127.0.0.1:{port}"']
     epoch = repr(time.time() + 3.0)
-    common = ["--config", str(CONFIG), "--epoch", epoch, *with_sets(sets)]
+    creds = make_credentials(tmp_path / "credentials")
+    common = ["--config", str(CONFIG), "--epoch", epoch, "--credentials", str(creds), *with_sets(sets)]
     agent_log, emu_log = tmp_path / "agent.log", tmp_path / "emu.log"
     with ExitStack() as stack:
         # The autopilot on the vehicle's endpoint, started as ``fleet up`` starts it.
@@ -68,6 +79,10 @@ def test_mavlink_agent_surveys_without_its_router_and_joins_when_it_starts(tmp_p
     assert summary["complete"] is True, summary
     assert summary["duration_s"] > 600.0
     assert counts["frames"] >= 0.95 * summary["duration_s"]
-    assert res["acomms"]["sent"] == counts["tx_published"] >= 0.8 * summary["duration_s"] / 20.0
-    # The emulator took the transmissions after the join, none of those sent while the router was absent.
-    assert 1 <= counts["tx_accepted"] < counts["tx_published"]
+    # Every slot it took is a packet published, or refused here while no router could take it.
+    refused_here = counts.get("tx_no_router", 0) + counts.get("tx_late", 0)
+    assert res["acomms"]["sent"] == counts["tx_published"] + refused_here >= 0.8 * summary["duration_s"] / 20.0
+    assert counts["tx_published"] > 0 and counts.get("tx_no_router", 0) > 0  # alone, and after it joined
+    # The emulator took every transmission published, all after the join: those of the slots while the
+    # router was absent were refused here (tx_no_router), never published into nothing.
+    assert 1 <= counts["tx_accepted"] == counts["tx_published"]

@@ -13,7 +13,10 @@ by sequence number, so a copy changes nothing.
 Keyframes are counted input (house style 12): they must all reach the estimator, in order, once. A frame
 that arrives twice is dropped (counted ``duplicate``); a gap (the agent joined late, the router was away,
 a queue overflowed) is filled from the simulator's history queryable (``sim/history/<name>/<first>``)
-before any later frame is handed on. Frames past the gap wait in a reorder buffer meanwhile.
+before any later frame is handed on. Frames past the gap wait in a reorder buffer meanwhile. A frame the
+simulator cannot have stepped yet (an index beyond the latest its history reply names) is rejected, so
+one bogus index cannot make the driver ask for the gap before it at every poll; and a gap the history
+could not fill is asked for again at most every ``history_retry_s``.
 
 While the router is unreachable no frame arrives: the simulated vehicle lives in the simulator process on
 the other side of the router, so the agent cannot dead-reckon (there is nothing to dead-reckon from) and
@@ -31,6 +34,7 @@ import math
 import queue
 import time
 from collections import Counter
+from collections.abc import Mapping
 from typing import Any
 
 from fleet.config import Config
@@ -98,6 +102,7 @@ class SimDriver:
         history_timeout_s: Longest wait for one history reply, wall s.
         queue_size: Capacity of the inbound queue.
         resend_s: Wall seconds without a frame after which the latest setpoint is sent again.
+        history_retry_s: Wall seconds before a gap the history did not fill is asked for again.
     """
 
     def __init__(
@@ -112,6 +117,7 @@ class SimDriver:
         history_timeout_s: float = 1.0,
         queue_size: int = 65536,
         resend_s: float = 0.25,
+        history_retry_s: float = 0.5,
     ) -> None:
         self.name = name
         self._cfg = cfg
@@ -125,6 +131,7 @@ class SimDriver:
         self._handle: Handle | None = None
         # owner thread only
         self._next_index = 1
+        self._newest_index = 0  # the newest keyframe the simulator is known to have produced
         self._pending: dict[int, SimFrame] = {}
         self._last_frame_wall: float | None = None
         self._link_up = False
@@ -133,6 +140,8 @@ class SimDriver:
         self._last_guidance: bytes | None = None
         self._last_sent_wall = -math.inf
         self._last_out: GuidanceOutput | None = None
+        self._history_retry_s = history_retry_s
+        self._next_fill = -math.inf  # monotonic s: when a gap may be asked for again
         self._stats: Counter[str] = Counter()
         self._overflow = 0  # written by the callback thread; a plain int increment is atomic enough to count
 
@@ -192,7 +201,7 @@ class SimDriver:
             self._accept(self._decoder.decode(payload, SimFrame))
         frames: list[SensorFrame] = []
         self._release(frames)
-        if self._pending and self._next_index not in self._pending:
+        if self._pending and self._next_index not in self._pending and time.monotonic() >= self._next_fill:
             self._fill_gap(frames)
         now = time.monotonic()
         if frames or raw:
@@ -205,7 +214,8 @@ class SimDriver:
             events.append("recovered" if up else "lost")
             self._stats["link_recovered" if up else "link_lost"] += 1
         depth = frames[-1].depth_m if frames else math.nan
-        return DriverPoll(frames=frames, link_up=up, events=events, depth_m=depth)
+        newest = max(self._newest_index, self._next_index - 1) * self._cfg.estimator.keyframe_s
+        return DriverPoll(frames=frames, link_up=up, events=events, depth_m=depth, newest_t_s=newest)
 
     def _accept(self, msg: SimFrame | None) -> None:
         if msg is None:
@@ -216,6 +226,7 @@ class SimDriver:
         if msg.index < self._next_index or msg.index in self._pending:
             self._stats["duplicate"] += 1
             return
+        self._newest_index = max(self._newest_index, msg.index)
         if abs(msg.dt_s - self._cfg.estimator.keyframe_s) > 1e-6 or msg.index > 10_000_000:
             self.rejections.reject("frame_interval", f"frame {msg.index} with dt_s {msg.dt_s}")
             return
@@ -246,16 +257,36 @@ class SimDriver:
                 batch = self._decoder.decode(payload, FrameBatch)
                 if batch is None or batch.vehicle != self.name:
                     continue
+                self._newest_index = max(self._newest_index, batch.latest_index)
+                if batch.frames and batch.frames[0].index > self._next_index:
+                    self._history_rolled_past(batch.frames[0].index)
                 for msg in batch.frames:
                     before = len(self._pending)
                     self._accept(msg)
                     got += len(self._pending) - before
+                self._drop_beyond(batch.latest_index)
             self._stats["history_frames"] += got
             n0 = len(frames)
             self._release(frames)
             if len(frames) == n0:  # the history no longer holds the missing frames, or no answer
                 self._stats["history_misses"] += 1
+                self._next_fill = time.monotonic() + self._history_retry_s
                 break
+
+    def _history_rolled_past(self, oldest: int) -> None:
+        """The history no longer holds the keyframe the agent needs: it joined more than the history's
+        length (the mission's duration) after the simulator started. Said once; the vehicle stays held."""
+        self._stats["history_lost"] += 1
+        if self._stats["history_lost"] == 1:
+            _log.error("%s needs keyframe %d but the simulator's history starts at %d: the agent joined more "
+                       "than the mission's duration late; restart the simulator with it", self.name,
+                       self._next_index, oldest)
+
+    def _drop_beyond(self, latest_index: int) -> None:
+        """Reject waiting frames the simulator has not stepped yet (its history's latest is ``latest_index``)."""
+        for index in [i for i in self._pending if i > latest_index]:
+            del self._pending[index]
+            self.rejections.reject("frame_beyond_simulator", f"frame {index}, the simulator is at {latest_index}")
 
     # --------------------------------------------------------------------------------- guidance
 
@@ -293,6 +324,24 @@ class SimDriver:
         except TransportError as exc:
             self._stats["guidance_failed"] += 1
             _log.warning("guidance for %s not sent: %s", self.name, exc)
+
+    # --------------------------------------------------------------------------------- resuming
+
+    def follow(self, frame: SensorFrame, out: GuidanceOutput | None) -> None:
+        """The core replayed ``frame`` from its journal: the next frame to hand on is the one after it."""
+        self._next_index = round(frame.t_s / self._cfg.estimator.keyframe_s) + 1
+        for k in [k for k in self._pending if k < self._next_index]:
+            del self._pending[k]
+        if out is not None:
+            self._last_out = out
+        self._stats["frames_replayed"] += 1
+
+    def resume_state(self) -> dict[str, Any]:
+        return {"next_index": self._next_index}
+
+    def restore_state(self, state: Mapping[str, Any]) -> None:
+        if "next_index" in state:
+            self._next_index = int(state["next_index"])
 
     def stats(self) -> dict[str, Any]:
         out: dict[str, Any] = dict(sorted(self._stats.items()))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import threading
 import time
+from typing import Any
 
 import numpy as np
 import pytest
@@ -60,6 +61,39 @@ def test_sim_driver_hands_on_every_frame_once_in_order_filling_gaps_from_the_his
     assert drv.poll(0.0).frames == []  # already handed on
 
 
+def test_sim_driver_says_once_when_the_history_has_rolled_past_the_frame_it_needs(caplog) -> None:
+    bus = InMemoryBus()
+    sim_side, agent_side = bus.transport("sim"), bus.transport("agent")
+    history = {k: _frame(k) for k in range(20, 31)}  # keyframes 1..19 fell off the bounded history
+
+    def reply(selector: str) -> list[tuple[str, bytes]]:
+        first = KEYS.parse_history_index(selector)[1]
+        frames = tuple(history[k] for k in sorted(history) if k >= first)
+        return [(selector, encode(FrameBatch(vehicle="auv1", first_index=first, frames=frames, latest_index=30)))]
+
+    sim_side.declare_queryable(KEYS.sim_history_expr("auv1"), reply)
+    drv = SimDriver("auv1", CFG, agent_side, KEYS, history_retry_s=0.0)
+    drv.start()
+    with caplog.at_level("ERROR"):
+        for k in (25, 26):
+            sim_side.publish(KEYS.sim_frames("auv1"), encode(history[k]), reliable=True)
+            assert drv.poll(0.0).frames == []  # nothing handed on out of order
+    assert drv.stats()["history_lost"] == 2 and drv.stats()["next_index"] == 1
+    said = [r.getMessage() for r in caplog.records if "history starts at 20" in r.getMessage()]
+    assert len(said) == 1 and "needs keyframe 1" in said[0]
+
+
+def _warm_agent() -> None:
+    """Build one agent core first, so the imports it loads (GTSAM among them) are not timed by a scaled clock."""
+    from vehicle_agent.runtime.agent_process import VehicleAgent
+
+    bus = InMemoryBus()
+    FleetSimulator(CFG, bus.transport("sim"), KEYS, ScaledClock(1.0)).start()
+    t = bus.transport("agent")
+    with VehicleAgent("auv1", CFG, t, SimDriver("auv1", CFG, t, KEYS), KEYS) as agent:
+        assert agent._build_core(threading.Event())
+
+
 def test_sim_driver_counts_garbage_and_raises_it_when_strict() -> None:
     bus = InMemoryBus()
     pub = bus.transport("x")
@@ -82,12 +116,14 @@ def test_sim_driver_counts_garbage_and_raises_it_when_strict() -> None:
 def test_agent_surveys_against_the_simulator_and_serves_its_latest_state() -> None:
     from vehicle_agent.runtime.agent_process import VehicleAgent
 
+    _warm_agent()  # at 400x the history (mission + 16 s) lasts 0.34 s: the agent must join well within it
     bus = InMemoryBus()
     clock = ScaledClock(400.0)
     sim = FleetSimulator(CFG, bus.transport("sim"), KEYS, clock)
     stop = threading.Event()
     sim.start()
-    runner = threading.Thread(target=sim.run, args=(stop,), daemon=True)
+    # An agent behind the 400x clock finishes after the simulator's time limit: wait for it, bounded.
+    runner = threading.Thread(target=sim.run, args=(stop,), kwargs={"finish_wait_s": 60.0}, daemon=True)
     runner.start()
     try:
         while sim.vehicles["auv1"].index < 10:  # stepped before its agent is up: the history fills the gap
@@ -101,7 +137,7 @@ def test_agent_surveys_against_the_simulator_and_serves_its_latest_state() -> No
             status = decode(replies[0][1], Status)
             assert status.done and status.vehicle == "auv1"
             assert bus.transport("dash").get(KEYS.state("auv1", "map"))
-        runner.join(timeout=30)
+        runner.join(timeout=70)
         assert not runner.is_alive()
     finally:
         stop.set()
@@ -162,13 +198,40 @@ class _Setpoints:
             return self.cond.wait_for(lambda: self.finished or self.t_s >= t_s - 1e-9, timeout_s)
 
 
+class _HeldFrames:
+    """The simulator's transport, with one vehicle's keyframes held back while ``holding`` (then released in
+    order); everything else passes straight through."""
+
+    def __init__(self, transport: Any, key: str) -> None:
+        self._t, self._key = transport, key
+        self.holding = False
+        self._held: list[tuple[str, bytes, bool]] = []
+
+    def publish(self, key: str, payload: bytes, reliable: bool) -> None:
+        if self.holding and key == self._key:
+            self._held.append((key, payload, reliable))
+        else:
+            self._t.publish(key, payload, reliable)
+
+    def release(self) -> None:
+        held, self._held = self._held, []
+        for key, payload, reliable in held:
+            self._t.publish(key, payload, reliable)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._t, name)
+
+
 def _survey_by_hand(late_keyframes: set[int]) -> tuple[dict, dict, FleetSimulator]:
     """Agent (own thread) and simulator over the in-memory bus; the simulator steps keyframe ``k`` once the
-    setpoint for it is in, except for the keyframes in ``late_keyframes``, stepped without waiting."""
+    setpoint for it is in, except for the keyframes in ``late_keyframes``, stepped without waiting: the
+    frame before each of those is held back from the agent until that keyframe is stepped, so its setpoint
+    is late however fast the agent answers."""
     from vehicle_agent.runtime.agent_process import VehicleAgent
 
     bus = InMemoryBus()
-    sim = FleetSimulator(SURVEY, bus.transport("sim"), KEYS, ScaledClock(1.0))
+    frames = _HeldFrames(bus.transport("sim"), KEYS.sim_frames("auv1"))
+    sim = FleetSimulator(SURVEY, frames, KEYS, ScaledClock(1.0))
     setpoints = _Setpoints()
     bus.transport("probe").subscribe(KEYS.setpoint("auv1"), setpoints.on_guidance)
     t = bus.transport("agent")
@@ -184,9 +247,14 @@ def _survey_by_hand(late_keyframes: set[int]) -> tuple[dict, dict, FleetSimulato
             for k in range(1, 5000):
                 if k not in late_keyframes:
                     assert setpoints.wait_for((k - 1) * dt), f"no setpoint for keyframe {k}"
+                frames.holding = (k + 1) in late_keyframes
                 sim.step(k)
+                if not frames.holding:
+                    frames.release()
                 if sim.all_finished:
                     break
+            frames.holding = False
+            frames.release()
             runner.join(timeout=60)
             assert not runner.is_alive()
         finally:
@@ -232,7 +300,8 @@ def test_late_setpoints_are_held_and_the_survey_still_flies_every_leg_and_ends_a
     late = set(range(17, 500, 17)) | set(range(120, 125)) | set(range(300, 305))
     res, sim_v, _ = _survey_by_hand(late_keyframes=late)
     stats = sim_v["stats"]
-    assert stats["late_guidance"] >= len(late) // 2
+    # Every keyframe stepped without its setpoint was flown on the one before, and counted.
+    assert stats["late_guidance"] == sum(1 for k in late if k <= sim_v["finished_index"])
     assert max(int(n) for n in stats["late_by_keyframes"]) >= 2
     s = res["summary"]
     # Every leg planned was flown, and the survey ends on the same decision as in process.
