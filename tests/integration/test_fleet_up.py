@@ -15,7 +15,6 @@ import os
 import re
 import signal
 import subprocess
-import time
 from pathlib import Path
 
 import pytest
@@ -143,7 +142,13 @@ def test_ctrl_c_stops_every_process_and_still_writes_results(tmp_path: Path) -> 
     with started(argv, tmp_path / "up.log", env=env()) as up:
         log = tmp_path / "up.log"
         assert wait_for(lambda: "mission time 0" in log.read_text(), 30.0), log.read_text()
-        time.sleep(6.0)  # let the survey run a while (about 80 mission seconds)
+        # Let the survey run a while: both agents past a minute of mission (their progress lines), however
+        # long a loaded machine takes to start them.
+        def surveying(name: str) -> bool:
+            agent_log = out / "logs" / f"agent_{name}.log"
+            return agent_log.exists() and re.search(rf"progress {name}: mission [1-9]\d+ s", agent_log.read_text()) is not None
+
+        assert wait_for(lambda: surveying("auv1") and surveying("auv2"), 60.0), log.read_text()
         os.kill(up.pid, signal.SIGINT)
         rc = up.wait(timeout=60)
     assert rc == 130, log.read_text()
