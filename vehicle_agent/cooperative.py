@@ -405,9 +405,15 @@ class CooperativeEstimator:
         if rx.fate == "delivered" and rx.payload is not None:
             packet = self.decoder.decode(rx.payload)
         their_slot = self.schedule.slot_at(rx.send_time_s)
-        if packet is not None and (packet.sender != mate.index or self.schedule.time_of(packet.slot) != rx.send_time_s):
+        if packet is not None and packet.sender != mate.index:
             self.rejections.reject("packet_mismatch", f"packet from {rx.sender} names sender {packet.sender} slot {packet.slot}")
             packet = None
+        if packet is not None and self.schedule.time_of(packet.slot) != rx.send_time_s:
+            # On the water at another time than its slot's start: the channel stamped a transmission that
+            # reached it late (after a router outage, say) with the time it went out. What the packet says
+            # holds; a range from it does not (no pose of the sender's at that time is in the graph).
+            self.stats["off_slot"] += 1
+            r3 = math.nan
         if their_slot is not None and math.isfinite(r3) and r3 >= 0:
             depth = packet.depth_m if packet is not None else own_depth_m
             mate.last_range = (their_slot, project_range_2d(r3, own_depth_m, depth))
@@ -593,7 +599,9 @@ class CooperativeEstimator:
         """Ranges: the one I measured from this arrival, and the one j measured from my transmission."""
         sigma_r = self.cfg.channel.range_sigma_m
         k_rx = self._k_at(t_s)
-        if k_rx is not None and self.smoother.window_start <= k_rx < self.smoother.num_keyframes:
+        if not math.isfinite(r3):  # an off-slot packet: no range of mine from it
+            pass
+        elif k_rx is not None and self.smoother.window_start <= k_rx < self.smoother.num_keyframes:
             r2 = project_range_2d(r3, own_depth_m, p.depth_m)
             self._add_range(mate, k_rx, mate.node_keys[t_s], r2, sigma_r, r3, t_s, t_s)
         else:

@@ -150,6 +150,41 @@ def test_a_packet_overtaken_by_a_newer_one_is_stale() -> None:
         fleet.step()
 
 
+def _deliver_held(shift_s: float) -> tuple[dict[str, int], dict[str, int]]:
+    """Hold auv2's second packet, then hand it on with its send and arrival times moved by ``shift_s``;
+    the estimator's counts before and after."""
+    fleet = _fleet()
+    core = fleet.by_name["auv2"].core
+    coop = core.coop
+    assert coop is not None
+    held: list[AcousticRx] = []
+    original = core.on_arrival
+
+    def hold_the_second(rx: AcousticRx) -> None:
+        if not held and coop.stats["packets_used"] == 1:
+            held.append(rx)
+            return
+        original(rx)
+
+    core.on_arrival = hold_the_second  # type: ignore[method-assign]
+    while not held:
+        fleet.step()
+    before = dict(coop.stats)
+    rx = held[0]
+    original(dataclasses.replace(rx, send_time_s=rx.send_time_s + shift_s, arrival_time_s=rx.arrival_time_s + shift_s))
+    return before, dict(coop.stats)
+
+
+def test_a_packet_the_channel_stamped_off_its_slot_is_used_without_its_range() -> None:
+    # After a router outage the channel stamps a late transmission with the time it went out, not its slot's
+    # start: the packet's contents still hold (strict: no rejection raised), a range from it does not.
+    b0, a0 = _deliver_held(0.0)
+    b1, a1 = _deliver_held(0.5)  # stamped half a second into its slot (it reached the channel late)
+    assert a0["packets_used"] == b0["packets_used"] + 1 and a1["packets_used"] == b1["packets_used"] + 1
+    assert a1.get("off_slot", 0) == 1 and a0.get("off_slot", 0) == 0
+    assert a1["ranges"] - b1["ranges"] == a0["ranges"] - b0["ranges"] - 1  # all but the range of my own
+
+
 def test_corrupt_and_foreign_packets_are_counted_never_raised() -> None:
     fleet = _fleet()
     got = _capture(fleet, "auv2", 60.0)
