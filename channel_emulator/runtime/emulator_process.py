@@ -145,13 +145,13 @@ class _DoneWatch:
         if name not in self._vehicles:
             return
         with self._done_lock:
-            if name in self.final:
-                return
-            msg = self._decoder.decode(payload, Status)
+            msg = self._decoder.decode(payload, Status)  # counted even once final: every bad one is
             if msg is None:
                 return
             if msg.vehicle != name:
                 self.rejections.reject("status_vehicle_mismatch", f"{msg.vehicle!r} on {name!r}'s key")
+                return
+            if name in self.final:
                 return
             if msg.done:
                 self.done.add(name)

@@ -69,7 +69,7 @@ from tests.integration.fleet_processes import (
 )
 
 pytestmark = [pytest.mark.slow]
-TIME_SCALE = 20.0
+TIME_SCALE = 10.0  # the floods (7 x 10^4 payloads) end well before the survey does, even on a loaded machine
 FLEET = "attacks"
 K = FleetKeys(FLEET)
 
