@@ -45,7 +45,8 @@ SMALL = [
 ]
 # A vehicle whose agent is down drifts with the current. A restart takes about 3 wall seconds here (a new
 # Python process with GTSAM, SciPy and Zenoh, on a loaded 2-core machine), 60 mission seconds at 20x: in the
-# config's current (up to 0.35 m/s) that alone is 20 m off track and 20 m back per kill. The kill test
+# config's current (up to 0.35 m/s) that alone is 20 m off track and 20 m back per kill (the kill test runs
+# at 5x). The kill test
 # keeps the mean current and calms its fluctuation, so what it measures is the resumption, not the sea.
 CALM = ["current.sigma_mps=0.05"]
 # The kill test's workspace: 60 m x 80 m (about 620 mission seconds, 560 m each).
@@ -131,13 +132,14 @@ def _reference_paths(sets: list[str]) -> dict[str, float]:
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(300)
+@pytest.mark.timeout(600)
 def test_an_agent_killed_three_times_resumes_each_time_and_the_mission_completes(tmp_path: Path) -> None:
     out = tmp_path / "up"
     sets = [*KILL_SMALL, *CALM, *endpoint_sets("resume")]
     ep = next(s for s in sets if s.startswith("runtime.router_listen")).split("=", 1)[1].strip('"')
-    argv = fleet_argv("up", str(TWO), "--out", str(out), "--time-scale", "10", "--no-dashboard", "--start-delay",
-                      "6", "--timeout", "250", *with_sets(sets))
+    # At 5x a restart's wall seconds are few mission seconds adrift even when a loaded machine makes them many.
+    argv = fleet_argv("up", str(TWO), "--out", str(out), "--time-scale", "5", "--no-dashboard", "--start-delay",
+                      "6", "--timeout", "450", *with_sets(sets))
     log = tmp_path / "up.log"
     kills: list[tuple[str, float]] = []
     with started(argv, log, env=env()) as up:
@@ -159,7 +161,7 @@ def test_an_agent_killed_three_times_resumes_each_time_and_the_mission_completes
                 assert after is not None and after.t_s >= before.t_s, what
                 lower = np.count_nonzero(after.image.astype(int) < before.image.astype(int))
                 assert lower == 0, (what, lower, before.t_s, after.t_s)
-            rc = up.wait(timeout=200)
+            rc = up.wait(timeout=400)
         finally:
             client.close()
     text = log.read_text()
