@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 
 import gtsam
 import numpy as np
@@ -123,56 +124,54 @@ def test_duplicate_and_late_packets_add_nothing() -> None:
     assert coop.stats["duplicate"] == 4  # each of these slots was used once already
 
 
+class _HoldTheSecond:
+    """A two-vehicle team whose auv2 is not handed its second packet until the test hands it on."""
+
+    def __init__(self) -> None:
+        self.fleet = _fleet()
+        core = self.fleet.by_name["auv2"].core
+        coop = core.coop
+        assert coop is not None
+        self.coop = coop
+        self.factors = lambda: len(core.estimator.smoother._graph.factors)
+        self.held: list[AcousticRx] = []
+        self.deliver = core.on_arrival
+
+        def hold_the_second(rx: AcousticRx) -> None:
+            if not self.held and coop.stats["packets_used"] == 1:
+                self.held.append(rx)
+                return
+            self.deliver(rx)
+
+        core.on_arrival = hold_the_second  # type: ignore[method-assign]
+
+    def step_until(self, done: Callable[[], bool]) -> None:
+        while not done():
+            self.fleet.step()
+
+
 def test_a_packet_overtaken_by_a_newer_one_is_stale() -> None:
-    fleet = _fleet()
-    core = fleet.by_name["auv2"].core
-    coop = core.coop
-    assert coop is not None
-    held: list[AcousticRx] = []
-    original = core.on_arrival
-
-    def hold_the_second(rx: AcousticRx) -> None:
-        if len(held) == 0 and coop.stats["packets_used"] == 1:
-            held.append(rx)  # delayed: it arrives after the next one
-            return
-        original(rx)
-
-    core.on_arrival = hold_the_second  # type: ignore[method-assign]
-    while coop.stats["packets_used"] < 3:
-        fleet.step()
-    n_factors = len(core.estimator.smoother._graph.factors)
-    original(held[0])
+    team = _HoldTheSecond()
+    coop = team.coop
+    team.step_until(lambda: coop.stats["packets_used"] >= 3)  # the held one arrives after the next ones
+    n_factors = team.factors()
+    team.deliver(team.held[0])
     assert coop.stats["stale"] == 1
-    assert len(core.estimator.smoother._graph.factors) == n_factors
+    assert team.factors() == n_factors
     # The team still converges on the newer packets: the next ones are used.
     used = coop.stats["packets_used"]
-    while coop.stats["packets_used"] == used:
-        fleet.step()
+    team.step_until(lambda: coop.stats["packets_used"] > used)
 
 
 def _deliver_held(shift_s: float) -> tuple[dict[str, int], dict[str, int]]:
     """Hold auv2's second packet, then hand it on with its send and arrival times moved by ``shift_s``;
     the estimator's counts before and after."""
-    fleet = _fleet()
-    core = fleet.by_name["auv2"].core
-    coop = core.coop
-    assert coop is not None
-    held: list[AcousticRx] = []
-    original = core.on_arrival
-
-    def hold_the_second(rx: AcousticRx) -> None:
-        if not held and coop.stats["packets_used"] == 1:
-            held.append(rx)
-            return
-        original(rx)
-
-    core.on_arrival = hold_the_second  # type: ignore[method-assign]
-    while not held:
-        fleet.step()
-    before = dict(coop.stats)
-    rx = held[0]
-    original(dataclasses.replace(rx, send_time_s=rx.send_time_s + shift_s, arrival_time_s=rx.arrival_time_s + shift_s))
-    return before, dict(coop.stats)
+    team = _HoldTheSecond()
+    team.step_until(lambda: bool(team.held))
+    before = dict(team.coop.stats)
+    rx = team.held[0]
+    team.deliver(dataclasses.replace(rx, send_time_s=rx.send_time_s + shift_s, arrival_time_s=rx.arrival_time_s + shift_s))
+    return before, dict(team.coop.stats)
 
 
 def test_a_packet_the_channel_stamped_off_its_slot_is_used_without_its_range() -> None:
