@@ -185,6 +185,7 @@ class TruthLog:
     HEADER = "t_s,boot_s,east_m,north_m,depth_m,yaw_rad\n"
 
     def __init__(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)  # the run folder may not be made yet by its other pieces
         new = not path.exists() or path.stat().st_size == 0
         self._f = path.open("a", encoding="utf-8", buffering=1)  # line-buffered: a kill loses no step
         if new:

@@ -60,3 +60,11 @@ def test_bad_rows_are_counted_and_skipped(tmp_path: Path) -> None:
     empty = tmp_path / "empty.csv"
     empty.write_text(TruthLog.HEADER)
     assert mavsim_truth(load_config(CONFIG, SHORT), "auv1", empty, [[0.0, 1.0]], t_end_s=1.0) is None
+
+
+def test_the_truth_log_makes_its_folder(tmp_path: Path) -> None:
+    # fleet mavsim may start before the emulator has made the run folder the log goes into.
+    path = tmp_path / "out" / "mavsim_auv1.csv"
+    write_log(path, 1.0)
+    track = read_truth_log(path)
+    assert track.bad_rows == 0 and len(track.t_s) == 6 and path.read_text().startswith(TruthLog.HEADER)
