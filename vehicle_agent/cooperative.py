@@ -599,13 +599,12 @@ class CooperativeEstimator:
         """Ranges: the one I measured from this arrival, and the one j measured from my transmission."""
         sigma_r = self.cfg.channel.range_sigma_m
         k_rx = self._k_at(t_s)
-        if not math.isfinite(r3):  # an off-slot packet: no range of mine from it
-            pass
-        elif k_rx is not None and self.smoother.window_start <= k_rx < self.smoother.num_keyframes:
-            r2 = project_range_2d(r3, own_depth_m, p.depth_m)
-            self._add_range(mate, k_rx, mate.node_keys[t_s], r2, sigma_r, r3, t_s, t_s)
-        else:
-            self.stats["range_outside_window"] += 1
+        if math.isfinite(r3):  # none from an off-slot packet
+            if k_rx is not None and self.smoother.window_start <= k_rx < self.smoother.num_keyframes:
+                r2 = project_range_2d(r3, own_depth_m, p.depth_m)
+                self._add_range(mate, k_rx, mate.node_keys[t_s], r2, sigma_r, r3, t_s, t_s)
+            else:
+                self.stats["range_outside_window"] += 1
         if attach_range is None:
             return
         t_r, r2, my_slot = attach_range
