@@ -242,9 +242,10 @@ class PlannerConfig:
     # adaptive only: surface for GPS fixes before a leg whose predicted cross-track sigma would exceed this
     # (m) without them; 0 = never on demand (surface_every_tracks still applies)
     surface_above_sigma_m: float = 0.0
-    # adaptive only: credit every flown leg on both sides of its nadir (not only behind it), and keep a leg
-    # where the previous leg's far side covers its nadir when that costs at most two nadir gaps of offset
-    credit_ahead: bool = True
+    # every planner's spacing rule: credit every pass on both sides of its nadir (not only behind it), and
+    # keep a pass where the previous one's far side covers its nadir when that costs at most two nadir gaps
+    # of offset (passes in pairs; the lawnmowers' fixed tracks too). Off by default: see docs/results.md
+    credit_ahead: bool = False
     # adaptive only: when one leg can cover what is left (both sides credited), fly it as the last one
     finishing_leg: bool = False
 

@@ -76,7 +76,15 @@ class LawnmowerPlanner:
             vehicle_cfg.start_east_m,
             vehicle_cfg.start_north_m,
         )
-        self.rule = SpacingRule(model, p2=coverage_cfg.p2, cell_m=coverage_cfg.cell_m, credit=credit)
+        # The adaptive planner's spacing rule at one sigma: with ``planner.credit_ahead`` passes in pairs.
+        pairs = planner_cfg.credit_ahead and coverage_cfg.criterion != "paper"
+        self.rule = SpacingRule(
+            model,
+            p2=coverage_cfg.p2,
+            cell_m=coverage_cfg.cell_m,
+            credit=credit,
+            objective="frontier" if pairs else "farthest",
+        )
         v_cells = nominal_cells(self._frame, coverage_cfg.cell_m)
         self.profile_v_m = v_cells
         if coverage_cfg.criterion == "paper":
@@ -87,7 +95,7 @@ class LawnmowerPlanner:
         else:
 
             def offsets_for(sigma_m: float) -> list[float]:
-                return nominal_track_offsets(self.rule, v_cells, sigma_m, planner_cfg.eta_m)[0]
+                return nominal_track_offsets(self.rule, v_cells, sigma_m, planner_cfg.eta_m, both_sides=pairs)[0]
 
         # The paper rule saturates instead of closing (the trial's code kept its last range).
         limit = math.inf if coverage_cfg.criterion == "paper" else self.rule.single_pass_sigma_limit_m

@@ -442,6 +442,7 @@ def nominal_track_offsets(
     eta_m: float,
     *,
     min_advance_m: float | None = None,
+    both_sides: bool = False,
 ) -> tuple[list[float], FloatArray]:
     """Track offsets of a fixed lawnmower: the spacing rule on a 1-D profile with a fixed sigma.
 
@@ -451,6 +452,10 @@ def nominal_track_offsets(
         sigma_m: cross-track sigma assumed for every pass.
         eta_m: path-tracking bound subtracted from each offset.
         min_advance_m: least advance of a track over the previous one (default one cell).
+        both_sides: credit each pass on both sides of its nadir, as the adaptive planner does with
+            ``planner.credit_ahead`` (the passes then come in pairs with ``objective="frontier"``), except
+            within one reach of the far edge, where only the side behind counts (the last pass is placed at
+            or beyond the edge).
 
     Returns:
         The offsets, and the planned profile P(W >= w_th) after all passes, (m,).
@@ -460,6 +465,9 @@ def nominal_track_offsets(
     tracks: list[float] = []
     starts = np.array([0, v_cells_m.size], dtype=np.int64)
     sig = np.array([sigma_m])
+    # Within one reach of the far edge (the last cell's outer side) only the side behind a pass counts.
+    far_edge = float(v_cells_m[-1]) + 0.5 * rule.cell_m if v_cells_m.size else 0.0
+    inner = v_cells_m < far_edge - rule.reach_m
     while len(tracks) < MAX_LEGS:
         unc = p < rule.p2 - COVERED_TOL
         vstar = rule.offset(v_cells_m, p, unc, starts, sig)
@@ -469,6 +477,10 @@ def nominal_track_offsets(
         if tracks:
             v = max(v, tracks[-1] + adv)
         tracks.append(v)
-        p = rule.apply(v_cells_m, p, v, sigma_m)
+        behind = rule.apply(v_cells_m, p, v, sigma_m)
+        if both_sides:
+            both = 1.0 - (1.0 - p) * (1.0 - rule.credit(v_cells_m - v, sigma_m))
+            behind = np.where(inner, both, behind)
+        p = behind
     return tracks, p
 

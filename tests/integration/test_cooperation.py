@@ -1,7 +1,8 @@
 """Two vehicles, in process: cooperation pays, the estimates stay consistent, and loss costs little.
 
 Full-length missions of configs/two_vehicles.toml (no scheduled surfacing; GPS only when a leg's predicted
-cross-track sigma would exceed 10 m), two seeds each, run once for the module in two worker processes.
+cross-track sigma would exceed 10 m, and never on the loss cases' fixed path), two seeds each, run once for the
+module in two worker processes.
 """
 
 from __future__ import annotations
@@ -16,12 +17,15 @@ from tests.conftest import REPO
 
 CONFIG = str(REPO / "configs" / "two_vehicles.toml")
 SEEDS = (1, 2)
+# The loss cases fly one fixed path and never surface (a lawnmower surfaces on demand when its predicted sigma
+# passes the bound, which it would at full loss): only the channel differs between them.
+_SAME_PATH = ('mission.planner="zero-error"', "channel.comms=true", "planner.surface_above_sigma_m=0.0")
 CASES = {
     "coop": ('mission.planner="adaptive"', "channel.comms=true"),
     "alone": ('mission.planner="adaptive"', "channel.comms=false"),
-    "loss0": ('mission.planner="zero-error"', "channel.comms=true", "channel.loss_probability=0.0"),
-    "loss50": ('mission.planner="zero-error"', "channel.comms=true", "channel.loss_probability=0.5"),
-    "loss100": ('mission.planner="zero-error"', "channel.comms=true", "channel.loss_probability=1.0"),
+    "loss0": (*_SAME_PATH, "channel.loss_probability=0.0"),
+    "loss50": (*_SAME_PATH, "channel.loss_probability=0.5"),
+    "loss100": (*_SAME_PATH, "channel.loss_probability=1.0"),
 }
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(1800)]

@@ -673,3 +673,31 @@ def test_crediting_both_sides_pairs_the_legs_and_still_covers_every_cell() -> No
     steps = np.diff(both)
     assert np.any(steps > 40.0) and np.any(steps < 22.0)  # pairs 20 m apart, a swath between pairs
     assert cmap.metrics().fraction_covered == 1.0
+
+
+def test_lawnmowers_in_pairs_cover_every_cell_with_fewer_tracks() -> None:
+    # With planner.credit_ahead the lawnmowers use the adaptive planner's rule at their one sigma: passes in
+    # pairs. Checked independently of the planning profile: every cell reaches P2 by the MAX combination of
+    # every track's two-sided Theorem 1 credit.
+    pairs_rule = SpacingRule(MODEL, p2=COVERAGE.p2, cell_m=COVERAGE.cell_m, objective="frontier")
+    v_cells = np.arange(0.0, 200.0) + 0.5
+    for sigma in (0.0, 2.0, 5.0, 10.0):
+        pairs, _ = nominal_track_offsets(pairs_rule, v_cells, sigma, 1.0, both_sides=True)
+        behind, _ = nominal_track_offsets(RULE, v_cells, sigma, 1.0)
+        assert len(pairs) < len(behind) - 1, (sigma, pairs, behind)
+        p = np.zeros_like(v_cells)
+        for v in pairs:
+            p = 1.0 - (1.0 - p) * (1.0 - RULE.credit(v_cells - v, sigma))
+        assert np.all(p >= COVERAGE.p2 - 1e-9), (sigma, v_cells[p < COVERAGE.p2])
+
+
+def test_adaptive_in_pairs_matches_the_zero_error_lawnmower_in_pairs_at_zero_sigma() -> None:
+    zero = LawnmowerPlanner(
+        "zero-error",
+        model=MODEL,
+        planner_cfg=PlannerConfig(credit_ahead=True),
+        vehicle_cfg=WIDE,
+        coverage_cfg=COVERAGE,
+    ).track_offsets_m
+    both, _ = run_adaptive(adaptive(WIDE, credit_ahead=True), WIDE, 0.0)
+    assert both == pytest.approx(list(zero))
