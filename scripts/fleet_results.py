@@ -84,6 +84,12 @@ TABLE1 = {
     WORST: ((2565, 99.7), (2563, 99.8)),
 }
 LOSSES = (0.0, 0.2, 0.5, 0.8, 1.0)
+# The consistency and loss experiments: one fixed path that never surfaces (a lawnmower surfaces on demand once
+# its predicted sigma passes the bound, which it would at high loss), so that only the estimator differs.
+SAME_PATH = ('mission.planner="zero-error"', "channel.comms=true", "planner.surface_above_sigma_m=0.0")
+# Every pass credited on both sides of its nadir (planner.credit_ahead): the same cases, passes in pairs.
+PAIRS = "planner.credit_ahead=true"
+PAIRED = tuple((f"{label}, in pairs", (*ov, PAIRS)) for label, ov in STRICT if label in (COOP, ALONE, WORST))
 EXTRA: list[str] = []  # overrides for every mission
 CACHE: list[Path] = []  # --resume: where finished missions are kept (see simulation.experiments.run_cases)
 CACHED_ONLY: list[bool] = []  # --cached-only: build the section from the kept missions, run none
@@ -237,6 +243,35 @@ def strict_table(seeds: list[int], out: Path) -> tuple[str, list[dict[str, Any]]
     return "\n".join(lines), results, tune_s
 
 
+def pairs_table(seeds: list[int], strict_path: dict[str, float]) -> tuple[str, list[dict[str, Any]]]:
+    """Table (a'): the strict table's adaptive and worst-case cases with every pass credited on both sides."""
+    results = _run("passes in pairs", [(label, CONFIG, s, (*ov, *EXTRA)) for label, ov in PAIRED for s in seeds])
+    labels = [label for label, _ in PAIRED if sum(r["label"] == label for r in results) == len(seeds)]
+    if len(labels) < len(PAIRED):
+        return _not_run("passes in pairs"), results
+    lines = [
+        "| planner | planning sigma (m) | path per vehicle (m) | truth covered (mean, min) | complete in truth "
+        "| complete by own estimate | GPS fixes per vehicle | NEES inside 95 % band | one side only (m) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    path = {label: _mean_path([r for r in results if r["label"] == label]) for label in labels}
+    for (label, _), base in zip(PAIRED, (COOP, ALONE, WORST), strict=True):
+        lines.append(_strict_row(label, results, f"{strict_path[base]:.0f}" if base in strict_path else "–"))
+    coop, alone, worst = (path[label] for label, _ in PAIRED)
+    saved = [f"{base}: {100 * (path[label] - strict_path[base]) / strict_path[base]:+.0f} %"
+             for (label, _), base in zip(PAIRED, (COOP, ALONE, WORST), strict=True) if base in strict_path]
+    lines += [
+        "",
+        f"In pairs, against one side only: {'; '.join(saved)}. In pairs, adaptive + cooperative is "
+        f"{coop / worst:.2f} of the worst-case lawnmower's path, and cooperation {100 * (coop - alone) / alone:+.1f} % "
+        "of the path. With both sides credited the spacing hardly depends on sigma (a pair's legs are about (3R − g)/2 "
+        "apart on average, R the reach and g the nadir gap, against R − g with one side), so adapting to the sigma a "
+        "vehicle has, and lowering it by cooperation, buys little path; and the guarantee then rests on a single "
+        "pass's far side for most cells, at the sigma that pass has. That is why it is off by default.",
+    ]
+    return "\n".join(lines), results
+
+
 def _strict_summary(path: dict[str, float], derived: float, against: str, search: str, n_seeds: int, tune_s: float) -> str:
     """The paragraph under the strict table: the ratios the issue asks for, and what each baseline is."""
     out = []
@@ -346,7 +381,7 @@ def consistency(seeds: list[int], strict_runs: list[dict[str, Any]]) -> tuple[st
     """NEES of both vehicles over every seed at 0 % and 50 % loss on the zero-error lawnmower path, and of the
     strict table's adaptive + cooperative runs, against an exactly consistent estimator's."""
     cases = [
-        (f"{p:.0%}", CONFIG, s, ('mission.planner="zero-error"', "channel.comms=true", f"channel.loss_probability={p}", *EXTRA))
+        (f"{p:.0%}", CONFIG, s, (*SAME_PATH, f"channel.loss_probability={p}", *EXTRA))
         for p in (0.0, 0.5) for s in seeds
     ]
     results = _run("consistency", cases)
@@ -407,7 +442,7 @@ def loss_sweep(seeds: list[int], out: Path) -> tuple[str, list[dict[str, Any]]]:
     import matplotlib.pyplot as plt
 
     cases = [
-        (f"{p:.0%}", CONFIG, s, ('mission.planner="zero-error"', "channel.comms=true", f"channel.loss_probability={p}", *EXTRA))
+        (f"{p:.0%}", CONFIG, s, (*SAME_PATH, f"channel.loss_probability={p}", *EXTRA))
         for p in LOSSES for s in seeds
     ]
     results = _run("packet loss", cases, history=True)
@@ -537,6 +572,8 @@ def fleet_section(seeds: int, paper_seeds: int, out: Path) -> str:
     s = list(range(1, seeds + 1))
     a, ra, tune_s = strict_table(s, out)
     t_a = time.time() - t0
+    strict_path = {label: _mean_path([r for r in ra if r["label"] == label]) for label in (COOP, ALONE, WORST)}
+    pa, rpa = pairs_table(s, {k: v for k, v in strict_path.items() if np.isfinite(v)})
     t1 = time.time()
     p, rp = paper_table(list(range(1, paper_seeds + 1)))
     t_p = time.time() - t1
@@ -547,13 +584,13 @@ def fleet_section(seeds: int, paper_seeds: int, out: Path) -> str:
     took = time.time() - t0
     bench = REPO / "bench" / "out"
     bench.mkdir(parents=True, exist_ok=True)
-    strip = [{k: v for k, v in r.items()} for r in ra + rp + rn + rb + rc]
+    strip = [{k: v for k, v in r.items()} for r in ra + rpa + rp + rn + rb + rc]
     (bench / "fleet_results.json").write_text(json.dumps(strip, indent=1) + "\n")
     return "\n".join([
         "## Two vehicles: cooperative coverage (the paper's Table 1, Figs. 23 and 24)",
         "",
         f"`python scripts/fleet_results.py --seeds {seeds} --paper-seeds {paper_seeds}` (in-process runner; "
-        f"{len(ra) + len(rp) + len(rn) + len(rb) + len(rc)} missions in {took / 60:.0f} min on 2 worker processes)."
+        f"{len(ra) + len(rpa) + len(rp) + len(rn) + len(rb) + len(rc)} missions in {took / 60:.0f} min on 2 worker processes)."
         + (f" Built with `--cached-only` from the missions kept by an earlier run in `--resume`'s directory (their own "
            f"wall time is not in this figure); left out: {'; '.join(OMITTED) or 'nothing'}." if CACHED_ONLY else ""),
         "",
@@ -566,6 +603,16 @@ def fleet_section(seeds: int, paper_seeds: int, out: Path) -> str:
         f"{len(ra)} missions in {t_a / 60:.0f} min, of which the oracle search {tune_s / 60:.0f} min.",
         "",
         a,
+        "",
+        f"### Strict criterion with every pass credited on both sides (`planner.credit_ahead = true`; seeds 1 to {seeds})",
+        "",
+        "The same missions, with the adaptive planner and the lawnmowers crediting each flown pass on both sides of its "
+        "nadir instead of only behind it: a pass whose nadir the previous pass's far side covers leaves nothing behind, "
+        "so the passes come in pairs. The lawnmowers use the same rule at their one sigma, so that the comparison is "
+        "between adapting and not, not between two spacing rules. The last column is the row's path with one side only "
+        "(the table above).",
+        "",
+        pa,
         "",
         f"### Paper mode against the paper's Table 1 (seeds 1 to {paper_seeds})",
         "",
@@ -589,7 +636,7 @@ def fleet_section(seeds: int, paper_seeds: int, out: Path) -> str:
         "",
         n,
         "",
-        "### Position uncertainty against packet loss (zero-error lawnmower path, so that only the estimator differs)",
+        "### Position uncertainty against packet loss (the zero-error lawnmower path, never surfacing, so that only the estimator differs)",
         "",
         b,
         "",

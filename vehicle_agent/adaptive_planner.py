@@ -10,13 +10,13 @@ tilted or gently curved leg gains there what a straight leg, held at its worst r
 
 What the planner credits a flown leg with. Each flown leg is booked per row with an offset and a sigma, and
 its planning credit is the Theorem 1 credit (see :mod:`vehicle_agent.spacing`), on both sides of its nadir
-(``planner.credit_ahead``, the default; off: behind it only, the side toward the frontier). A cell within
+(``planner.credit_ahead``), or behind it only, the side toward the frontier (the default). A cell within
 sonar range of a flown leg counts with the smaller of the map's value and that credit: the map (Lemma 1)
 alone cannot be trusted near a nadir (with P2 = 0.5 it blurs and credits the nadir gap once sigma exceeds
 about 2 m). The map still lowers the credit where the estimated track left real holes.
 
 Pairs. A pass never covers its own nadir; behind-only credit leaves every nadir to the next pass, so every
-pass must come back to within about 20 m of the previous one (the lawnmowers' rule too). With both sides
+pass must come back to within about 20 m of the previous one. With both sides
 credited the spacing rule's ``frontier`` objective keeps a pass B where the previous pass A's far side covers
 B's nadir (at most two nadir gaps short of the farthest offset); A's nadir is B's behind side's, and the next
 pass jumps a whole swath: the legs come in pairs, about (3R − g)/2 apart on average instead of R − g (R the
@@ -25,7 +25,10 @@ brought to P2 by the Theorem 1 bound; what changes is that most cells are covere
 two, and that the pass which covers a nadir is the one before or after it, whose error relative to it is far
 smaller than either's absolute error. Within one swath of the far edge, cells are planned from behind only:
 there only a single pass at the end of the survey, when sigma is largest, would reach them from its far
-side; the last pass is placed at or beyond the edge instead, as a lawnmower's is.
+side; the last pass is placed at or beyond the edge instead, as a lawnmower's is. The lawnmowers follow the
+same rule at their one sigma (:func:`~vehicle_agent.spacing.nominal_track_offsets`, ``both_sides``). Off by
+default: with both sides credited the spacing depends less on sigma, so adapting to it buys little over the
+worst-case lawnmower in pairs, and most cells rest on a single pass's far side (``docs/results.md``).
 
 The offset and sigma a leg is booked with are read from the map itself, not taken from the plan: until the
 next leg starts, nothing but the last flown leg reaches further ahead than its own outer swath edge, where

@@ -1,7 +1,8 @@
 """The fixed lawnmower baselines: ``zero-error`` (tracks spaced for no pose error) and ``worst-case``.
 
-The tracks are computed once from the mode's spacing rule (:mod:`vehicle_agent.spacing`; in paper mode
-:func:`~vehicle_agent.effective_range.paper_lawnmower_offsets`) with one planning sigma
+The tracks are computed once from the mode's spacing rule (:mod:`vehicle_agent.spacing`, the adaptive
+planner's: with ``planner.credit_ahead`` each pass is credited on both sides and the tracks come in pairs; in
+paper mode :func:`~vehicle_agent.effective_range.paper_lawnmower_offsets`) with one planning sigma
 for every pass (:mod:`vehicle_agent.sigma_bound`: 0, or the largest cross-track sigma the vehicle can have
 under the mission's rules); the estimate and the map are ignored, and a lawnmower never revisits. It follows
 the mission's surfacing rules as the adaptive planner does: after every ``surface_every_tracks``-th leg, and
