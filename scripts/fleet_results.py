@@ -264,9 +264,9 @@ def pairs_table(seeds: list[int], strict_path: dict[str, float]) -> tuple[str, l
         "",
         f"In pairs, against one side only: {'; '.join(saved)}. In pairs, adaptive + cooperative is "
         f"{coop / worst:.2f} of the worst-case lawnmower's path, and cooperation {100 * (coop - alone) / alone:+.1f} % "
-        "of the path. With both sides credited the spacing hardly depends on sigma (a pair's legs are about (3R − g)/2 "
-        "apart on average, R the reach and g the nadir gap, against R − g with one side), so adapting to the sigma a "
-        "vehicle has, and lowering it by cooperation, buys little path; and the guarantee then rests on a single "
+        "of the path. With both sides credited the spacing depends less on sigma (the lawnmower's tracks alternate "
+        "20 / 44 m apart at sigma 0 and 12.5 / 36 m at 10 m, against 20 and 12.5 m with one side), so adapting to the "
+        "sigma a vehicle has, and lowering it by cooperation, buys little path; and the guarantee then rests on a single "
         "pass's far side for most cells, at the sigma that pass has. That is why it is off by default.",
     ]
     return "\n".join(lines), results
