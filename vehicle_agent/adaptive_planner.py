@@ -19,14 +19,14 @@ Pairs. A pass never covers its own nadir; behind-only credit leaves every nadir 
 pass must come back to within about 20 m of the previous one. With both sides
 credited the spacing rule's ``frontier`` objective keeps a pass B where the previous pass A's far side covers
 B's nadir (at most two nadir gaps short of the farthest offset); A's nadir is B's behind side's, and the next
-pass jumps a whole swath: the legs come in pairs, about (3R − g)/2 apart on average instead of R − g (R the
-reach, g the nadir gap at the planning sigma: 26 m instead of 14 m per leg at sigma 5 m). Every cell is still
+pass jumps a whole swath: the legs come in pairs (on the trial's curve a lawnmower's tracks alternate 20 / 44 m
+apart at sigma 0 and 12.5 / 36 m at 10 m, against 20 and 12.5 m behind only). Every cell is still
 brought to P2 by the Theorem 1 bound; what changes is that most cells are covered by one pass rather than
 two, and that the pass which covers a nadir is the one before or after it, whose error relative to it is far
 smaller than either's absolute error. Within one swath of the far edge, cells are planned from behind only:
 there only a single pass at the end of the survey, when sigma is largest, would reach them from its far
 side; the last pass is placed at or beyond the edge instead, as a lawnmower's is. The lawnmowers follow the
-same rule at their one sigma (:func:`~vehicle_agent.spacing.nominal_track_offsets`, ``both_sides``). Off by
+same rule at their one sigma (:func:`~vehicle_agent.spacing.nominal_track_offsets`). Off by
 default: with both sides credited the spacing depends less on sigma, so adapting to it buys little over the
 worst-case lawnmower in pairs, and most cells rest on a single pass's far side (``docs/results.md``).
 

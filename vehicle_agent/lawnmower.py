@@ -96,7 +96,7 @@ class LawnmowerPlanner:
         else:
 
             def offsets_for(sigma_m: float) -> list[float]:
-                return nominal_track_offsets(self.rule, v_cells, sigma_m, planner_cfg.eta_m, both_sides=pairs)[0]
+                return nominal_track_offsets(self.rule, v_cells, sigma_m, planner_cfg.eta_m)[0]
 
         # The paper rule saturates instead of closing (the trial's code kept its last range).
         limit = math.inf if coverage_cfg.criterion == "paper" else self.rule.single_pass_sigma_limit_m

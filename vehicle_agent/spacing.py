@@ -442,7 +442,6 @@ def nominal_track_offsets(
     eta_m: float,
     *,
     min_advance_m: float | None = None,
-    both_sides: bool = False,
 ) -> tuple[list[float], FloatArray]:
     """Track offsets of a fixed lawnmower: the spacing rule on a 1-D profile with a fixed sigma.
 
@@ -452,10 +451,10 @@ def nominal_track_offsets(
         sigma_m: cross-track sigma assumed for every pass.
         eta_m: path-tracking bound subtracted from each offset.
         min_advance_m: least advance of a track over the previous one (default one cell).
-        both_sides: credit each pass on both sides of its nadir, as the adaptive planner does with
-            ``planner.credit_ahead`` (the passes then come in pairs with ``objective="frontier"``), except
-            within one reach of the far edge, where only the side behind counts (the last pass is placed at
-            or beyond the edge).
+
+    With ``objective="frontier"`` (what ``planner.credit_ahead`` gives every planner) each pass is credited on
+    both sides of its nadir and the passes come in pairs, except within one reach of the far edge, where only
+    the side behind counts (the last pass is placed at or beyond the edge); otherwise behind only.
 
     Returns:
         The offsets, and the planned profile P(W >= w_th) after all passes, (m,).
@@ -477,10 +476,10 @@ def nominal_track_offsets(
         if tracks:
             v = max(v, tracks[-1] + adv)
         tracks.append(v)
-        behind = rule.apply(v_cells_m, p, v, sigma_m)
-        if both_sides:
+        after = rule.apply(v_cells_m, p, v, sigma_m)
+        if rule.objective == "frontier":
             both = 1.0 - (1.0 - p) * (1.0 - rule.credit(v_cells_m - v, sigma_m))
-            behind = np.where(inner, both, behind)
-        p = behind
+            after = np.where(inner, both, after)
+        p = after
     return tracks, p
 

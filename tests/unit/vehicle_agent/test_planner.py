@@ -682,7 +682,7 @@ def test_lawnmowers_in_pairs_cover_every_cell_with_fewer_tracks() -> None:
     pairs_rule = SpacingRule(MODEL, p2=COVERAGE.p2, cell_m=COVERAGE.cell_m, objective="frontier")
     v_cells = np.arange(0.0, 200.0) + 0.5
     for sigma in (0.0, 2.0, 5.0, 10.0):
-        pairs, _ = nominal_track_offsets(pairs_rule, v_cells, sigma, 1.0, both_sides=True)
+        pairs, _ = nominal_track_offsets(pairs_rule, v_cells, sigma, 1.0)
         behind, _ = nominal_track_offsets(RULE, v_cells, sigma, 1.0)
         assert len(pairs) < len(behind) - 1, (sigma, pairs, behind)
         p = np.zeros_like(v_cells)
