@@ -89,7 +89,8 @@ LOSSES = (0.0, 0.2, 0.5, 0.8, 1.0)
 SAME_PATH = ('mission.planner="zero-error"', "channel.comms=true", "planner.surface_above_sigma_m=0.0")
 # Every pass credited on both sides of its nadir (planner.credit_ahead): the same cases, passes in pairs.
 PAIRS = "planner.credit_ahead=true"
-PAIRED = tuple((f"{label}, in pairs", (*ov, PAIRS)) for label, ov in STRICT if label in (COOP, ALONE, WORST))
+# (the one-side case it pairs with, its label, its overrides)
+PAIRED = tuple((label, f"{label}, in pairs", (*ov, PAIRS)) for label, ov in STRICT if label in (COOP, ALONE, WORST))
 EXTRA: list[str] = []  # overrides for every mission
 CACHE: list[Path] = []  # --resume: where finished missions are kept (see simulation.experiments.run_cases)
 CACHED_ONLY: list[bool] = []  # --cached-only: build the section from the kept missions, run none
@@ -245,21 +246,20 @@ def strict_table(seeds: list[int], out: Path) -> tuple[str, list[dict[str, Any]]
 
 def pairs_table(seeds: list[int], strict_path: dict[str, float]) -> tuple[str, list[dict[str, Any]]]:
     """Table (a'): the strict table's adaptive and worst-case cases with every pass credited on both sides."""
-    results = _run("passes in pairs", [(label, CONFIG, s, (*ov, *EXTRA)) for label, ov in PAIRED for s in seeds])
-    labels = [label for label, _ in PAIRED if sum(r["label"] == label for r in results) == len(seeds)]
-    if len(labels) < len(PAIRED):
+    results = _run("passes in pairs", [(label, CONFIG, s, (*ov, *EXTRA)) for _, label, ov in PAIRED for s in seeds])
+    if any(sum(r["label"] == label for r in results) < len(seeds) for _, label, _ in PAIRED):
         return _not_run("passes in pairs"), results
     lines = [
         "| planner | planning sigma (m) | path per vehicle (m) | truth covered (mean, min) | complete in truth "
         "| complete by own estimate | GPS fixes per vehicle | NEES inside 95 % band | one side only (m) |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
-    path = {label: _mean_path([r for r in results if r["label"] == label]) for label in labels}
-    for (label, _), base in zip(PAIRED, (COOP, ALONE, WORST), strict=True):
+    path = {base: _mean_path([r for r in results if r["label"] == label]) for base, label, _ in PAIRED}
+    for base, label, _ in PAIRED:
         lines.append(_strict_row(label, results, f"{strict_path[base]:.0f}" if base in strict_path else "–"))
-    coop, alone, worst = (path[label] for label, _ in PAIRED)
-    saved = [f"{base}: {100 * (path[label] - strict_path[base]) / strict_path[base]:+.0f} %"
-             for (label, _), base in zip(PAIRED, (COOP, ALONE, WORST), strict=True) if base in strict_path]
+    coop, alone, worst = path[COOP], path[ALONE], path[WORST]
+    saved = [f"{base}: {100 * (path[base] - strict_path[base]) / strict_path[base]:+.0f} %"
+             for base, _, _ in PAIRED if base in strict_path]
     lines += [
         "",
         f"In pairs, against one side only: {'; '.join(saved)}. In pairs, adaptive + cooperative is "
