@@ -1,6 +1,7 @@
 """A MAVLink agent killed mid-survey and started again takes its pose from its journal, not from the
 configured start: after the gap (unmeasured motion, as the autopilot flew on without it) its estimate is
-within its own uncertainty of the truth, and its map is the one it had."""
+within three of its own sigmas of the truth, with the configured start outside them, and its map is the one it
+had. It runs at 10x so that a slow restart on a loaded machine costs fewer mission seconds of drift."""
 
 from __future__ import annotations
 
@@ -51,13 +52,13 @@ def test_a_restarted_mavlink_agent_resumes_from_its_journal_not_from_the_configu
     for name in ("auv1", "auv2"):
         sets.append(f'vehicles.{name}.mavlink.endpoint="tcp:127.0.0.1:{free_port()}"')
     out = tmp_path / "up"
-    argv = fleet_argv("up", str(CONFIG), "--out", str(out), "--no-dashboard", "--time-scale", "20",
+    argv = fleet_argv("up", str(CONFIG), "--out", str(out), "--no-dashboard", "--time-scale", "10",
                       "--start-delay", "5", "--timeout", "150", *with_sets(sets))
     log = tmp_path / "up.log"
     start = (70.0, -30.0)  # vehicles.auv1's configured start: where a restart without a journal believed it was
 
     def far(s: Status) -> bool:
-        return bool(np.hypot(s.east_m - start[0], s.north_m - start[1]) > 75.0)
+        return bool(np.hypot(s.east_m - start[0], s.north_m - start[1]) > 90.0)
 
     with started(argv, log, env=env()) as up:
         client = open_client(ep, 30.0, out / "credentials")
@@ -88,7 +89,13 @@ def test_a_restarted_mavlink_agent_resumes_from_its_journal_not_from_the_configu
     err = float(np.hypot(after.east_m - e, after.north_m - n))
     sigma = float(np.sqrt(np.trace(after.cov_xy_m2)))
     truth_from_start = float(np.hypot(e - start[0], n - start[1]))
-    print(f"resumed estimate {err:.1f} m from the truth (sigma {sigma:.1f} m), truth {truth_from_start:.0f} m from the start")
-    assert truth_from_start > 60.0  # far from the start, so the check below means something
-    assert err < 30.0 and err < 3.0 * max(sigma, 1.0), (err, sigma, after.t_s)
+    sigma_before = float(np.sqrt(np.trace(before.cov_xy_m2)))
+    print(f"resumed estimate {err:.1f} m from the truth (sigma {sigma:.1f} m, {sigma_before:.1f} m before the kill at "
+          f"t={before.t_s:.0f} s), truth {truth_from_start:.0f} m from the start")
+    assert truth_from_start > 60.0
+    # A restart from the configured start would put the estimate at the start with a sigma of metres, more than
+    # three of its sigmas from the truth. The resumed one must be within three of its own sigmas (the gap's unmeasured
+    # motion inflates it to about 20 m), and that sigma small enough that the start lies outside them.
+    assert sigma < truth_from_start / 3.0, (sigma, truth_from_start)
+    assert err < 3.0 * max(sigma, 1.0), (err, sigma, after.t_s)
     assert after.covered_fraction >= before.covered_fraction - 0.01
