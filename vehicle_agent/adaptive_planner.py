@@ -129,6 +129,7 @@ from vehicle_agent.beliefs import PoseBelief
 from vehicle_agent.completion import CompletionPlan, completion_leg
 from vehicle_agent.effective_range import EffectiveRange, EffectiveRangeRule
 from vehicle_agent.planner import FEEDBACK_RATE_M_PER_M, CoverageView, surfaces_before_leg
+from vehicle_agent.planning_kernels import window_bounds
 from vehicle_agent.reading_model import SingleReadingModel
 from vehicle_agent.spacing import (
     COVERED_TOL,
@@ -850,7 +851,7 @@ class AdaptivePlanner:
         unc = p < self.rule.p2 - COVERED_TOL
         b = self._last
         if b is not None and np.any(np.isfinite(b.v_used_m)):
-            gaps = np.array([self.rule.nadir_gap_m(float(s)) if math.isfinite(s) else 0.0 for s in b.sigma_used_m])
+            gaps = np.where(np.isfinite(b.sigma_used_m), self.rule.nadir_gaps_m(b.sigma_used_m), 0.0)
             floor = b.v_used_m - gaps - self.rule.cell_m
             floor = np.where(np.isfinite(floor), floor, np.nanmin(floor))
             unc &= rows.v_m >= floor[rows.row]
@@ -892,11 +893,8 @@ def _profile_knots(
     m = max(2, math.ceil((ur[-1] - ur[0]) / _KNOT_SPACING_M - 1e-9) + 1)
     ku = np.linspace(ur[0], ur[-1], m) if ur[-1] > ur[0] else np.array([ur[0], ur[0]])
     kv = np.empty(ku.size)
-    for j in range(ku.size):
-        a = ku[max(j - 1, 0)] - 1e-9
-        b = ku[min(j + 1, ku.size - 1)] + 1e-9
-        i0, i1 = np.searchsorted(ur, a, side="left"), np.searchsorted(ur, b, side="right")
-        kv[j] = max(float(up[i0:i1].min()), float(lo[i0:i1].max()))
+    window_bounds(np.ascontiguousarray(ur, dtype=np.float64), np.ascontiguousarray(up, dtype=np.float64),
+                  np.ascontiguousarray(lo, dtype=np.float64), ku, kv)
     us: list[float] = [float(x) for x in ku]
     vs: list[float] = [float(x) for x in kv]
     if u_lo < ku[0] - 1e-9 or fix_lo is not None:

@@ -35,6 +35,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.special import ndtr, ndtri
 
+from vehicle_agent.planning_kernels import envelope_sweeps, feasible_candidates, nadir_open, row_searchsorted
 from vehicle_agent.reading_model import SingleReadingModel
 
 __all__ = [
@@ -150,6 +151,24 @@ class SpacingRule:
             best = float(y[ok[0]]) if ok.size else float(y[int(np.argmax(c))])
         self._gap_cache[key] = best
         return best
+
+    def nadir_gaps_m(self, sigma_m: FloatArray, p: float | None = None) -> FloatArray:
+        """:meth:`nadir_gap_m` of every sigma of ``sigma_m`` (any shape): the same values, computed at once
+        for the Theorem 1 credit; NaN sigmas give NaN."""
+        s_in = np.asarray(sigma_m, dtype=np.float64)
+        if self.credit_kind != "theorem1":
+            flat = [self.nadir_gap_m(float(x), p) if math.isfinite(x) else math.nan for x in s_in.ravel()]
+            return np.array(flat, dtype=np.float64).reshape(s_in.shape)
+        level = self.p2 if p is None else max(float(p), self.p2)
+        sig = np.ceil(np.maximum(s_in, 0.0) * 1000.0 - 1e-6) / 1000.0  # the scalar cache's key
+        s = float(ndtri(0.5 * (1.0 + level))) * sig
+        best = np.full(s.shape, np.inf)
+        for a, b in self.intervals:
+            lo, hi = np.maximum(a + s, 0.0), b - s
+            best = np.where(lo <= hi + 1e-12, np.minimum(best, lo), best)
+        widest = max(self.intervals, key=lambda ab: ab[1] - max(ab[0], 0.0))
+        out: FloatArray = np.where(np.isfinite(best), best, max(0.5 * (widest[0] + widest[1]), 0.0))
+        return np.where(np.isnan(s_in), np.nan, out)
 
     def behind_credit(self, delta_m: npt.ArrayLike, sigma_m: float) -> FloatArray:
         """The credit a flown pass keeps for planning: only on its side toward the frontier.
@@ -329,18 +348,13 @@ class SpacingRule:
         i0 = unc_idx[np.searchsorted(unc_idx, starts)]
         f = v_m[i0]
         sig = sigma_rows_m[rows].astype(np.float64)
-        gap = np.array([self.nadir_gap_m(float(x)) for x in sig])
+        gap = self.nadir_gaps_m(sig)
         k0 = np.floor(f / self.step_m + 1e-9)
         n_cand = math.ceil(self.reach_m / self.step_m) + 2
         cand = (k0[:, None] + np.arange(n_cand + 1)[None, :]) * self.step_m  # (r, k)
         v_top = cand[:, -1] - gap + 1e-9
         # The cells each row's pass can be required to cover: from the frontier to v_top.
-        i1 = np.array(
-            [
-                np.searchsorted(v_m[a:b], t, side="right") + a
-                for a, b, t in zip(starts, ends, v_top, strict=True)
-            ]
-        )
+        i1 = row_searchsorted(v_m, starts, ends, v_top)
         width = int(max(int((i1 - i0).max()), 1))
         idx = i0[:, None] + np.arange(width)[None, :]
         valid = idx < i1[:, None]
@@ -349,21 +363,19 @@ class SpacingRule:
         sel = valid & uncovered[idx]
         need = self._need(p[idx], None if target is None else target[idx])
         t = sig[:, None] * ndtri(0.5 * (1.0 + np.clip(need, 0.0, 1.0 - 1e-12)))  # (r, m)
-        delta = cand[:, :, None] - vc[:, None, :]  # (r, k, m)
-        gap_req = gap[:, None, None]
-        if target is not None:  # a cell asked more of is left for the next pass over a wider nadir band
+        if target is None:
+            gap_req = np.repeat(gap[:, None], width, axis=1)
+        else:  # a cell asked more of is left for the next pass over a wider nadir band
             tc = np.maximum(target[idx], self.p2)
-            gap_cells = np.empty(tc.shape)
+            gap_req = np.empty(tc.shape)
             for level in np.unique(tc).tolist():
-                g = np.array([self.nadir_gap_m(float(x), level) for x in sig])
+                g = self.nadir_gaps_m(sig, level)
                 at = tc == level
-                gap_cells[at] = np.broadcast_to(g[:, None], tc.shape)[at]
-            gap_req = gap_cells[:, None, :]
-        required = (delta >= gap_req - 1e-9) & sel[:, None, :]
-        reach = np.zeros(delta.shape, dtype=bool)
-        for a, b in self.intervals:
-            reach |= (delta >= a + t[:, None, :] - 1e-9) & (delta <= b - t[:, None, :] + 1e-9)
-        feasible = ~np.any(required & ~reach, axis=2)  # (r, k)
+                gap_req[at] = np.broadcast_to(g[:, None], tc.shape)[at]
+        feasible = np.empty(cand.shape, dtype=bool)  # (r, k)
+        lo = np.array([a for a, _ in self.intervals], dtype=np.float64)
+        hi = np.array([b for _, b in self.intervals], dtype=np.float64)
+        feasible_candidates(np.ascontiguousarray(cand), vc, sel, t, gap_req, lo, hi, feasible)
         any_ok = feasible.any(axis=1)
         if self.objective == "frontier":
             pick = self._frontier_pick(v_m, uncovered, ends, i0, np.asarray(cand, dtype=np.float64), gap, feasible)
@@ -395,19 +407,17 @@ class SpacingRule:
         n_cand = cand.shape[1]
         far = n_cand - 1 - np.argmax(feasible[:, ::-1], axis=1)  # (r,) the farthest feasible
         v_hi = cand[:, -1] + gap
-        i2 = np.array(
-            [np.searchsorted(v_m[a:b], t, side="right") + a for a, b, t in zip(i0, ends, v_hi, strict=True)]
-        )
+        i2 = row_searchsorted(v_m, i0, ends, v_hi)
         width = int(max(int((i2 - i0).max()), 1))
         idx = i0[:, None] + np.arange(width)[None, :]
         valid = idx < i2[:, None]
         idx = np.minimum(idx, v_m.size - 1)
         still = valid & uncovered[idx]  # (r, m)
-        delta = np.abs(cand[:, :, None] - v_m[idx][:, None, :])  # (r, k, m)
-        nadir_open = np.any(still[:, None, :] & (delta < gap[:, None, None] - 1e-9), axis=2)  # (r, k)
+        band_open = np.empty(cand.shape, dtype=bool)  # (r, k): a cell still uncovered in the pass's nadir band
+        nadir_open(np.ascontiguousarray(cand), v_m[idx], still, gap, band_open)
         v_far = cand[np.arange(cand.shape[0]), far]
         near = cand >= (v_far - 2.0 * gap)[:, None] - 1e-9
-        ok = feasible & ~nadir_open & near
+        ok = feasible & ~band_open & near
         closed = n_cand - 1 - np.argmax(ok[:, ::-1], axis=1)
         pick: IntArray = np.where(ok.any(axis=1), closed, far).astype(np.int64)
         return pick
@@ -426,12 +436,9 @@ def lipschitz_envelope(u_m: FloatArray, upper_m: FloatArray, rate: float) -> Flo
     Returns:
         (k,) the envelope; +inf everywhere when no bound is finite.
     """
-    w = np.asarray(upper_m, dtype=np.float64).copy()
+    w = np.array(upper_m, dtype=np.float64)  # a contiguous copy
     du = np.diff(np.asarray(u_m, dtype=np.float64)) * rate
-    for i in range(1, w.size):
-        w[i] = min(w[i], w[i - 1] + du[i - 1])
-    for i in range(w.size - 2, -1, -1):
-        w[i] = min(w[i], w[i + 1] + du[i])
+    envelope_sweeps(w, du)
     return w
 
 
