@@ -50,18 +50,23 @@ G_T0X, G_T0Y = _G_T0X, _G_T0Y
 
 @njit(cache=True, nogil=True)
 def gather_level(pool: U16Array, index: I32Array, geo: I64Array, level: int, out: U16Array) -> None:
-    """``out`` (nx, ny) ← stored level ``level`` of every workspace-box cell that has a tile."""
+    """``out`` (nx, ny) ← stored level ``level`` of every workspace-box cell that has a tile.
+
+    Tile by tile, so that no cell costs an integer division and a missing tile is skipped whole.
+    """
     t = geo[_G_TILE]
-    for gx in range(geo[_G_NX]):
-        ix = gx + geo[_G_WX0]
-        tx = ix // t
-        lx = ix - tx * t
-        for gy in range(geo[_G_NY]):
-            iy = gy + geo[_G_WY0]
-            ty = iy // t
+    nx, ny, wx0, wy0 = geo[_G_NX], geo[_G_NY], geo[_G_WX0], geo[_G_WY0]
+    for tx in range(wx0 // t, (wx0 + nx - 1) // t + 1):
+        ix0, ix1 = max(tx * t, wx0), min((tx + 1) * t, wx0 + nx)
+        for ty in range(wy0 // t, (wy0 + ny - 1) // t + 1):
             slot = index[tx - geo[_G_T0X], ty - geo[_G_T0Y]]
-            if slot >= 0:
-                out[gx, gy] = pool[slot, lx, iy - ty * t, level]
+            if slot < 0:
+                continue
+            iy0, iy1 = max(ty * t, wy0), min((ty + 1) * t, wy0 + ny)
+            for ix in range(ix0, ix1):
+                lx, gx = ix - tx * t, ix - wx0
+                for iy in range(iy0, iy1):
+                    out[gx, iy - wy0] = pool[slot, lx, iy - ty * t, level]
 
 
 @njit(cache=True, nogil=True, fastmath={"reassoc", "nsz"})

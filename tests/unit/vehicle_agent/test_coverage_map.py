@@ -173,3 +173,21 @@ def test_truth_is_at_least_what_the_engine_claims(sigma: float) -> None:
         counted = p >= p2
         assert counted.any()
         assert float(freq[counted].min()) >= p2 - 3 * math.sqrt(p2 * (1 - p2) / n_samples) - 0.01
+
+
+@pytest.mark.parametrize("polygon", [RECT, ((-37.0, -61.0), (45.0, -61.0), (45.0, 14.0), (-37.0, 14.0))])
+def test_the_probability_grid_is_each_cells_own_stored_distribution(polygon) -> None:  # type: ignore[no-untyped-def]
+    """The grid gathered tile by tile equals each cell's P(W >= w_th) read on its own, including cells of tiles
+    never touched (zero) and a workspace box that starts off the tile grid at negative coordinates."""
+    cmap = _map(polygon=polygon)
+    east0 = float(min(x for x, _ in polygon))
+    north0, north1 = float(min(y for _, y in polygon)), float(max(y for _, y in polygon))
+    _pass(cmap, east0 + 12.0, 1.5, north0=north0 - 5.0, north1=north1 + 5.0)
+    grid = np.asarray(cmap.prob_covered_grid)
+    ws, th = cmap.workspace, cmap.levels.th_index
+    want = np.zeros(grid.shape, dtype=np.float32)
+    for gx in range(grid.shape[0]):
+        for gy in range(grid.shape[1]):
+            want[gx, gy] = np.float32(cmap.distribution(gx + ws.ix0, gy + ws.iy0)[th])
+    assert np.any(want > 0.5) and np.any(want == 0.0)
+    np.testing.assert_allclose(grid, want, rtol=0.0, atol=1e-7)  # a stored step is 1.5e-5
