@@ -65,8 +65,13 @@ class CameraFit:
             self._fitted.discard(client.client_id)
 
     def _on_connect(self, client: Any) -> None:
-        if not self.fit(client):  # no canvas size yet: fit on the first camera message that has one
-            client.camera.on_update(lambda camera: self.fit(camera.client))
+        if self.fit(client):
+            return
+        # No canvas size yet: fit on the first camera message that has one. The message may be handled
+        # between the try above and the callback's registration (viser runs this callback on a thread of
+        # its own), and a browser whose view does not move sends no other: so try once more after.
+        client.camera.on_update(lambda camera: self.fit(camera.client))
+        self.fit(client)
 
     def fit(self, client: Any) -> bool:
         """Fit the client's camera to its canvas, once; False while it has reported no canvas size."""

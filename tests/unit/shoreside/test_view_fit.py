@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 
 import pytest
@@ -9,7 +10,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from fleet.config import load_config
-from shoreside.ui.camera import INITIAL_CANVAS_PX, PANEL_WIDTH_PX, view_for_canvas
+from shoreside.ui.camera import INITIAL_CANVAS_PX, PANEL_WIDTH_PX, CameraFit, view_for_canvas
 from shoreside.ui.drawing import scene_bounds
 from shoreside.view import fit_view
 from vehicle_agent.workspace import Workspace
@@ -81,3 +82,56 @@ def test_any_area_is_framed_whenever_the_panel_leaves_a_fifth_of_the_width(
     for e, n in ((bounds[0], bounds[2]), (bounds[1], bounds[3])):
         x, y = v.project(e, n, canvas_w, canvas_h)
         assert -1e-6 <= x <= canvas_w - panel + 1e-6 and -1e-6 <= y <= canvas_h + 1e-6
+
+
+class _Camera:
+    """A client's camera as viser's handle shows it: the canvas size of the last message, and callbacks."""
+
+    def __init__(self, client: _Client, size_on_register: tuple[int, int] | None) -> None:
+        self.client = client
+        self.image_width, self.image_height = 0, 0
+        self.callbacks: list[object] = []
+        self._size_on_register = size_on_register
+        self.fov = self.far = 0.0
+        self.up_direction = self.position = self.look_at = (0.0, 0.0, 0.0)
+
+    def on_update(self, cb: object) -> None:
+        if self._size_on_register is not None:
+            # The camera message with the canvas size was handled just before: no callback saw it, and a page
+            # whose view does not move sends no other.
+            self.image_width, self.image_height = self._size_on_register
+        self.callbacks.append(cb)
+
+
+class _Client:
+    def __init__(self, size_on_register: tuple[int, int] | None) -> None:
+        self.client_id = 1
+        self.camera = _Camera(self, size_on_register)
+
+    def atomic(self) -> contextlib.nullcontext[None]:
+        return contextlib.nullcontext()
+
+
+def test_a_browser_whose_canvas_size_arrives_while_it_connects_is_still_fitted() -> None:
+    bounds = (50.0, 450.0, -310.0, -60.0)
+    fit = CameraFit(bounds)
+    client = _Client(size_on_register=(1600, 900))
+    fit._on_connect(client)
+    want = view_for_canvas(bounds, 1600, 900)
+    assert client.camera.position == want.position and client.camera.fov == want.fov_rad
+
+
+def test_a_browser_fitted_on_its_first_sized_camera_message_is_fitted_once() -> None:
+    bounds = (50.0, 450.0, -310.0, -60.0)
+    fit = CameraFit(bounds)
+    client = _Client(size_on_register=None)
+    fit._on_connect(client)
+    assert client.camera.position == (0.0, 0.0, 0.0)  # no size yet: nothing to fit
+    client.camera.image_width, client.camera.image_height = 1280, 960
+    for cb in client.camera.callbacks:
+        cb(client.camera)  # type: ignore[operator]
+    assert client.camera.position == view_for_canvas(bounds, 1280, 960).position
+    client.camera.position = (1.0, 2.0, 3.0)  # the operator moves the view: later messages leave it alone
+    for cb in client.camera.callbacks:
+        cb(client.camera)  # type: ignore[operator]
+    assert client.camera.position == (1.0, 2.0, 3.0)
