@@ -92,6 +92,8 @@ class SpacingRule:
         self.intervals: list[tuple[float, float]] = model.curve.symmetric_intervals(w_th)
         ends = [b for _, b in self.intervals if math.isfinite(b)]
         self.reach_m = max(ends) if ends else model.max_range_m  # beyond it a pass credits nothing
+        self._lo = np.array([a for a, _ in self.intervals], dtype=np.float64)  # the intervals, for the kernels
+        self._hi = np.array([b for _, b in self.intervals], dtype=np.float64)
         self.alpha = float(ndtri(0.5 * (1.0 + p2)))  # Theorem 1: Φ_N(α) = P2 in one dimension
         self._gap_cache: dict[tuple[float, float], float] = {}
 
@@ -135,15 +137,7 @@ class SpacingRule:
             return hit
         sig = key[0]
         if self.credit_kind == "theorem1":
-            s = float(ndtri(0.5 * (1.0 + level))) * sig
-            best = math.inf
-            for a, b in self.intervals:
-                lo, hi = max(a + s, 0.0), b - s
-                if lo <= hi + 1e-12:
-                    best = min(best, lo)
-            if not math.isfinite(best):
-                widest = max(self.intervals, key=lambda ab: ab[1] - max(ab[0], 0.0))
-                best = max(0.5 * (widest[0] + widest[1]), 0.0)
+            best = float(self._theorem1_gaps(np.array([sig]), level)[0])
         else:
             y = np.arange(0.0, self.reach_m + 1.0, 1.0 / 64.0)
             c = self.credit(y, sig)
@@ -161,6 +155,11 @@ class SpacingRule:
             return np.array(flat, dtype=np.float64).reshape(s_in.shape)
         level = self.p2 if p is None else max(float(p), self.p2)
         sig = np.ceil(np.maximum(s_in, 0.0) * 1000.0 - 1e-6) / 1000.0  # the scalar cache's key
+        out: FloatArray = np.where(np.isnan(s_in), np.nan, self._theorem1_gaps(sig, level))
+        return out
+
+    def _theorem1_gaps(self, sig: FloatArray, level: float) -> FloatArray:
+        """Theorem 1's nadir gap at ``level`` for sigmas already rounded to the cache's millimetre."""
         s = float(ndtri(0.5 * (1.0 + level))) * sig
         best = np.full(s.shape, np.inf)
         for a, b in self.intervals:
@@ -168,7 +167,7 @@ class SpacingRule:
             best = np.where(lo <= hi + 1e-12, np.minimum(best, lo), best)
         widest = max(self.intervals, key=lambda ab: ab[1] - max(ab[0], 0.0))
         out: FloatArray = np.where(np.isfinite(best), best, max(0.5 * (widest[0] + widest[1]), 0.0))
-        return np.where(np.isnan(s_in), np.nan, out)
+        return out
 
     def behind_credit(self, delta_m: npt.ArrayLike, sigma_m: float) -> FloatArray:
         """The credit a flown pass keeps for planning: only on its side toward the frontier.
@@ -373,9 +372,7 @@ class SpacingRule:
                 at = tc == level
                 gap_req[at] = np.broadcast_to(g[:, None], tc.shape)[at]
         feasible = np.empty(cand.shape, dtype=bool)  # (r, k)
-        lo = np.array([a for a, _ in self.intervals], dtype=np.float64)
-        hi = np.array([b for _, b in self.intervals], dtype=np.float64)
-        feasible_candidates(np.ascontiguousarray(cand), vc, sel, t, gap_req, lo, hi, feasible)
+        feasible_candidates(np.ascontiguousarray(cand), vc, sel, t, gap_req, self._lo, self._hi, feasible)
         any_ok = feasible.any(axis=1)
         if self.objective == "frontier":
             pick = self._frontier_pick(v_m, uncovered, ends, i0, np.asarray(cand, dtype=np.float64), gap, feasible)
