@@ -450,7 +450,8 @@ class TrajectorySmoother:
                 np.ascontiguousarray(self._odo_l.a), fi, fz, fs, anchor, r, b, self._initial_prior is None,
             )
             try:
-                r_new: F64Array = np.asarray(np.linalg.cholesky(lam).T, dtype=np.float64)  # Rᵀ R = Λ
+                # Rᵀ R = Λ; C order, as load_kernels compiles the solver for (a transposed array is F order).
+                r_new: F64Array = np.ascontiguousarray(np.linalg.cholesky(lam).T, dtype=np.float64)
             except np.linalg.LinAlgError as exc:
                 raise EstimatorError(f"marginalising keyframes {self._start}..{t_sw - 1} left no prior on {t_sw}") from exc
             # ½ ‖R δ − b‖² = ½ δᵀ Λ δ + gᵀ δ + const: b = −R⁻ᵀ g.
