@@ -9,6 +9,7 @@
 ``fleet faults set|clear|show``     change the acoustic channel of a running fleet
 ``fleet keys init|issue|show``      the fleet's certificate authority and one certificate per identity
 ``fleet record --config X --out F`` record the fleet's bus into an MCAP file for Foxglove
+``fleet compile CONFIG``            compile the vehicle's kernels ahead of the mission (vehicle computers, images)
 
 Each subcommand after ``replay`` lives in its own module with its own ``main(argv)`` (:data:`_MODULES`).
 
@@ -44,6 +45,7 @@ _MODULES: dict[str, tuple[str, str]] = {
     "faults": ("commands.faults", "set, clear or show acoustic channel faults of a running fleet"),
     "record": ("commands.record", "record the fleet's bus into an MCAP file (opens in Foxglove)"),
     "mavsim": ("simulation.mavsim_process", "a simulated vehicle that speaks MAVLink"),
+    "compile": ("commands.compile", "compile the vehicle's kernels for a mission, before its clock starts"),
     "keys": ("commands.keys", "the fleet's certificate authority and one certificate per identity (init, issue, show)"),
 }
 

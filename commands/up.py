@@ -9,6 +9,11 @@ only when the dashboard is installed). Every piece gets the same config, overrid
 (``--epoch``: a few seconds ahead, so that all are up by mission time 0; a mavsim's simulated time is
 that mission time). It prints one line per process with where it runs.
 
+Before it fixes the epoch it runs ``fleet compile`` (:mod:`commands.compile`, log ``OUT/logs/compile.log``,
+skipped with ``--no-compile``): on a cold numba cache the agents' kernels take about 30 s of a core each to
+compile, which would otherwise fall after mission time 0 while the simulator flies the vehicles on; with a
+warm cache it costs a second or two.
+
 The mission ends when every agent has exited (each exits when its survey is finished); the simulator and
 the emulator then end by themselves, and the mavsims and the dashboard are stopped. A piece that crashes
 (an agent, the emulator, the simulator, the dashboard) is started again with the same arguments, at most
@@ -136,6 +141,8 @@ def _parser() -> argparse.ArgumentParser:
         help="wall seconds from launch to mission time 0 (default 4, or 8 with the dashboard, which starts slowly)",
     )
     p.add_argument("--timeout", type=float, help="stop the fleet after this many wall seconds")
+    p.add_argument("--no-compile", action="store_true",
+                   help="skip `fleet compile` before the epoch is fixed (when this machine's kernel cache is warm)")
     process_kit.add_credentials_arg(p)
     p.add_argument("--max-restarts", type=int, default=3, metavar="N",
                    help="start a crashed piece again at most N times, with back-off (default 3; 0: never)")
@@ -351,8 +358,39 @@ def _prepare(args: argparse.Namespace) -> _Launch:
     shutil.rmtree(out / "journal", ignore_errors=True)
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     credentials = _credentials(cfg, args.credentials, out)
+    if not args.no_compile:
+        _compile(str(args.config), overrides, out / "logs", env)
     return _Launch(cfg, str(args.config), tuple(overrides), out, time.time() + args.start_delay, args.verbose, env,
                    credentials)
+
+
+_COMPILE_TIMEOUT_S: Final = 900.0  # wall s: a cold cache on a slow machine takes about a minute
+
+
+def _compile(config: str, overrides: Sequence[str], logs: Path, env: dict[str, str]) -> None:
+    """``fleet compile`` in a child process (log ``logs/compile.log``) before the epoch is fixed, so that no
+    agent spends the first minute of the mission compiling its kernels; its one line printed. A failure is
+    a warning, not an error: the agents would compile what they need themselves, late."""
+    argv = ["compile", config]
+    for o in overrides:
+        argv += ["--set", o]
+    child = start_child("compile", "compile", argv, logs, env)
+    print(f"compile: the vehicle's kernels for this mission (pid {child.proc.pid}, log {child.log_path})", flush=True)
+    deadline = time.monotonic() + _COMPILE_TIMEOUT_S
+    try:
+        while child.proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.1)
+    finally:
+        stop_all([child])  # at once when it has exited; Ctrl-C here stops it too
+    lines = [process_kit.strip_time_prefix(raw) for raw in child.log_text().splitlines()]
+    ready = [line for line in lines if line.startswith("kernels:")]
+    if child.proc.returncode == 0 and ready:
+        print(ready[-1], flush=True)
+    else:
+        code = child.proc.returncode
+        why = f"exit {code}" if code is not None and code > 0 else f"stopped after {_COMPILE_TIMEOUT_S:g} s"
+        print(f"warning: fleet compile failed ({why}, see {child.log_path}); the agents compile their kernels "
+              "after mission time 0", flush=True)
 
 
 def throwaway_credentials(cfg: Config, folder: Path) -> Path:

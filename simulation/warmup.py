@@ -18,8 +18,7 @@ import time
 from dataclasses import dataclass
 
 from fleet.config import Config
-from simulation.runner import run_fleet
-from vehicle_agent.kernels import CacheReport, cache_report
+from vehicle_agent.kernels import CacheReport
 
 __all__ = ["WARMUP_MISSION_S", "WarmupReport", "compile_kernels"]
 
@@ -44,8 +43,13 @@ class WarmupReport:
 
 def compile_kernels(cfg: Config, mission_s: float = WARMUP_MISSION_S) -> WarmupReport:
     """Run ``cfg`` in process for its first ``mission_s`` s of mission time so that every kernel it calls is
-    compiled (or loaded from numba's cache) and cached; the report of what numba did."""
+    compiled (or loaded from numba's cache) and cached; the report of what numba did.
+
+    The wall time counts the import of the kernels' modules when this call is the first to import them
+    (kernels with explicit signatures are compiled, or loaded, as their module is imported)."""
     t0 = time.perf_counter()
+    from simulation.runner import run_fleet  # imports (so compiles or loads) the vehicle's kernels
+    from vehicle_agent.kernels import cache_report
     short = dataclasses.replace(cfg, mission=dataclasses.replace(
         cfg.mission, max_duration_s=min(mission_s, cfg.mission.max_duration_s)))
     run_fleet(short)

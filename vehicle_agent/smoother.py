@@ -80,7 +80,7 @@ def _checked_cov(cov: npt.ArrayLike, what: str) -> F64Array:
 
 def _sqrt_information(cov: F64Array) -> F64Array:
     """Upper-triangular R with Rᵀ R = cov⁻¹ (the whitening GTSAM's Gaussian noise model applies)."""
-    out: F64Array = np.linalg.cholesky(np.linalg.inv(cov)).T
+    out: F64Array = np.ascontiguousarray(np.linalg.cholesky(np.linalg.inv(cov)).T)  # C order, as the solver's kernels
     return out
 
 

@@ -238,8 +238,24 @@ class VehicleAgent:
                 if self.counts["wait_ready_timeouts"] % 30 == 1:
                     process_kit.say(f"agent {self.name}: waiting for the vehicle: {exc}")
         jcore.open(first_seq=0, epoch_wall_s=self.settings.epoch_wall_s)
+        t0 = time.perf_counter()
         self._out = jcore.start(heading)
+        self._say_ready(time.perf_counter() - t0)
         return True
+
+    def _say_ready(self, start_s: float) -> None:
+        """One line when the core has started; a warning when its kernels were compiled only now."""
+        from vehicle_agent.kernels import cache_report
+
+        clock = self.settings.clock
+        when = f" at mission time {clock.now_s():.1f} s" if clock is not None else ""
+        k = cache_report()
+        process_kit.say(f"agent {self.name}: core ready{when} in {start_s:.1f} s "
+                        f"({k.from_cache} kernel signatures from the cache, {k.compiled} compiled)")
+        if k.compiled:
+            process_kit.say(f"warning: agent {self.name}: {k.compiled} kernel signatures were compiled after the "
+                            "mission started, the vehicle unguided meanwhile: run `fleet compile CONFIG` on this "
+                            "machine before a mission")
 
     def _resume(self, jcore: JournaledCore, contents: JournalContents) -> None:
         """Replay the journal into the core (the driver follows); nothing is sent meanwhile."""
@@ -579,7 +595,7 @@ class VehicleAgent:
             "summary": core.summary(),
             "acomms": core.acomms_summary(),
             "runtime": {"counts": counts, "rejected": self.rejections.as_dict(), "timing_ms": self.timing.summary(),
-                        "cpu_s": time.process_time()},
+                        "cpu_s": time.process_time(), "kernels": _kernel_counts()},
             "driver_stats": self.driver.stats(),
             "final_belief": {"t_s": b.t_s, "east_m": b.east_m, "north_m": b.north_m},
             "est_path_m": core.est_path_m,
@@ -611,6 +627,14 @@ class VehicleAgent:
         )
         (out / f"agent_{self.name}.json").write_text(json.dumps(res, indent=2, default=float) + "\n")
         return res
+
+
+def _kernel_counts() -> dict[str, int]:
+    """The kernel signatures this process loaded from numba's cache and compiled (0 once ``fleet compile`` ran)."""
+    from vehicle_agent.kernels import cache_report
+
+    k = cache_report()
+    return {"signatures": k.signatures, "from_cache": k.from_cache, "compiled": k.compiled}
 
 
 def make_driver(name: str, cfg: Config, transport: Transport, keys: FleetKeys, clock_factory: Any) -> VehicleDriver:
