@@ -42,7 +42,7 @@ TIME_SCALE = 40.0
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(240)
+@pytest.mark.timeout(420)
 def test_fleet_up_survey_through_the_emulator_with_a_fault(tmp_path: Path) -> None:
     out = tmp_path / "up"
     sets = [*SMALL_TWO, *endpoint_sets("uptest")]
@@ -51,8 +51,9 @@ def test_fleet_up_survey_through_the_emulator_with_a_fault(tmp_path: Path) -> No
     argv = fleet_argv("up", str(TWO), "--out", str(out), "--time-scale", str(TIME_SCALE), "--no-dashboard",
                       "--start-delay", "3", "--timeout", "200", *with_sets(sets))
     events = Recorder()
-    with started(argv, tmp_path / "up.log", env=env()) as up:
-        client = open_client(ep, 30.0, out / "credentials")
+    # A machine whose kernel cache is cold (a fresh install): `fleet up` compiles before mission time 0.
+    with started(argv, tmp_path / "up.log", env=env(NUMBA_CACHE_DIR=str(tmp_path / "numba"))) as up:
+        client = open_client(ep, 240.0, out / "credentials")
         try:
             client.subscribe(keys.emulator_events, lambda k, p: events.add(decode(p, PacketEvent)))
 
@@ -73,6 +74,11 @@ def test_fleet_up_survey_through_the_emulator_with_a_fault(tmp_path: Path) -> No
     log = (tmp_path / "up.log").read_text()
     assert rc == 0, log
     assert "results:" in log and "emulator: router" in log and "agent auv1" in log and "sim:" in log
+    # The kernels were compiled into the fresh cache before the epoch, and no agent compiled any after it.
+    compiled = re.search(r"^kernels: \d+ signatures of \d+ kernels ready in [0-9.]+ s \(0 from the cache, (\d+) compiled; "
+                         rf"cache {re.escape(str(tmp_path / 'numba'))}", log, re.M)
+    assert compiled and int(compiled[1]) > 0, log[:2000]
+    assert log.index("kernels:") < log.index("mission time 0 in")
     # The terminal shows the mission's progress; every line of the pieces' logs carries wall and mission time.
     assert re.search(r"^mission \d+ s: estimated coverage auv1 [0-9.]+ %, auv2 [0-9.]+ %$", log, re.M), log[-2000:]
     for piece in ("agent_auv1", "agent_auv2", "sim", "emulator"):
@@ -94,6 +100,12 @@ def test_fleet_up_survey_through_the_emulator_with_a_fault(tmp_path: Path) -> No
         assert v["truth"]["fraction_covered"] > 0.9, (name, v["truth"])
         assert (out / f"{name}_estimate_coverage.png").exists() and (out / f"{name}_tracks.png").exists()
         counts = v["runtime"]["counts"]
+        kernels = v["runtime"]["kernels"]
+        assert kernels["compiled"] == 0 and kernels["from_cache"] > 0, (name, kernels)
+        agent_log = (out / "logs" / f"agent_{name}.log").read_text()
+        assert re.search(rf"agent {name}: core ready at mission time [0-9.]+ s in [0-9.]+ s \(\d+ kernel signatures "
+                         r"from the cache, 0 compiled\)", agent_log), agent_log[:2000]
+        assert "were compiled after the mission started" not in agent_log
         # Every packet an agent published was processed by the emulator, and only those.
         refused = sum(traffic["refused_by"].get(name, {}).values())
         assert counts["tx_published"] == traffic["transmitted_by"].get(name, 0) + refused > 0
@@ -118,14 +130,14 @@ def test_fleet_up_survey_through_the_emulator_with_a_fault(tmp_path: Path) -> No
     assert not [e for e in rx if e.fate != "dropped" and e.send_time_s >= applied_at_s + slot_s]
 
 
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(180)
 def test_killing_the_launcher_leaves_no_process(tmp_path: Path) -> None:
     out = tmp_path / "killed"
     sets = [*SMALL_TWO, *endpoint_sets("killtest")]
     argv = fleet_argv("up", str(TWO), "--out", str(out), "--time-scale", "10", "--no-dashboard", *with_sets(sets))
     with started(argv, tmp_path / "up.log", env=env()) as up:
-        # emulator, two agents, simulator
-        assert wait_for(lambda: len(processes_mentioning(str(out))) >= 5, 30.0), (tmp_path / "up.log").read_text()
+        # emulator, two agents, simulator (after `fleet compile`: up to a minute on a cold kernel cache)
+        assert wait_for(lambda: len(processes_mentioning(str(out))) >= 5, 100.0), (tmp_path / "up.log").read_text()
         os.kill(up.pid, signal.SIGKILL)
         up.wait(timeout=10)
         assert wait_for(lambda: not processes_mentioning(str(out)), 30.0), [
@@ -133,7 +145,7 @@ def test_killing_the_launcher_leaves_no_process(tmp_path: Path) -> None:
         ]
 
 
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(200)
 def test_ctrl_c_stops_every_process_and_still_writes_results(tmp_path: Path) -> None:
     out = tmp_path / "stopped"
     sets = [*SMALL_TWO, *endpoint_sets("inttest")]
@@ -141,7 +153,7 @@ def test_ctrl_c_stops_every_process_and_still_writes_results(tmp_path: Path) -> 
                       "--start-delay", "2", *with_sets(sets))
     with started(argv, tmp_path / "up.log", env=env()) as up:
         log = tmp_path / "up.log"
-        assert wait_for(lambda: "mission time 0" in log.read_text(), 30.0), log.read_text()
+        assert wait_for(lambda: "mission time 0" in log.read_text(), 100.0), log.read_text()
         # Let the survey run a while: both agents past a minute of mission (their progress lines), however
         # long a loaded machine takes to start them.
         def surveying(name: str) -> bool:
