@@ -16,9 +16,15 @@ COPY shoreside ./shoreside
 COPY commands ./commands
 COPY simulation ./simulation
 COPY configs ./configs
-RUN pip install . && useradd --create-home --uid 1000 fleet && mkdir -p /out && chown fleet /out
+RUN pip install . && useradd --create-home --uid 1000 fleet \
+    && mkdir -p /out /var/cache/seabed-fleet && chown fleet /out /var/cache/seabed-fleet
 
 USER fleet
+# The vehicle's kernels compiled at build time (`fleet compile`), so that an agent starts in about a second
+# instead of compiling for half a minute after its mission has begun. numba keys its cache by CPU: on a host
+# whose CPU differs from the build machine's, the agents compile again (and say so in their logs).
+ENV NUMBA_CACHE_DIR=/var/cache/seabed-fleet/numba
+RUN fleet compile configs/two_vehicles.toml
 # FLEET_CONFIG (mission TOML), FLEET_ROUTER (tls/HOST:PORT), FLEET_CREDENTIALS (the folder of `fleet keys
 # init`, mounted read-only: the fleet CA's certificate and this piece's certificate and key), FLEET_VEHICLE
 # (agent), FLEET_EPOCH (optional shared mission epoch, Unix s), FLEET_OUT (results folder) are read by every

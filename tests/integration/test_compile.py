@@ -15,7 +15,7 @@ import sys
 import pytest
 
 from tests.conftest import REPO
-from tests.integration.fleet_processes import SMALL_ONE, SMALL_TWO, env, fleet_argv
+from tests.integration.fleet_processes import SMALL_ONE, SMALL_TWO, env, fleet_argv, with_sets
 
 _SMALL_TABLE1 = [
     'vehicles.auv1.workspace="-10,-60:50,-60:50,-120:-10,-120"',
@@ -65,7 +65,7 @@ def test_a_whole_mission_needs_no_kernel_the_warm_up_did_not_compile(name: str) 
 
 def test_fleet_compile_prints_what_it_did() -> None:
     proc = subprocess.run(fleet_argv("compile", str(REPO / "configs" / "single_auv.toml"), "--mission-s", "60",
-                                     *sum((["--set", s] for s in SMALL_ONE), [])),
+                                     *with_sets(SMALL_ONE)),
                           capture_output=True, text=True, timeout=300, cwd=REPO, env=env())
     assert proc.returncode == 0, proc.stderr[-2000:]
     lines = [x for x in proc.stdout.splitlines() if " kernels: " in x]

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from tests.conftest import REPO
-from vehicle_agent.kernels import KERNEL_MODULES, cache_report, dispatchers
+from vehicle_agent.kernels import KERNEL_MODULES, dispatchers
 
 _NJIT = re.compile(r"^\s*@(numba\.)?njit\b", re.M)
 
