@@ -21,7 +21,7 @@ RUN pip install . && useradd --create-home --uid 1000 fleet \
 
 USER fleet
 # The vehicle's kernels compiled at build time (`fleet compile`), so that an agent starts in about a second
-# instead of compiling for half a minute after its mission has begun. numba keys its cache by CPU: on a host
+# instead of compiling for a minute after its mission has begun. numba keys its cache by CPU: on a host
 # whose CPU differs from the build machine's, the agents compile again (and say so in their logs).
 ENV NUMBA_CACHE_DIR=/var/cache/seabed-fleet/numba
 RUN fleet compile configs/two_vehicles.toml

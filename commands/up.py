@@ -10,7 +10,7 @@ only when the dashboard is installed). Every piece gets the same config, overrid
 that mission time). It prints one line per process with where it runs.
 
 Before it fixes the epoch it runs ``fleet compile`` (:mod:`commands.compile`, log ``OUT/logs/compile.log``,
-skipped with ``--no-compile``): on a cold numba cache the agents' kernels take about 30 s of a core each to
+skipped with ``--no-compile``): on a cold numba cache the agents' kernels take about a minute of a core each to
 compile, which would otherwise fall after mission time 0 while the simulator flies the vehicles on; with a
 warm cache it costs a second or two.
 

@@ -1,14 +1,15 @@
 """Compile the vehicle's kernels for a mission before its clock starts.
 
 A vehicle agent calls some 45 numba kernels (the coverage map, the smoother, the planners). On a cold
-cache the first calls compile them: about 30 s of one core for one agent, over a minute for two agents and
-a simulator sharing two cores. In ``fleet up`` that time used to fall after mission time 0, and the
-simulator flew the vehicles without guidance meanwhile (at 10x, some 650 s of a survey's start).
+cache the first calls compile them: about a minute of one core for one agent on a 2-core machine
+(``python -m bench.bench_compile``), longer for two agents and a simulator sharing the two cores. In
+``fleet up`` that time used to fall after mission time 0, and the simulator flew the vehicles without
+guidance meanwhile (at 10x, some 600 s of a survey's start).
 
 :func:`compile_kernels` runs the mission itself in process, cut short to its first ``mission_s`` seconds
 (the same config, planner, sensor model and channel, so the kernels see the argument types the agents will
 give them), and numba writes what it compiled to its cache, where the agents' processes load it. With a
-warm cache it costs about a second.
+warm cache it costs a few seconds.
 """
 
 from __future__ import annotations
