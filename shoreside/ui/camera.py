@@ -3,7 +3,9 @@
 viser sends one initial camera to every browser before it knows the browser's canvas. Each browser
 reports its canvas size with its first camera message; its connect callback (on viser's threads) then
 fits that browser's camera to its canvas, setting aside the part the floating control panel covers, so
-the first view frames every workspace whatever the canvas's aspect ratio. The callbacks read only the
+the first view frames every workspace whatever the canvas's aspect ratio. A browser whose camera later
+shows the shared initial view again (viser replays the initial camera to a browser that connects, which
+may come after the fit; or the operator pressed "reset view") is fitted to its canvas again. The callbacks read only the
 fixed bounds and a set of the browsers fitted (under its lock); they touch no state of the render thread.
 """
 
@@ -65,13 +67,28 @@ class CameraFit:
             self._fitted.discard(client.client_id)
 
     def _on_connect(self, client: Any) -> None:
-        if self.fit(client):
-            return
-        # No canvas size yet: fit on the first camera message that has one. The message may be handled
-        # between the try above and the callback's registration (viser runs this callback on a thread of
-        # its own), and a browser whose view does not move sends no other: so try once more after.
-        client.camera.on_update(lambda camera: self.fit(camera.client))
+        # Every camera message: the first with a canvas size fits the view, and one that shows the shared
+        # initial view again fits it again (below). The message with the size may be handled between
+        # a try before the callback's registration and the registration (viser runs this callback on a
+        # thread of its own), and a browser whose view does not move sends no other: so try after it.
+        client.camera.on_update(lambda camera: self._on_camera(camera.client))
         self.fit(client)
+
+    def _on_camera(self, client: Any) -> None:
+        if not self.fit(client) or not self._at_initial(client.camera):
+            return
+        # Back at the view shared by every browser, on a canvas it was not fitted to: viser's initial
+        # camera arrived after this browser's fit (it replays it to a browser that connects), or the
+        # operator pressed "reset view". Either way the fleet is framed for this canvas again.
+        w, h = client.camera.image_width, client.camera.image_height
+        if not _same_view(view_for_canvas(self.bounds_m, w, h), self.initial):
+            self._apply(client, w, h)
+            _log.debug("camera of client %s back at the initial view: fitted again", client.client_id)
+
+    def _at_initial(self, camera: Any) -> bool:
+        v = self.initial
+        tol = 1e-3 * v.height_m
+        return _close(camera.position, v.position, tol) and _close(camera.look_at, v.look_at, tol)
 
     def fit(self, client: Any) -> bool:
         """Fit the client's camera to its canvas, once; False while it has reported no canvas size."""
@@ -82,6 +99,10 @@ class CameraFit:
             if client.client_id in self._fitted:
                 return True
             self._fitted.add(client.client_id)
+        self._apply(client, w, h)
+        return True
+
+    def _apply(self, client: Any, w: float, h: float) -> None:
         v = view_for_canvas(self.bounds_m, w, h)
         with client.atomic():
             camera = client.camera
@@ -91,4 +112,12 @@ class CameraFit:
             camera.position = v.position  # moves the look-at point with it: set the look-at after
             camera.look_at = v.look_at
         _log.debug("camera of client %s fitted to %d x %d px", client.client_id, w, h)
-        return True
+
+
+def _close(a: Any, b: Any, tol: float) -> bool:
+    return all(abs(float(x) - float(y)) <= tol for x, y in zip(a, b, strict=True))
+
+
+def _same_view(a: TopView, b: TopView) -> bool:
+    tol = 1e-6 * max(a.height_m, b.height_m)
+    return _close(a.position, b.position, tol) and _close(a.look_at, b.look_at, tol) and abs(a.fov_rad - b.fov_rad) < 1e-9

@@ -135,3 +135,27 @@ def test_a_browser_fitted_on_its_first_sized_camera_message_is_fitted_once() -> 
     for cb in client.camera.callbacks:
         cb(client.camera)  # type: ignore[operator]
     assert client.camera.position == (1.0, 2.0, 3.0)
+
+
+def test_a_browser_put_back_at_the_shared_initial_view_is_fitted_to_its_canvas_again() -> None:
+    bounds = (50.0, 450.0, -310.0, -60.0)
+    fit = CameraFit(bounds)
+    client = _Client(size_on_register=(1600, 900))
+    fit._on_connect(client)
+    want = view_for_canvas(bounds, 1600, 900)
+    assert client.camera.position == want.position
+    assert want.position != fit.initial.position  # another canvas than the shared view's
+
+    def message(position: tuple[float, float, float], look_at: tuple[float, float, float]) -> None:
+        client.camera.position, client.camera.look_at = position, look_at
+        for cb in client.camera.callbacks:
+            cb(client.camera)  # type: ignore[operator]
+
+    # viser's initial camera reaches the browser after its fit (or the operator presses "reset view").
+    message(fit.initial.position, fit.initial.look_at)
+    assert client.camera.position == want.position and client.camera.look_at == want.look_at
+    # A view the operator chose is left alone.
+    message((100.0, -200.0, 300.0), (100.0, -200.0, 0.0))
+    assert client.camera.position == (100.0, -200.0, 300.0)
+    message(fit.initial.position, fit.initial.look_at)
+    assert client.camera.position == want.position
