@@ -12,7 +12,7 @@ that mission time). It prints one line per process with where it runs.
 Before it fixes the epoch it runs ``fleet compile`` (:mod:`commands.compile`, log ``OUT/logs/compile.log``,
 skipped with ``--no-compile``): on a cold numba cache the agents' kernels take about a minute of a core each to
 compile, which would otherwise fall after mission time 0 while the simulator flies the vehicles on; with a
-warm cache it costs a second or two.
+warm cache it costs 6 to 9 s (``python -m bench.bench_compile``).
 
 The mission ends when every agent has exited (each exits when its survey is finished); the simulator and
 the emulator then end by themselves, and the mavsims and the dashboard are stopped. A piece that crashes
