@@ -28,9 +28,9 @@ survey: $(BIN)/fleet
 test: $(BIN)/fleet
 	$(BIN)/python -m pytest -m "not slow"
 
-## test-slow: the end-to-end runs (real processes, MAVLink, crashes, namespaces, browsers); CI runs them too
+## test-slow: the end-to-end runs (real processes, MAVLink, crashes, namespaces, browsers), with the 20 slowest listed; CI runs them too
 test-slow: $(BIN)/fleet
-	$(BIN)/python -m pytest -m slow
+	$(BIN)/python -m pytest -m slow --durations=20
 
 ## test-all: everything, as CI runs it
 test-all: test test-slow
