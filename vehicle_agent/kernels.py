@@ -45,8 +45,9 @@ class CacheReport:
     """What numba did for the kernels this process called.
 
     Attributes:
-        kernels: Kernels with at least one compiled signature (a kernel called only from other kernels
-            is compiled into its callers and has none of its own).
+        kernels: Kernels with at least one signature in this process. A kernel called only from other
+            kernels gets signatures of its own when its callers are compiled, none when they are loaded
+            from the cache (their machine code carries it): a cold cache counts more kernels than a warm one.
         signatures: Their signatures.
         from_cache: Signatures loaded from the on-disk cache.
         compiled: Signatures compiled (not in the cache, or the cache was stale).
