@@ -1,8 +1,8 @@
 """``fleet compile CONFIG``: compile the vehicle's kernels for a mission before its clock starts.
 
 A vehicle agent calls some 45 numba kernels; on a machine whose cache is cold the first calls compile them
-(about a minute of one core per agent on a 2-core machine). ``fleet compile`` does that work ahead of time: it runs the mission in
-process for its first few minutes of mission time (:func:`simulation.warmup.compile_kernels`) and numba
+(about a minute of one core per agent on a 2-core machine). ``fleet compile`` does that work ahead of
+time: it runs the mission in process for its first few minutes of mission time (:func:`simulation.warmup.compile_kernels`) and numba
 keeps the machine code in its cache (beside the installed modules, or in ``NUMBA_CACHE_DIR``), where every
 later agent on this machine loads it in well under a second. Run it once on a vehicle computer after
 installing or upgrading, and in a container image's build; ``fleet up`` runs it by itself before it fixes

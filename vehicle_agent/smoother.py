@@ -78,10 +78,20 @@ def _checked_cov(cov: npt.ArrayLike, what: str) -> F64Array:
     return c
 
 
+def _upper_factor(lam: F64Array) -> F64Array:
+    """Upper-triangular R with Rᵀ R = ``lam``, in C order: the layout the solver's kernels are compiled for
+    (``load_kernels``); a transposed factor would be F order, a second signature compiled mid-mission.
+
+    Raises:
+        numpy.linalg.LinAlgError: ``lam`` is not positive definite.
+    """
+    out: F64Array = np.ascontiguousarray(np.linalg.cholesky(lam).T, dtype=np.float64)
+    return out
+
+
 def _sqrt_information(cov: F64Array) -> F64Array:
     """Upper-triangular R with Rᵀ R = cov⁻¹ (the whitening GTSAM's Gaussian noise model applies)."""
-    out: F64Array = np.ascontiguousarray(np.linalg.cholesky(np.linalg.inv(cov)).T)  # C order, as the solver's kernels
-    return out
+    return _upper_factor(np.asarray(np.linalg.inv(cov), dtype=np.float64))
 
 
 class _Rows:
@@ -450,8 +460,7 @@ class TrajectorySmoother:
                 np.ascontiguousarray(self._odo_l.a), fi, fz, fs, anchor, r, b, self._initial_prior is None,
             )
             try:
-                # Rᵀ R = Λ; C order, as load_kernels compiles the solver for (a transposed array is F order).
-                r_new: F64Array = np.ascontiguousarray(np.linalg.cholesky(lam).T, dtype=np.float64)
+                r_new = _upper_factor(lam)  # Rᵀ R = Λ
             except np.linalg.LinAlgError as exc:
                 raise EstimatorError(f"marginalising keyframes {self._start}..{t_sw - 1} left no prior on {t_sw}") from exc
             # ½ ‖R δ − b‖² = ½ δᵀ Λ δ + gᵀ δ + const: b = −R⁻ᵀ g.

@@ -5,8 +5,9 @@ reports its canvas size with its first camera message; its connect callback (on 
 fits that browser's camera to its canvas, setting aside the part the floating control panel covers, so
 the first view frames every workspace whatever the canvas's aspect ratio. A browser whose camera later
 shows the shared initial view again (viser replays the initial camera to a browser that connects, which
-may come after the fit; or the operator pressed "reset view") is fitted to its canvas again. The callbacks read only the
-fixed bounds and a set of the browsers fitted (under its lock); they touch no state of the render thread.
+may come after the fit; or the operator pressed "reset view") is fitted to its canvas again. The
+callbacks read only the fixed bounds and a set of the browsers fitted (under its lock); they touch no
+state of the render thread.
 """
 
 from __future__ import annotations
@@ -81,8 +82,9 @@ class CameraFit:
         # camera arrived after this browser's fit (it replays it to a browser that connects), or the
         # operator pressed "reset view". Either way the fleet is framed for this canvas again.
         w, h = client.camera.image_width, client.camera.image_height
-        if not _same_view(view_for_canvas(self.bounds_m, w, h), self.initial):
-            self._apply(client, w, h)
+        v = view_for_canvas(self.bounds_m, w, h)
+        if not _same_view(v, self.initial):
+            self._apply(client, v)
             _log.debug("camera of client %s back at the initial view: fitted again", client.client_id)
 
     def _at_initial(self, camera: Any) -> bool:
@@ -99,11 +101,11 @@ class CameraFit:
             if client.client_id in self._fitted:
                 return True
             self._fitted.add(client.client_id)
-        self._apply(client, w, h)
+        self._apply(client, view_for_canvas(self.bounds_m, w, h))
+        _log.debug("camera of client %s fitted to %d x %d px", client.client_id, w, h)
         return True
 
-    def _apply(self, client: Any, w: float, h: float) -> None:
-        v = view_for_canvas(self.bounds_m, w, h)
+    def _apply(self, client: Any, v: TopView) -> None:
         with client.atomic():
             camera = client.camera
             camera.fov = v.fov_rad
@@ -111,7 +113,6 @@ class CameraFit:
             camera.up_direction = (0.0, 1.0, 0.0)
             camera.position = v.position  # moves the look-at point with it: set the look-at after
             camera.look_at = v.look_at
-        _log.debug("camera of client %s fitted to %d x %d px", client.client_id, w, h)
 
 
 def _close(a: Any, b: Any, tol: float) -> bool:

@@ -245,15 +245,13 @@ class VehicleAgent:
 
     def _say_ready(self, start_s: float) -> None:
         """One line when the core has started; a warning when its kernels were compiled only now."""
-        from vehicle_agent.kernels import cache_report
-
         clock = self.settings.clock
         when = f" at mission time {clock.now_s():.1f} s" if clock is not None else ""
-        k = cache_report()
+        k = _kernel_counts()
         process_kit.say(f"agent {self.name}: core ready{when} in {start_s:.1f} s "
-                        f"({k.from_cache} kernel signatures from the cache, {k.compiled} compiled)")
-        if k.compiled:
-            process_kit.say(f"warning: agent {self.name}: {k.compiled} kernel signatures were compiled after the "
+                        f"({k['from_cache']} kernel signatures from the cache, {k['compiled']} compiled)")
+        if k["compiled"]:
+            process_kit.say(f"warning: agent {self.name}: {k['compiled']} kernel signatures were compiled after the "
                             "mission started, the vehicle unguided meanwhile: run `fleet compile CONFIG` on this "
                             "machine before a mission")
 

@@ -102,6 +102,11 @@ class _Camera:
             self.image_width, self.image_height = self._size_on_register
         self.callbacks.append(cb)
 
+    def message(self) -> None:
+        """A camera message from the browser with the camera as it now is."""
+        for cb in self.callbacks:
+            cb(self)  # type: ignore[operator]
+
 
 class _Client:
     def __init__(self, size_on_register: tuple[int, int] | None) -> None:
@@ -112,50 +117,47 @@ class _Client:
         return contextlib.nullcontext()
 
 
-def test_a_browser_whose_canvas_size_arrives_while_it_connects_is_still_fitted() -> None:
-    bounds = (50.0, 450.0, -310.0, -60.0)
-    fit = CameraFit(bounds)
-    client = _Client(size_on_register=(1600, 900))
+_BOUNDS = (50.0, 450.0, -310.0, -60.0)  # the two-vehicle fleet's workspaces
+
+
+def _connected(size_on_register: tuple[int, int] | None) -> tuple[CameraFit, _Client]:
+    fit = CameraFit(_BOUNDS)
+    client = _Client(size_on_register)
     fit._on_connect(client)
-    want = view_for_canvas(bounds, 1600, 900)
+    return fit, client
+
+
+def test_a_browser_whose_canvas_size_arrives_while_it_connects_is_still_fitted() -> None:
+    _, client = _connected((1600, 900))
+    want = view_for_canvas(_BOUNDS, 1600, 900)
     assert client.camera.position == want.position and client.camera.fov == want.fov_rad
 
 
 def test_a_browser_fitted_on_its_first_sized_camera_message_is_fitted_once() -> None:
-    bounds = (50.0, 450.0, -310.0, -60.0)
-    fit = CameraFit(bounds)
-    client = _Client(size_on_register=None)
-    fit._on_connect(client)
+    _, client = _connected(None)
     assert client.camera.position == (0.0, 0.0, 0.0)  # no size yet: nothing to fit
     client.camera.image_width, client.camera.image_height = 1280, 960
-    for cb in client.camera.callbacks:
-        cb(client.camera)  # type: ignore[operator]
-    assert client.camera.position == view_for_canvas(bounds, 1280, 960).position
+    client.camera.message()
+    assert client.camera.position == view_for_canvas(_BOUNDS, 1280, 960).position
     client.camera.position = (1.0, 2.0, 3.0)  # the operator moves the view: later messages leave it alone
-    for cb in client.camera.callbacks:
-        cb(client.camera)  # type: ignore[operator]
+    client.camera.message()
     assert client.camera.position == (1.0, 2.0, 3.0)
 
 
 def test_a_browser_put_back_at_the_shared_initial_view_is_fitted_to_its_canvas_again() -> None:
-    bounds = (50.0, 450.0, -310.0, -60.0)
-    fit = CameraFit(bounds)
-    client = _Client(size_on_register=(1600, 900))
-    fit._on_connect(client)
-    want = view_for_canvas(bounds, 1600, 900)
-    assert client.camera.position == want.position
+    fit, client = _connected((1600, 900))
+    camera = client.camera
+    want = view_for_canvas(_BOUNDS, 1600, 900)
+    assert camera.position == want.position
     assert want.position != fit.initial.position  # another canvas than the shared view's
-
-    def message(position: tuple[float, float, float], look_at: tuple[float, float, float]) -> None:
-        client.camera.position, client.camera.look_at = position, look_at
-        for cb in client.camera.callbacks:
-            cb(client.camera)  # type: ignore[operator]
-
     # viser's initial camera reaches the browser after its fit (or the operator presses "reset view").
-    message(fit.initial.position, fit.initial.look_at)
-    assert client.camera.position == want.position and client.camera.look_at == want.look_at
+    camera.position, camera.look_at = fit.initial.position, fit.initial.look_at
+    camera.message()
+    assert camera.position == want.position and camera.look_at == want.look_at
     # A view the operator chose is left alone.
-    message((100.0, -200.0, 300.0), (100.0, -200.0, 0.0))
-    assert client.camera.position == (100.0, -200.0, 300.0)
-    message(fit.initial.position, fit.initial.look_at)
-    assert client.camera.position == want.position
+    camera.position, camera.look_at = (100.0, -200.0, 300.0), (100.0, -200.0, 0.0)
+    camera.message()
+    assert camera.position == (100.0, -200.0, 300.0)
+    camera.position, camera.look_at = fit.initial.position, fit.initial.look_at
+    camera.message()
+    assert camera.position == want.position

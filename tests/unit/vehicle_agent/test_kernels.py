@@ -28,8 +28,7 @@ def test_every_module_with_a_kernel_is_registered() -> None:
 def test_dispatchers_cover_every_module_and_are_cached() -> None:
     found = dispatchers()
     assert {name.rsplit(".", 1)[0] for name in found} == set(KERNEL_MODULES)
-    assert all(d.targetoptions.get("cache", True) is not False for d in found.values())
-    # Each kernel is cached on disk: numba's cache has a path for it.
+    # Each kernel is cached on disk: numba's cache has a path for it (None for a kernel without cache=True).
     assert all(d.stats.cache_path for d in found.values())
 
 
