@@ -141,10 +141,14 @@ def _pose(pc: PoseChange) -> gtsam.Pose2:
 
 def compose_chain(
     steps: Sequence[tuple[gtsam.Pose2, npt.NDArray[np.float64]]],
+    start: tuple[gtsam.Pose2, npt.NDArray[np.float64]] | None = None,
 ) -> tuple[gtsam.Pose2, npt.NDArray[np.float64]]:
-    """Compose independent consecutive changes in pose: value and covariance (GTSAM body tangent)."""
-    delta = gtsam.Pose2()
-    cov = np.zeros((3, 3))
+    """Compose independent consecutive changes in pose: value and covariance (GTSAM body tangent).
+
+    ``start``, a chain already composed, continues it: the same arithmetic, in the same order, as composing
+    its steps and ``steps`` in one call.
+    """
+    delta, cov = (gtsam.Pose2(), np.zeros((3, 3))) if start is None else start
     for d, q in steps:
         ad = d.inverse().AdjointMap()
         delta = delta.compose(d)
@@ -272,6 +276,11 @@ class CooperativeEstimator:
         self._odo_prefix: tuple[gtsam.Pose2, npt.NDArray[np.float64]] = (gtsam.Pose2(), np.zeros((3, 3)))
         self._odo: list[Odometry | None] = [None]
         self._times: list[float] = [0.0]
+        # The changes in pose the last packet sent, by their first keyframe: (last keyframe, composed). With
+        # no teammate heard a packet's change runs from the start pose, so composing it anew for every packet
+        # would cost the whole mission's keyframes; the next packet extends it by the keyframes since.
+        self._since_memo: dict[int, tuple[int, tuple[gtsam.Pose2, npt.NDArray[np.float64]]]] = {}
+        self._since_used: set[int] = set()
         self._fix: tuple[PositionFix, int] | None = None
         self._sent: list[int] = []  # my slots sent, ascending
         self.stats: Counter[str] = Counter()
@@ -300,17 +309,31 @@ class CooperativeEstimator:
         return None
 
     def _since(self, k_from: int, k_to: int) -> PoseChange:
+        """Own change in pose from keyframe ``k_from`` to ``k_to``, composed from the odometry."""
+        self._since_used.add(k_from)
+        memo = self._since_memo.get(k_from)
+        if memo is not None and memo[0] <= k_to:
+            k_memo, start = memo
+            steps = [self._step(k) for k in range(k_memo + 1, k_to + 1)]
+            d, cov = composed = compose_chain(steps, start)
+        else:
+            d, cov = composed = compose_chain(self._steps(k_from, k_to))
+        self._since_memo[k_from] = (k_to, composed)
+        return PoseChange(d.x(), d.y(), d.theta(), cov)
+
+    def _step(self, k: int) -> tuple[gtsam.Pose2, npt.NDArray[np.float64]]:
+        o = self._odo[k - self._odo_from_k]
+        assert o is not None
+        return gtsam.Pose2(o.dx_m, o.dy_m, o.dtheta_rad), o.cov
+
+    def _steps(self, k_from: int, k_to: int) -> list[tuple[gtsam.Pose2, npt.NDArray[np.float64]]]:
         steps = []
         if k_from < self._odo_from_k:  # from the start pose, past what was pruned: its composition first
             assert k_from == 0, f"keyframe {k_from} was pruned"
             steps.append(self._odo_prefix)
             k_from = self._odo_from_k
-        for k in range(k_from + 1, k_to + 1):
-            o = self._odo[k - self._odo_from_k]
-            assert o is not None
-            steps.append((gtsam.Pose2(o.dx_m, o.dy_m, o.dtheta_rad), o.cov))
-        d, cov = compose_chain(steps)
-        return PoseChange(d.x(), d.y(), d.theta(), cov)
+        steps.extend(self._step(k) for k in range(k_from + 1, k_to + 1))
+        return steps
 
     # ------------------------------------------------------------------------------------ sending
 
@@ -318,6 +341,7 @@ class CooperativeEstimator:
         """This vehicle's packet for ``slot`` (the newest keyframe is the pose at the slot's start)."""
         k_now = self._odo_from_k + len(self._odo) - 1
         t_now = self.schedule.time_of(slot)
+        self._since_used = set()
         reports = []
         for m in self.team:
             if m == self.name:
@@ -352,6 +376,7 @@ class CooperativeEstimator:
             return None
         self._sent.append(slot)
         self.sent_bytes.append(len(data))
+        self._since_memo = {k: v for k, v in self._since_memo.items() if k in self._since_used}
         self._prune_own()
         return data
 
@@ -377,6 +402,7 @@ class CooperativeEstimator:
         del self._odo[:drop], self._times[:drop]
         self._odo[0] = None
         self._odo_from_k = k_keep
+        self._since_memo.clear()  # a change from the start pose now begins with the new prefix
 
     # ------------------------------------------------------------------------------------ window
 

@@ -55,6 +55,46 @@ def test_composed_covariance_matches_gtsam_marginals_of_the_chain() -> None:
     assert np.allclose(cov, marg, rtol=1e-4, atol=1e-9)
 
 
+def test_a_chain_continued_from_its_head_is_the_whole_chain_bit_for_bit() -> None:
+    steps = _random_steps(np.random.default_rng(7), 40)
+    whole = compose_chain(steps)
+    continued = compose_chain(steps[17:], compose_chain(steps[:17]))
+    assert continued[0].x() == whole[0].x() and continued[0].y() == whole[0].y()
+    assert continued[0].theta() == whole[0].theta() and np.array_equal(continued[1], whole[1])
+
+
+def test_with_nothing_heard_each_packet_extends_the_last_change_from_the_start() -> None:
+    # Every packet lost: each packet's change in pose runs from the start pose. It must be what composing the
+    # whole odometry anew gives, bit for bit, while only the keyframes since the last packet are composed.
+    fleet = _fleet("channel.loss_model=\"bernoulli\"", "channel.loss_probability=1.0")
+    coop = fleet.by_name["auv1"].core.coop
+    assert coop is not None
+    composed: list[int] = []
+    original = coop._step
+
+    def counted(k: int) -> tuple[gtsam.Pose2, np.ndarray]:
+        composed.append(k)
+        return original(k)
+
+    coop._step = counted  # type: ignore[method-assign]
+    checked = 0
+    while not fleet.done:
+        sent = len(coop.sent_bytes)
+        fleet.step()
+        if len(coop.sent_bytes) == sent or sent == 0:
+            continue
+        k_now = coop._odo_from_k + len(coop._odo) - 1
+        got = coop._since_memo[0]
+        assert got[0] == k_now
+        fresh = compose_chain([original(k) for k in range(1, k_now + 1)])
+        assert got[1][0].x() == fresh[0].x() and got[1][0].y() == fresh[0].y()
+        assert got[1][0].theta() == fresh[0].theta() and np.array_equal(got[1][1], fresh[1])
+        checked += 1
+    assert checked >= 5 and coop.received == 0
+    # Each keyframe composed once, not once per packet.
+    assert len(composed) == len(set(composed))
+
+
 def test_tdma_schedule() -> None:
     s = TdmaSchedule(("a", "b", "c"), 10.0)
     assert s.slot_at(30.0) == 3 and s.slot_at(31.0) is None
