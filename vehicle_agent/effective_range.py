@@ -32,6 +32,7 @@ from typing import Final
 import numpy as np
 import numpy.typing as npt
 
+from vehicle_agent.planning_kernels import running_median
 from vehicle_agent.sensor_curve import SensorCurve
 
 __all__ = ["LOOK_AHEAD_M", "EffectiveRange", "EffectiveRangeRule", "paper_lawnmower_offsets"]
@@ -194,7 +195,7 @@ def _running_median(u_m: FloatArray, x: FloatArray, half_width_m: float) -> Floa
     """Median of ``x`` over the samples within ``half_width_m`` of each (``u_m`` ascending)."""
     lo = np.searchsorted(u_m, u_m - half_width_m - 1e-9, side="left")
     hi = np.searchsorted(u_m, u_m + half_width_m + 1e-9, side="right")
-    out: FloatArray = np.array([float(np.median(x[a:b])) for a, b in zip(lo.tolist(), hi.tolist(), strict=True)])
+    out: FloatArray = running_median(np.ascontiguousarray(x, dtype=np.float64), lo.astype(np.int64), hi.astype(np.int64))
     return out
 
 

@@ -15,7 +15,7 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
-__all__ = ["envelope_sweeps", "feasible_candidates", "nadir_open", "row_searchsorted", "window_bounds"]
+__all__ = ["envelope_sweeps", "feasible_candidates", "nadir_open", "row_searchsorted", "running_median", "window_bounds"]
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -143,3 +143,20 @@ def window_bounds(ur: FloatArray, up: FloatArray, lo: FloatArray, ku: FloatArray
             if lo[i] > m_lo:
                 m_lo = lo[i]
         out[j] = m_lo if m_lo > m_up else m_up
+
+
+@njit(cache=True, nogil=True)
+def running_median(x: FloatArray, lo: IntArray, hi: IntArray) -> FloatArray:
+    """``np.median(x[lo[i]:hi[i]])`` for each i (NaN for a window with a NaN), in one compiled loop."""
+    out = np.empty(lo.shape[0])
+    for i in range(lo.shape[0]):
+        a, b = lo[i], hi[i]
+        w = np.sort(x[a:b])
+        n = b - a
+        if n == 0 or np.isnan(w[n - 1]):  # np.sort puts NaN last
+            out[i] = np.nan
+        elif n % 2 == 1:
+            out[i] = w[n // 2]
+        else:
+            out[i] = (w[n // 2 - 1] + w[n // 2]) / 2.0
+    return out

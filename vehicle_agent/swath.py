@@ -150,8 +150,13 @@ def beam_line_cells(
     ne, nn = -math.sin(yaw_rad), math.cos(yaw_rad)
     ix = np.floor((east_m + s * ne) / cell_m).astype(np.int64)
     iy = np.floor((north_m + s * nn) / cell_m).astype(np.int64)
-    key = np.unique(np.stack([ix, iy], axis=1), axis=0)
-    ix, iy = key[:, 0], key[:, 1]
+    # The line visits each cell in one run of points (both indices are monotone along it): the distinct cells
+    # are the first point of each run, in the (ix, iy) order np.unique(axis=0) gives.
+    first = np.ones(ix.size, dtype=np.bool_)
+    first[1:] = (ix[1:] != ix[:-1]) | (iy[1:] != iy[:-1])
+    ix, iy = ix[first], iy[first]
+    order = np.lexsort((iy, ix))
+    ix, iy = ix[order], iy[order]
     mu = ne * ((ix + 0.5) * cell_m - east_m) + nn * ((iy + 0.5) * cell_m - north_m)
     keep = np.abs(mu) <= reach_m
     return CellReadings(ix[keep], iy[keep], mu[keep], sigma_y_m)

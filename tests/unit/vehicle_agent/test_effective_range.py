@@ -62,3 +62,24 @@ def test_paper_completion_is_the_grid_mean() -> None:
     cfg = CoverageConfig(criterion="paper", completion_value=0.99)
     assert cfg.is_complete(0.5, 0.991) and not cfg.is_complete(1.0, 0.98)
     assert CoverageConfig().is_complete(0.995, 0.6) and not CoverageConfig().is_complete(0.99, 1.0)
+
+
+def test_the_running_median_is_numpys_median_of_each_window() -> None:
+    # The compiled running median against np.median window by window: odd and even windows, ties, and a NaN
+    # (which makes every window holding it NaN, as np.median does).
+    from vehicle_agent.effective_range import _running_median
+
+    rng = np.random.default_rng(4)
+    for trial in range(60):
+        n = int(rng.integers(1, 300))
+        u = np.sort(rng.random(n) * 250.0)
+        x = rng.random(n) * 40.0
+        if trial % 3 == 0:
+            x = np.round(x)
+        if trial % 4 == 0:
+            x[int(rng.integers(0, n))] = np.nan
+        half = float(rng.random() * 25.0)
+        lo = np.searchsorted(u, u - half - 1e-9, side="left")
+        hi = np.searchsorted(u, u + half + 1e-9, side="right")
+        want = np.array([np.median(x[a:b]) for a, b in zip(lo, hi, strict=True)])
+        np.testing.assert_array_equal(_running_median(u, x, half), want)
