@@ -29,6 +29,7 @@ __all__ = [
     "apply_cells",
     "gather_level",
     "restore_cells",
+    "sample_segment",
     "sweep",
 ]
 
@@ -163,6 +164,88 @@ def apply_cells(
             _combine(tile, cx - tx * t, cy - ty * t, cx - geo[_G_WX0], cy - geo[_G_WY0], flat, at, mean, mean_w, geo)
             done += 1
     return done
+
+
+@njit(cache=True, nogil=True)
+def _beam_line(
+    east_m: float, north_m: float, yaw_rad: float, cell_m: float, reach_m: float,
+    ix: I64Array, iy: I64Array, mu: F64Array,
+) -> int:
+    """:func:`vehicle_agent.swath.beam_line_cells` into ``ix``, ``iy``, ``mu`` (the same cells, in the order
+    the line visits them, with the same operations); returns how many. The buffers must hold one cell per
+    point of the line, 2 ceil(reach_m / (cell_m / 4)) + 1."""
+    q = 0.25 * cell_m
+    n_side = math.ceil(reach_m / q)
+    ne, nn = -math.sin(yaw_rad), math.cos(yaw_rad)
+    m = 0
+    px, py = 0, 0
+    for i in range(-n_side, n_side + 1):
+        s = np.float64(i) * q
+        cx = math.floor((east_m + s * ne) / cell_m)
+        cy = math.floor((north_m + s * nn) / cell_m)
+        if i > -n_side and cx == px and cy == py:
+            continue
+        px, py = cx, cy
+        u = ne * ((cx + 0.5) * cell_m - east_m) + nn * ((cy + 0.5) * cell_m - north_m)
+        if abs(u) <= reach_m:
+            ix[m], iy[m], mu[m] = cx, cy, u
+            m += 1
+    return m
+
+
+@njit(cache=True, nogil=True)
+def sample_segment(
+    e0: float, n0: float, y0: float, c0: F64Array, e1: float, n1: float, c1: F64Array,
+    length: float, dyaw: float, s: float, step: float, max_range_m: float, cell_m: float,
+    flat: F32Array, offset: I64Array, rows: I64Array, step_m: F64Array,
+    sigma_min_m: float, log_ratio: float, n_sigma: int,
+    pool: U16Array, index: I32Array, owned: U8Array, free: I32Array,
+    nfree: I64Array, mean: F32Array, mean_w: F64Array, geo: I64Array,
+) -> tuple[float, int, int, int]:
+    """Per-sample crediting of one segment from arc length ``s`` on, a reading every ``step`` (as
+    :meth:`vehicle_agent.coverage_map.CoverageMap._record_samples` with :func:`vehicle_agent.swath.beam_line_cells`
+    and :func:`apply_cells` for each sample: the same operations in the same order, cell by cell).
+
+    ``c0``, ``c1``: the end poses' (east, north) covariances as (ee, en, nn). Returns (the arc length to resume
+    at, the first past ``length`` when done; cells updated; the free tiles that sample needs; the table slice
+    it needs built plus one, else -1). It stops before a sample whose table slices are not built yet, or whose
+    cells could touch more tiles than the pool has free.
+    """
+    done = 0
+    t = geo[_G_TILE]
+    # No sample's cross-track sigma exceeds the root of the larger trace of the two ends' covariances.
+    sigma_max = math.sqrt(max(c0[0] + c0[2], c1[0] + c1[2], 0.0))
+    cap = 2 * math.ceil((max_range_m + 5.0 * sigma_max + 1.0) / (0.25 * cell_m)) + 3
+    ix = np.empty(cap, np.int64)
+    iy = np.empty(cap, np.int64)
+    mu = np.empty(cap, np.float64)
+    while s < length:
+        f = s / length
+        yaw = y0 + f * dyaw
+        sigma = cross_track_sigma_nb(
+            (1.0 - f) * c0[0] + f * c1[0], (1.0 - f) * c0[1] + f * c1[1], (1.0 - f) * c0[2] + f * c1[2], yaw
+        )
+        reach = max_range_m + 5.0 * max(sigma, 0.0) + 1.0
+        m = _beam_line(e0 + f * (e1 - e0), n0 + f * (n1 - n0), yaw, cell_m, reach, ix, iy, mu)
+        if m > 0:
+            j, w = slice_index(sigma, sigma_min_m, log_ratio, n_sigma)
+            if offset[j + 1] < 0 or (j >= 0 and offset[j + 2] < 0):
+                return s, done, 0, j + 1
+            lo_x, hi_x, lo_y, hi_y = ix[0], ix[0], iy[0], iy[0]
+            for i in range(1, m):
+                lo_x, hi_x = min(lo_x, ix[i]), max(hi_x, ix[i])
+                lo_y, hi_y = min(lo_y, iy[i]), max(hi_y, iy[i])
+            tx0, tx1 = max(lo_x, geo[_G_LO0]) // t, min(hi_x, geo[_G_HI0] - 1) // t
+            ty0, ty1 = max(lo_y, geo[_G_LO1]) // t, min(hi_y, geo[_G_HI1] - 1) // t
+            need = max(tx1 - tx0 + 1, 0) * max(ty1 - ty0 + 1, 0)
+            if nfree[0] < need:
+                return s, done, need, -1
+            done += apply_cells(
+                ix[:m], iy[:m], mu[:m], j, w, flat, offset, rows, step_m,
+                pool, index, owned, free, nfree, mean, mean_w, geo,
+            )
+        s += step
+    return s, done, 0, -1
 
 
 @njit(cache=True, nogil=True)

@@ -47,13 +47,12 @@ from vehicle_agent.coverage_kernels import (
     apply_cells,
     gather_level,
     restore_cells,
+    sample_segment,
     sweep,
 )
 from vehicle_agent.reading_model import ConfidenceLevels, KernelTables, SingleReadingModel, slice_index
 from vehicle_agent.swath import (
     CellReadings,
-    beam_line_cells,
-    cross_track_sigma,
 )
 from vehicle_agent.workspace import Workspace
 
@@ -301,6 +300,8 @@ class CoverageMap:
         self._carry_m = self.cfg.sample_step_m
 
     def _record_samples(self, b0: PoseBelief, b1: PoseBelief) -> int:
+        """Per-sample crediting of one segment: a beam-line reading every ``sample_step_m`` of arc length,
+        carried over from the segment before (:func:`vehicle_agent.coverage_kernels.sample_segment`)."""
         step = self.cfg.sample_step_m
         length = math.hypot(b1.east_m - b0.east_m, b1.north_m - b0.north_m)
         s = step - self._carry_m  # arc length of the first step in this segment
@@ -308,21 +309,25 @@ class CoverageMap:
         if length <= 0.0:
             return 0
         dyaw = wrap_angle(b1.yaw_rad - b0.yaw_rad)
-        while s < length:
-            f = s / length
-            yaw = b0.yaw_rad + f * dyaw
-            cov = (1.0 - f) * b0.cov_en_m2 + f * b1.cov_en_m2
-            sigma = cross_track_sigma(cov, yaw)
-            cells = beam_line_cells(
-                b0.east_m + f * (b1.east_m - b0.east_m),
-                b0.north_m + f * (b1.north_m - b0.north_m),
-                yaw,
-                sigma,
-                cell_m=self.cfg.cell_m,
-                reach_m=self.model.reach_m(sigma),
+        c0 = np.array([b0.cov_en_m2[0, 0], b0.cov_en_m2[0, 1], b0.cov_en_m2[1, 1]], dtype=np.float64)
+        c1 = np.array([b1.cov_en_m2[0, 0], b1.cov_en_m2[0, 1], b1.cov_en_m2[1, 1]], dtype=np.float64)
+        tabs = self.model.kernel_tables()
+        while True:
+            s, got, need, slice_code = sample_segment(
+                b0.east_m, b0.north_m, b0.yaw_rad, c0, b1.east_m, b1.north_m, c1, length, dyaw, s, step,
+                self.model.max_range_m, self.cfg.cell_m,
+                tabs.flat, tabs.offset, tabs.rows, tabs.step_m, tabs.sigma_min_m, tabs.log_ratio, tabs.n_sigma,
+                self._pool, self._index, self._owned, self._free, self._nfree, self._mean, self._mean_w, self._geo,
             )
-            done += self.apply(cells)
-            s += step
+            done += got
+            if s >= length:
+                break
+            # The kernel stopped before a sample whose table slices are not built yet, or whose cells need
+            # more free tiles than the pool has.
+            if slice_code >= 0:
+                tabs = self.model.kernel_tables([slice_code - 1])
+            self._reserve(need)
+        self.updates += done
         self._carry_m = length - (s - step)
         return done
 
@@ -490,6 +495,10 @@ def _load_kernels() -> None:
     cmap.restore_cells(snap, cells)
     cmap.record_track(track, only=cells)
     cmap.apply(CellReadings(np.array([8]), np.array([8]), np.array([1.0]), 0.3))
+    cov = np.eye(2) * 0.3
+    CoverageMap(model, ws, CoverageConfig(levels=16, tile_cells=8, pass_credit="per-sample")).record_segment(
+        PoseBelief(0.0, 8.0, 6.0, math.pi / 2, cov), PoseBelief(1.0, 8.0, 7.0, math.pi / 2, cov)
+    )
     cmap.metrics()
 
 

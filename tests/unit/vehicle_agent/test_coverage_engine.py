@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Callable
 
 import numpy as np
 import numpy.typing as npt
@@ -31,6 +32,30 @@ _Q = 65535.0
 QUANTUM = 1.0 / _Q
 
 
+def _python_samples(
+    b0: PoseBelief, b1: PoseBelief, carry: float, cfg: CoverageConfig, model: SingleReadingModel,
+    apply: Callable[[CellReadings], int],
+) -> tuple[int, float]:
+    """Per-sample crediting of one segment in Python: a beam line every ``sample_step_m`` of arc length from
+    ``carry`` on, each reading handed to ``apply``; (cells updated, the carry after it)."""
+    step = cfg.sample_step_m
+    length = math.hypot(b1.east_m - b0.east_m, b1.north_m - b0.north_m)
+    s, done = step - carry, 0
+    if length <= 0.0:
+        return 0, carry
+    dyaw = wrap_angle(b1.yaw_rad - b0.yaw_rad)
+    while s < length:
+        f = s / length
+        yaw = b0.yaw_rad + f * dyaw
+        sigma = cross_track_sigma((1.0 - f) * b0.cov_en_m2 + f * b1.cov_en_m2, yaw)
+        done += apply(beam_line_cells(
+            b0.east_m + f * (b1.east_m - b0.east_m), b0.north_m + f * (b1.north_m - b0.north_m), yaw, sigma,
+            cell_m=cfg.cell_m, reach_m=model.reach_m(sigma),
+        ))
+        s += step
+    return done, length - (s - step)
+
+
 class ReferenceMap:
     """The per-segment coverage map (dict of uint16 tiles, float32 dense grids) the engine replaced."""
 
@@ -48,22 +73,7 @@ class ReferenceMap:
         if self.cfg.pass_credit == "per-pass":
             sigma = cross_track_sigma(0.5 * (b0.cov_en_m2 + b1.cov_en_m2), b0.yaw_rad)
             return self.apply(segment_cells(b0, b1, cell_m=self.cfg.cell_m, reach_m=self.model.reach_m(sigma)))
-        step = self.cfg.sample_step_m
-        length = math.hypot(b1.east_m - b0.east_m, b1.north_m - b0.north_m)
-        s, done = step - self.carry, 0
-        if length <= 0.0:
-            return 0
-        dyaw = wrap_angle(b1.yaw_rad - b0.yaw_rad)
-        while s < length:
-            f = s / length
-            yaw = b0.yaw_rad + f * dyaw
-            sigma = cross_track_sigma((1.0 - f) * b0.cov_en_m2 + f * b1.cov_en_m2, yaw)
-            done += self.apply(beam_line_cells(
-                b0.east_m + f * (b1.east_m - b0.east_m), b0.north_m + f * (b1.north_m - b0.north_m), yaw, sigma,
-                cell_m=self.cfg.cell_m, reach_m=self.model.reach_m(sigma),
-            ))
-            s += step
-        self.carry = length - (s - step)
+        done, self.carry = _python_samples(b0, b1, self.carry, self.cfg, self.model, self.apply)
         return done
 
     def apply(self, r: CellReadings) -> int:
@@ -192,6 +202,37 @@ def test_per_sample_crediting_matches_the_reference() -> None:
         m.end_pass()
         ref.end_pass()
     _assert_same(m, ref)
+
+
+class _PythonSamples(CoverageMap):
+    """The map with per-sample crediting as it was before its compiled kernel: a loop over the samples in
+    Python, each beam line's cells from :func:`beam_line_cells` combined by :meth:`CoverageMap.apply`."""
+
+    def _record_samples(self, b0: PoseBelief, b1: PoseBelief) -> int:
+        done, self._carry_m = _python_samples(b0, b1, self._carry_m, self.cfg, self.model, self.apply)
+        return done
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_compiled_per_sample_loop_is_the_python_loop_bit_for_bit(seed: int) -> None:
+    # Fresh models, so that table slices are built on demand mid-segment; a small pool, so that it grows.
+    cfg = CoverageConfig(pass_credit="per-sample")
+    ws = Workspace.from_polygon(RECT, 1.0)
+    fast = CoverageMap(SingleReadingModel(CURVE, ConfidenceLevels(64, 0.95)), ws, cfg)
+    slow = _PythonSamples(SingleReadingModel(CURVE, ConfidenceLevels(64, 0.95)), ws, cfg)
+    rng = np.random.default_rng(100 + seed)
+    for _ in range(3):
+        track = _track(rng, 50, heading=rng.uniform(-3, 3), turn=[0.0, 0.05, 0.3, 0.1][seed], step=1.3,
+                       sigma_max=[0.0, 1.0, 4.0, 12.0][seed])
+        for b0, b1 in itertools.pairwise(track):
+            assert fast.record_segment(b0, b1) == slow.record_segment(b0, b1)
+            assert fast._carry_m == slow._carry_m
+        fast.end_pass()
+        slow.end_pass()
+    np.testing.assert_array_equal(_dense(fast), _dense(slow))
+    np.testing.assert_array_equal(fast.mean_confidence_grid, slow.mean_confidence_grid)
+    np.testing.assert_array_equal(fast.prob_covered_grid, slow.prob_covered_grid)
+    assert fast.updates == slow.updates > 0
 
 
 def test_snapshots_stay_intact_while_the_pool_is_reused() -> None:
