@@ -229,7 +229,7 @@ def test_sliding_window_agrees_with_full_batch() -> None:
         assert len(up_w.beliefs) == k + 1 - up_w.window_start_before == up_w.information_gain_nats.shape[0]
         assert np.all(up_w.information_gain_nats > -1e-9)  # information never hurts
         for i, b in enumerate(up_w.beliefs):
-            ref = up_f.beliefs[up_w.window_start_before + i]
+            ref = up_f.track.belief(up_w.window_start_before + i)  # not .beliefs: it builds every belief
             assert math.hypot(b.east_m - ref.east_m, b.north_m - ref.north_m) < 0.05
         for j in range(win.window_start, k + 1):
             bw, bf = win.belief(j), full.belief(j)
