@@ -235,6 +235,11 @@ def chain_solve(
     d = np.empty((m, 3, 3))
     b = np.empty((max(m - 1, 1), 3, 3))
     g = np.empty((m, 3))
+    # The normal equations at the trial point, built while its cost is computed: an accepted step (the usual
+    # case) swaps them in instead of linearising the same point twice. The cost is the same sum either way.
+    d_t = np.empty((m, 3, 3))
+    b_t = np.empty((max(m - 1, 1), 3, 3))
+    g_t = np.empty((m, 3))
     s_inv = np.empty((m, 3, 3))
     y = np.empty((m, 3))
     delta = np.empty((m, 3))
@@ -248,7 +253,9 @@ def chain_solve(
         new_cost = math.inf
         for _ in range(30):
             _retract(x, delta, step, m, trial)
-            new_cost = _linearize(trial, m, odo, odo_l, fix_i, fix_z, fix_s, anchor, prior_r, prior_b, prior_linear, d, b, g, False)
+            new_cost = _linearize(
+                trial, m, odo, odo_l, fix_i, fix_z, fix_s, anchor, prior_r, prior_b, prior_linear, d_t, b_t, g_t, True
+            )
             if new_cost <= cost or not math.isfinite(new_cost):
                 break
             step *= 0.5
@@ -259,7 +266,10 @@ def chain_solve(
         x[:m] = trial
         small = np.max(np.abs(delta)) * step < tol
         converged = cost - new_cost <= 1e-12 * cost + 1e-15
-        cost = _linearize(x, m, odo, odo_l, fix_i, fix_z, fix_s, anchor, prior_r, prior_b, prior_linear, d, b, g, True)
+        cost = new_cost
+        d, d_t = d_t, d
+        b, b_t = b_t, b
+        g, g_t = g_t, g
         if small or converged:
             break
     _marginals(d, b, g, m, covs)
