@@ -51,9 +51,7 @@ from vehicle_agent.coverage_kernels import (
     sweep,
 )
 from vehicle_agent.reading_model import ConfidenceLevels, KernelTables, SingleReadingModel, slice_index
-from vehicle_agent.swath import (
-    CellReadings,
-)
+from vehicle_agent.swath import CellReadings
 from vehicle_agent.workspace import Workspace
 
 __all__ = ["CellMask", "CoverageMap", "CoverageMetrics", "MapSnapshot", "TrackArrays", "TrackLike"]

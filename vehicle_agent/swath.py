@@ -143,20 +143,17 @@ def beam_line_cells(
     """The cells on one beam line: every cell the perpendicular line through the pose passes over.
 
     Points are laid along the line every quarter cell out to ``reach_m`` each side; each distinct cell hit is
-    one reading, with the cross-track range of the cell's centre.
+    one reading, with the cross-track range of the cell's centre. The definition: the coverage map runs its
+    compiled twin (``coverage_kernels._beam_line``, inside :func:`~vehicle_agent.coverage_kernels.sample_segment`),
+    which the tests check against this one.
     """
     n_side = math.ceil(reach_m / (0.25 * cell_m))
     s = np.arange(-n_side, n_side + 1) * (0.25 * cell_m)
     ne, nn = -math.sin(yaw_rad), math.cos(yaw_rad)
     ix = np.floor((east_m + s * ne) / cell_m).astype(np.int64)
     iy = np.floor((north_m + s * nn) / cell_m).astype(np.int64)
-    # The line visits each cell in one run of points (both indices are monotone along it): the distinct cells
-    # are the first point of each run, in the (ix, iy) order np.unique(axis=0) gives.
-    first = np.ones(ix.size, dtype=np.bool_)
-    first[1:] = (ix[1:] != ix[:-1]) | (iy[1:] != iy[:-1])
-    ix, iy = ix[first], iy[first]
-    order = np.lexsort((iy, ix))
-    ix, iy = ix[order], iy[order]
+    key = np.unique(np.stack([ix, iy], axis=1), axis=0)
+    ix, iy = key[:, 0], key[:, 1]
     mu = ne * ((ix + 0.5) * cell_m - east_m) + nn * ((iy + 0.5) * cell_m - north_m)
     keep = np.abs(mu) <= reach_m
     return CellReadings(ix[keep], iy[keep], mu[keep], sigma_y_m)

@@ -15,7 +15,7 @@ from vehicle_agent.beliefs import PoseBelief
 from vehicle_agent.coverage_map import CoverageMap
 from vehicle_agent.reading_model import ConfidenceLevels, SingleReadingModel
 from vehicle_agent.sensor_curve import SensorCurve
-from vehicle_agent.swath import CellReadings, beam_line_cells, segment_cells
+from vehicle_agent.swath import CellReadings, segment_cells
 from vehicle_agent.workspace import Workspace
 
 CURVE = SensorCurve.from_csv(FIELD_CURVE)
@@ -73,24 +73,6 @@ def test_per_pass_credits_each_cell_once_per_pass() -> None:
     _pass(b, 50.0, 1.0, step=0.25)  # four times as many poses: the same credit
     assert np.max(np.abs(a.prob_covered_grid - b.prob_covered_grid)) < 0.01
     assert a.metrics().mean_confidence == pytest.approx(b.metrics().mean_confidence, abs=1e-3)
-
-
-def test_a_beam_line_holds_each_cell_it_crosses_once_in_index_order() -> None:
-    # Against the direct form: every quarter-cell point's cell, np.unique over the (ix, iy) pairs.
-    rng = np.random.default_rng(11)
-    for trial in range(400):
-        east, north = rng.uniform(-500.0, 500.0, 2)
-        yaw = float(rng.choice([0.0, math.pi / 2, -math.pi / 2, math.pi, math.pi / 4])) if trial % 8 == 0 else float(rng.uniform(-3.5, 3.5))
-        cell, reach = float(rng.choice([0.5, 1.0, 2.0])), float(rng.uniform(1.0, 80.0))
-        s = np.arange(-math.ceil(reach / (0.25 * cell)), math.ceil(reach / (0.25 * cell)) + 1) * (0.25 * cell)
-        ne, nn = -math.sin(yaw), math.cos(yaw)
-        key = np.unique(np.stack([np.floor((east + s * ne) / cell), np.floor((north + s * nn) / cell)], axis=1).astype(np.int64), axis=0)
-        mu = ne * ((key[:, 0] + 0.5) * cell - east) + nn * ((key[:, 1] + 0.5) * cell - north)
-        keep = np.abs(mu) <= reach
-        got = beam_line_cells(east, north, yaw, 1.0, cell_m=cell, reach_m=reach)
-        np.testing.assert_array_equal(got.ix, key[keep, 0])
-        np.testing.assert_array_equal(got.iy, key[keep, 1])
-        np.testing.assert_array_equal(got.mu_y_m, mu[keep])
 
 
 def test_per_sample_updates_about_twice_per_pass() -> None:
