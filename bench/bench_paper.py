@@ -40,7 +40,7 @@ CASES = {
 _MARK = "@@bench_paper@@ "
 
 
-def per_sample_throughput(tree: Path, levels: int = 100, length_m: float = 3000.0) -> dict[str, float]:
+def per_sample_throughput(levels: int = 100, length_m: float = 3000.0) -> dict[str, float]:
     """Cell-updates per second of per-sample crediting over a straight pass, one segment a call."""
     import numpy as np
 
@@ -88,7 +88,7 @@ def paper_missions(tree: Path, seed: int) -> list[dict[str, Any]]:
 
 
 def probe(tree: Path, seed: int) -> dict[str, Any]:
-    return {"per_sample": per_sample_throughput(tree), "missions": paper_missions(tree, seed)}
+    return {"per_sample": per_sample_throughput(), "missions": paper_missions(tree, seed)}
 
 
 def measure(tree: Path, seed: int) -> dict[str, Any]:
