@@ -7,9 +7,9 @@ of the fields below; a vehicle's entry is::
     path_length_m, duration_s, complete, estimate, truth, <core counters>, final_position_error_m, <extra>
 
 where the core counters are the estimator's own (``cells``, ``gps_fixes``, ``final_cov_trace_m2``,
-``tracks``, ``last_spacing_m``, ``global_updates``, ``max_window_keyframes``, ``rejected``, ...) and the
-extra fields depend on where the mission ran (``nees`` in simulation, ``acomms`` in a team, ``runtime``
-for a distributed run, ``history`` on request).
+``tracks``, ``last_spacing_m``, ``global_updates``, ``recorded_keyframes``, ``max_window_keyframes``,
+``rejected``, ...) and the extra fields depend on where the mission ran (``nees`` in simulation, ``acomms``
+in a team, ``runtime`` for a distributed run, ``history`` on request).
 """
 
 from __future__ import annotations

@@ -410,6 +410,7 @@ class FleetSimulator:
         frame = v.sim.step(self._dt_s, HelmCommand(float(c[0]), float(c[1]), bool(c[2])))
         if not v.gps and frame.gps is not None:  # as the in-process runner: this GPS never gives a fix
             frame = replace(frame, gps=None)
+        frame = replace(frame, recording=bool(c[3]))  # what the sonar did, which the truth map records
         v.index = k
         now = v.sim.truth
         msg = frame_to_message(name, k, frame)
@@ -436,6 +437,7 @@ class FleetSimulator:
     def _record_truth(self, k: int, stepped: list[tuple[_Vehicle, TruthState, bool]]) -> None:
         for v, now, recording in stepped:
             if recording:
+                v.stats["recording_steps"] += 1
                 p = v.prev
                 v.truth.record_segment(p.east_m, p.north_m, p.yaw_rad, now.east_m, now.north_m, now.yaw_rad)
             v.prev = now

@@ -141,7 +141,10 @@ class VehicleCore:
             The GPS fix that was accepted with this frame (after which the global update has run), or None.
         """
         out = self.last_output
-        recording = bool(out.recording) if out is not None else False
+        if frame.recording is not None:  # the vehicle's word: what its sonar did over the interval
+            recording = frame.recording
+        else:
+            recording = bool(out.recording) if out is not None else False
         est = self.estimator
         self.t_s = frame.t_s
         odo = self.odometry.build(
@@ -264,6 +267,7 @@ class VehicleCore:
             "planner_sigma_m": sigma.sigma_m if sigma is not None else None,
             "planner_sigma_source": sigma.source if sigma is not None else None,
             "global_updates": len(est.updates),
+            "recorded_keyframes": est.recorded_intervals,
             "max_window_keyframes": max(windows) if windows else est.smoother.window_size,
             "rejected": self.rejections.as_dict(),
         }

@@ -100,6 +100,9 @@ class SensorFrame:
         gps: a position fix at ``t_s`` when at the surface and one is due, else None.
         dvl_gap_s: the part of the interval with no DVL data (a lost link, a late start), s; the odometry
             treats its motion as unmeasured. Always 0 from the simulator.
+        recording: whether the side-scan sonar logged usable data over the interval, as the vehicle flew
+            it (the simulator knows: it may have flown an older setpoint, or none while its agent was down);
+            None when the driver cannot tell, and the agent takes its own guidance's word.
     """
 
     t_s: float
@@ -109,3 +112,4 @@ class SensorFrame:
     depth_m: float
     gps: PositionFix | None
     dvl_gap_s: float = 0.0
+    recording: bool | None = None

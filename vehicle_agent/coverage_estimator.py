@@ -127,6 +127,11 @@ class CoverageEstimator:
     def belief(self, k: int | None = None) -> PoseBelief:
         return self.smoother.belief(self.newest if k is None else k)
 
+    @property
+    def recorded_intervals(self) -> int:
+        """How many keyframe intervals the sonar recorded over (the map was credited from)."""
+        return sum(self._recorded)
+
     def add_keyframe(self, odo: Odometry, *, recording: bool) -> int:
         """Append a keyframe; if the sonar recorded over the interval, update the map from it (Algorithm 1)."""
         prev = self.newest

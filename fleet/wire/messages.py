@@ -371,6 +371,8 @@ class SimFrame:
         compass_heading_rad: Compass heading at ``t_s``, rad, clockwise from north.
         depth_m: Measured depth, m.
         gps: A GPS fix at ``t_s``, or None.
+        recording: Whether the side-scan sonar logged over the interval as the vehicle flew it (its
+            setpoint's ``recording``; False while adrift or held); None from a sender that does not say.
     """
 
     vehicle: str
@@ -382,6 +384,7 @@ class SimFrame:
     compass_heading_rad: float
     depth_m: float
     gps: GpsFix | None = None
+    recording: bool | None = None
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)

@@ -183,6 +183,8 @@ def test_an_agent_killed_three_times_resumes_each_time_and_the_mission_completes
     sim = json.loads((out / "sim.json").read_text())["vehicles"]
     for name, v in result["vehicles"].items():  # every keyframe reached the estimator once, across the restarts
         assert v["runtime"]["counts"]["frames"] == sim[name]["finished_index"], name
+        # and the map was credited from exactly the intervals the sonar recorded over (none while adrift)
+        assert v["recorded_keyframes"] == sim[name]["stats"]["recording_steps"], name
     assert result["vehicles"]["auv1"]["runtime"]["sim"]["adrift_steps"] > 0  # it drifted while its agent was down
     assert result["traffic"]["accounting"]["balanced"] is True
 

@@ -68,6 +68,7 @@ def frame_to_message(vehicle: str, index: int, frame: SensorFrame) -> SimFrame:
         compass_heading_rad=frame.compass_heading_rad,
         depth_m=frame.depth_m,
         gps=gps,
+        recording=frame.recording,
     )
 
 
@@ -83,6 +84,7 @@ def frame_from_message(msg: SimFrame) -> SensorFrame:
         compass_heading_rad=msg.compass_heading_rad,
         depth_m=msg.depth_m,
         gps=gps,
+        recording=msg.recording,
     )
 
 

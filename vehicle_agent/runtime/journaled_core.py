@@ -61,7 +61,8 @@ RECORD_SCHEMAS: Final[Mapping[str, Mapping[str, Any]]] = {
               "required": ["heading_rad"]},
     "frame": {"title": "fleet.journal.frame", "type": "object", "properties": {
         "t_s": _NUMBER, "dt_s": _NUMBER, "dvl_forward_mps": _NUMBER, "dvl_left_mps": _NUMBER,
-        "compass_heading_rad": _NUMBER, "depth_m": _NUMBER, "dvl_gap_s": _NUMBER, "gps": _FIX},
+        "compass_heading_rad": _NUMBER, "depth_m": _NUMBER, "dvl_gap_s": _NUMBER, "gps": _FIX,
+        "recording": {"type": ["boolean", "null"]}},
         "required": ["t_s", "dt_s", "dvl_forward_mps", "dvl_left_mps", "compass_heading_rad", "depth_m",
                      "dvl_gap_s", "gps"]},
     "arrival": json_schema(AcousticRx),
@@ -77,7 +78,7 @@ def frame_body(frame: SensorFrame) -> dict[str, Any]:
     return {
         "t_s": frame.t_s, "dt_s": frame.dt_s, "dvl_forward_mps": frame.dvl_body_mps[0],
         "dvl_left_mps": frame.dvl_body_mps[1], "compass_heading_rad": frame.compass_heading_rad,
-        "depth_m": frame.depth_m, "dvl_gap_s": frame.dvl_gap_s,
+        "depth_m": frame.depth_m, "dvl_gap_s": frame.dvl_gap_s, "recording": frame.recording,
         "gps": None if gps is None else {"t_s": gps.t_s, "east_m": gps.east_m, "north_m": gps.north_m,
                                          "sigma_m": gps.sigma_m},
     }
@@ -93,6 +94,7 @@ def frame_from_body(body: Mapping[str, Any]) -> SensorFrame:
         dvl_body_mps=(float(body["dvl_forward_mps"]), float(body["dvl_left_mps"])),
         compass_heading_rad=float(body["compass_heading_rad"]), depth_m=float(body["depth_m"]), gps=gps,
         dvl_gap_s=float(body["dvl_gap_s"]),
+        recording=None if body.get("recording") is None else bool(body["recording"]),  # absent in older journals
     )
 
 

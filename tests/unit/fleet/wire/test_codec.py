@@ -56,6 +56,7 @@ def samples() -> list[Message]:
         compass_heading_rad=3.1,
         depth_m=0.1,
         gps=GpsFix(t_s=4.0, east_m=70.5, north_m=-30.2, sigma_m=1.7),
+        recording=False,
     )
     return [
         AcousticTx(payload=bytes(range(40)), send_time_s=10.0, rate=1, seq=3),

@@ -63,9 +63,10 @@ def _journal(folder: Path) -> tuple[Journal, AgentSettings]:
     return j, AgentSettings(journal=j, resume=None if contents.empty else contents)
 
 
-def _survey(folder: Path | None, stop_after: int | None = None) -> dict[str, Any]:
+def _survey(folder: Path | None, stop_after: int | None = None, adrift: int = 0) -> dict[str, Any]:
     """The lockstep survey; with ``stop_after`` the agent is stopped once its setpoint for that keyframe is in,
-    and a new agent resumes from the journal (the simulator waits, as it would for a late agent)."""
+    and a new agent resumes from the journal (the simulator waits, as it would for a late agent, or steps
+    ``adrift`` keyframes first with no agent: the vehicle adrift)."""
     bus = InMemoryBus()
     sim = FleetSimulator(SURVEY, bus.transport("sim"), KEYS, ScaledClock(1.0))
     sim.start()  # subscribed before the probe: a setpoint is in the simulator's mailbox before the probe wakes us
@@ -86,7 +87,9 @@ def _survey(folder: Path | None, stop_after: int | None = None) -> dict[str, Any
 
     agent, th, stop, j = launch()
     try:
-        for k in range(1, 5000):
+        k = 0
+        while k < 5000:
+            k += 1
             assert setpoints.wait_for((k - 1) * SURVEY.estimator.keyframe_s), f"no setpoint for keyframe {k}"
             if stop_after is not None and k - 1 == stop_after:
                 stop.set()
@@ -94,6 +97,9 @@ def _survey(folder: Path | None, stop_after: int | None = None) -> dict[str, Any
                 agent.close()
                 if j is not None:
                     j.unlock()
+                for _ in range(adrift):  # no agent: the simulator goes on without one
+                    sim.step(k)
+                    k += 1
                 n = setpoints.count
                 agent, th, stop, j = launch()
                 # The resumed agent's first setpoint (its last keyframe's, again) ends the drift its leaving
@@ -135,3 +141,19 @@ def test_the_journal_changes_nothing_and_a_resumed_agent_flies_the_same_survey(t
     assert r is not None and r["checkpoint_seq"] > 0 and r["t_s"] == 130.0
     assert resumed["runtime"]["counts"]["frames"] == plain["runtime"]["counts"]["frames"]
     assert resumed["sim"]["stats"]["agent_left"] == 1 and resumed["sim"]["stats"].get("adrift_steps", 0) == 0
+
+
+@pytest.mark.timeout(300)
+def test_a_vehicle_adrift_while_its_agent_is_down_is_not_credited_with_coverage(tmp_path: Path) -> None:
+    """While its agent is down the vehicle drifts with its sonar off (the simulator's truth map records
+    nothing); the restarted agent replays those keyframes from the simulator's history and must not credit
+    the map with them, whatever its own guidance last said. Every keyframe interval the agent's map was
+    credited from is one the sonar recorded over, and no other."""
+    plain = _survey(None)
+    assert plain["summary"]["recorded_keyframes"] == plain["sim"]["stats"]["recording_steps"] > 0
+    adrift = 20
+    resumed = _survey(tmp_path / "crash", stop_after=60, adrift=adrift)  # mid-leg
+    stats = resumed["sim"]["stats"]
+    assert stats["agent_left"] == 1 and stats["adrift_steps"] >= adrift - 1
+    assert resumed["runtime"]["counts"]["frames"] == resumed["sim"]["finished_index"]  # it saw the drift
+    assert resumed["summary"]["recorded_keyframes"] == stats["recording_steps"]
