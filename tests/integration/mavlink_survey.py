@@ -65,9 +65,11 @@ def process(args: Sequence[str], *, first_line: Callable[[str], object] | None =
 
 @dataclass
 class SurveyLog:
-    """What the loop saw: per keyframe (start, end, recording), link events, link-down polls."""
+    """What the loop saw: per keyframe (start, end, recording), link events, link-down polls, and the keyframes
+    the driver said the map may not be credited from (``SensorFrame.recording`` False: over a long hole)."""
 
     intervals: list[tuple[float, float, bool]] = field(default_factory=list)
+    uncredited: list[tuple[float, float]] = field(default_factory=list)
     events: list[tuple[float, str]] = field(default_factory=list)
     offsets_s: list[float] = field(default_factory=list)  # agent - boot time, one per autopilot boot
     polls_down: int = 0
@@ -96,6 +98,8 @@ def fly(drv: MavlinkVehicleDriver, core: VehicleCore, log: SurveyLog, *, wall_ti
         for f in p.frames:
             core.on_frame(f)
             log.intervals.append((f.t_s - f.dt_s, f.t_s, out.recording))
+            if f.recording is False:
+                log.uncredited.append((f.t_s - f.dt_s, f.t_s))
             if on_frame is not None:
                 on_frame(f.t_s)
         off = drv.driver.clock_offset_s()

@@ -97,6 +97,7 @@ def test_survey_over_mavlink_matches_the_sim_runner(tmp_path: Path) -> None:
     assert summary["complete"]
     assert stats["link"]["losses"] == 0 and stats["rejected"] == {}
     assert stats["agent"].get("dvl_gap_frames", 0) == 0  # an undisturbed link, like the sim runner's
+    assert log.uncredited == []
     assert stats["agent"]["targets_confirmed"] >= 0.9 * stats["agent"]["targets_sent"]
     # Within the noise of the seeds (their range, widened by half of it and a small floor).
     for value, lo, hi, floor in ((truth.fraction_covered(), f_lo, f_hi, 0.005),
@@ -172,6 +173,12 @@ def test_link_loss_for_30_simulated_seconds(tmp_path: Path) -> None:
     assert seen["suppressed"] > 0
     assert "recovered" in kinds and "reboot" in kinds and kinds.index("lost") < kinds.index("recovered")
     assert stats["link"]["losses"] == 1 and stats["agent"]["dvl_gap_frames"] >= 1
+    # The keyframes stretched over a long hole (their path unknown) are not credited to the map: the one over
+    # the outage, and the first one, back to mission time 0 (this autopilot started after the agent's clock).
+    assert len(log.uncredited) == stats["agent"]["dvl_gap_frames"]
+    outage = [(a, b) for a, b in log.uncredited if a > 0.0]
+    assert len(outage) == 1 and outage[0][0] <= seen["killed"] + 1.0 and outage[0][1] >= seen["killed"] + down_s, \
+        log.uncredited
     assert summary["complete"] and summary["duration_s"] > seen["killed"] + down_s
     truth = truth_coverage(cfg, core, log, truth_log)
     print(f"link loss: truth covered {truth.fraction_covered():.4f}")

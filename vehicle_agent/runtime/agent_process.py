@@ -14,11 +14,11 @@ going through its journal first (:class:`~vehicle_agent.runtime.journaled_core.J
 
 **Resuming.** With a journal (``OUT/journal/agent-<name>/``, ``--journal``), a restarted agent replays it
 into its core before anything else (the driver follows: the sim driver asks the simulator's history for
-the keyframes after the last one replayed; the MAVLink driver stretches its first keyframe back over the
-gap, as unmeasured motion), publishes its resumed telemetry at once, and carries on. Only the newest
-keyframe of a poll sends its guidance (older ones are history being caught up on), and a slot met too late
-for its packet to fit the slot on the channel is not sent (``tx_late``): no stale setpoints, no catch-up
-burst. A transmission with no router to take it is refused here too (``tx_no_router``). The counters the
+the keyframes after the last one replayed, each saying whether the sonar recorded over it; the MAVLink
+driver stretches its first keyframe back over the gap, as unmeasured motion not credited to the map),
+publishes its resumed telemetry at once, and carries on. Only the newest keyframe of a poll sends its
+guidance (older ones are history being caught up on), and a slot met too late for its packet to fit the
+slot on the channel is not sent (``tx_late``): no stale setpoints, no catch-up burst. A transmission with no router to take it is refused here too (``tx_no_router``). The counters the
 traffic accounting needs are journaled with the inputs, so they survive the restart.
 
 The guidance for the next keyframe goes out before anything that can take long: an arrival's global

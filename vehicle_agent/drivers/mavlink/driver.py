@@ -254,11 +254,14 @@ class MavlinkVehicleDriver:
                                 compass_heading_rad=f.compass_heading_rad, depth_m=f.depth_m, gps=f.gps)
                 self._counts["frames_bridged"] += 1
         self._last_t = f.t_s
+        long_gap = gap_s > self.mav_cfg.max_dvl_gap_s
         if gap_s > 0.0:
-            f = dataclasses.replace(f, dvl_gap_s=min(gap_s, f.dt_s))
+            # Over a long hole (a lost link, a restarted agent) the vehicle's path is unknown, so whatever its
+            # sonar logged cannot be placed on the map: the interval is not credited, whatever the guidance.
+            f = dataclasses.replace(f, dvl_gap_s=min(gap_s, f.dt_s), recording=False if long_gap else None)
         self._frames.append(f)
         self._counts["frames"] += 1
-        if gap_s > self.mav_cfg.max_dvl_gap_s:
+        if long_gap:
             self._counts["dvl_gap_frames"] += 1
             self._counts["dvl_gap_ms"] += round(gap_s * 1e3)
 
