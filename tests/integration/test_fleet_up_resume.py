@@ -176,7 +176,7 @@ def test_an_agent_killed_three_times_resumes_each_time_and_the_mission_completes
     assert result["distributed"]["restarts"]["agent auv2"] == 0
     ref = _reference_paths([*KILL_SMALL, *CALM])
     for name, v in result["vehicles"].items():
-        assert v["complete"] and v["truth"]["fraction_covered"] >= 0.99, (name, v["truth"])
+        assert v["complete"] and v["truth"]["fraction_covered"] >= 0.99, (name, v["truth"], v["estimate"], v["runtime"]["sim"])
         assert abs(v["path_length_m"] - ref[name]) <= 0.05 * ref[name], (name, v["path_length_m"], ref[name])
         factors = v["acomms"]["factors"]
         assert factors.get("unknown_contact", 0) == 0 and factors.get("packets_used", 0) > 10, (name, factors)
