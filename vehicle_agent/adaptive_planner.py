@@ -90,6 +90,20 @@ counting the side ahead of it, for ``planner.single_pass_p2`` (default 0.9: Theo
 two nadir bands overlap: at the sigma where the spacing has shrunk so far, no single pass reaches 0.9.
 ``single_pass_p2`` at or below P2 gives the paper's rule.
 
+What this credit leaves unused. Each pass is credited at its own absolute cross-track sigma, as if its error
+were independent of its neighbour's, and the coverage map does the same. But adjacent passes carry mostly
+the same dead-reckoned drift, and whether a cell between two passes is seen depends on their relative
+error. ``scripts/leg_errors.py`` measures both on ``configs/two_vehicles.toml``, seeds 1-4, 145 passes:
+
+- the estimate's cross-track sigma, 4.3 m on average;
+- its true error, 3.9 m rms;
+- the error relative to the previous pass, 2.2 m rms.
+
+A lawnmower at one small sigma, chosen with hindsight, gets that slack in the interior. Its truth misses
+lie at the near edge and in the first leg's nadir band, where only one pass reaches. This rule does not get
+the slack, because its guarantee is stated on each cell's marginal probability. To use it, the map and this
+rule alike would need the joint distribution of the passes that reach a cell.
+
 Surfacing on demand. Without fixes the dead-reckoned sigma grows without bound, and the spacing with it
 shrinks (Theorem 1's band closes at sigma = 15.6 m for P2 = 0.5): a vehicle alone at sigma 12 m advances a
 few metres per leg. With ``planner.surface_above_sigma_m`` > 0, :meth:`AdaptivePlanner.next_leg`
