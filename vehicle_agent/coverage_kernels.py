@@ -112,15 +112,16 @@ def _gains(flat: F32Array, at: tuple[bool, int, int, int, int, np.float32, np.fl
 
 
 @njit(cache=True, nogil=True)
-def _combine(
-    tile: U16Array, lx: int, ly: int, gx: int, gy: int, flat: F32Array,
-    at: tuple[bool, int, int, int, int, np.float32, np.float32, np.float32],
-    mean: F32Array, mean_w: F64Array, geo: I64Array,
-) -> None:
-    """G ← 1 − (1 − G)(1 − Ğ) in cell (lx, ly) of its ``tile``, and the mean grid at workspace cell (gx, gy)."""
-    _, pr, qr, rr, tr, a, b, f = at
-    row = tile[lx, ly]
-    _blend_combine(flat[pr], flat[qr], flat[rr], flat[tr], a, b, f, row)
+def _set_mean(mean: F32Array, row: U16Array, gx: int, gy: int, mean_w: F64Array, geo: I64Array) -> None:
+    """The mean grid at workspace cell (gx, gy) from the cell's ``row``; nothing outside the workspace box
+    (the stored margin, or gx = -1: no cell).
+
+    The loops that combine readings set a cell's mean one combined cell later (and the last one's after the
+    loop): read back at once, the row's fresh vector stores stall the weighted sum's loads (store forwarding)
+    for about as long as the whole combine takes. With the mean a cell behind, the same values come ×1.2–1.3
+    faster (``python -m bench.bench_coverage``). In the loops the test and the sum are written out, not
+    called: passing the row view through one more call cost as much again.
+    """
     if 0 <= gx < geo[_G_NX] and 0 <= gy < geo[_G_NY]:
         mean[gx, gy] = np.float32(0.5 + _weighted_sum(row, mean_w))
 
@@ -152,6 +153,7 @@ def apply_cells(
 ) -> int:
     """One reading (one sigma) into its cells; returns the cells updated."""
     done = 0
+    prev, pgx, pgy = pool[0, 0, 0], -1, -1  # the last cell combined, whose mean is still to be set
     for i in range(ix.shape[0]):
         cx, cy = ix[i], iy[i]
         if not (geo[_G_LO0] <= cx < geo[_G_HI0] and geo[_G_LO1] <= cy < geo[_G_HI1]):
@@ -161,8 +163,14 @@ def apply_cells(
             t = geo[_G_TILE]
             tx, ty = cx // t, cy // t
             tile = _writable(tx - geo[_G_T0X], ty - geo[_G_T0Y], pool, index, owned, free, nfree)
-            _combine(tile, cx - tx * t, cy - ty * t, cx - geo[_G_WX0], cy - geo[_G_WY0], flat, at, mean, mean_w, geo)
+            if 0 <= pgx < geo[_G_NX] and 0 <= pgy < geo[_G_NY]:  # the previous cell's mean (_set_mean)
+                mean[pgx, pgy] = np.float32(0.5 + _weighted_sum(prev, mean_w))
+            _, pr, qr, rr, tr, ca, cb, cf = at
+            prev = tile[cx - tx * t, cy - ty * t]
+            _blend_combine(flat[pr], flat[qr], flat[rr], flat[tr], ca, cb, cf, prev)
+            pgx, pgy = cx - geo[_G_WX0], cy - geo[_G_WY0]
             done += 1
+    _set_mean(mean, prev, pgx, pgy, mean_w, geo)
     return done
 
 
@@ -340,6 +348,7 @@ def _sweep_segment(
     a1x, a1y = math.cos(y1), math.sin(y1)
     tile = pool[0]  # the tile of the last cell written, while the next ones stay in it
     tile_x, tile_y = -1, -1
+    prev, pgx, pgy = pool[0, 0, 0], -1, -1  # the last cell combined, whose mean is still to be set
     de, dn = e1 - e0, n1 - n0
     # On a straight segment yaw = y0 + f * 0 is y0 exactly: its sine and cosine once, not per cell.
     straight = dyaw == 0.0
@@ -387,8 +396,14 @@ def _sweep_segment(
             if tx != tile_x or ty != tile_y:
                 tile = _writable(tx, ty, pool, index, owned, free, nfree)
                 tile_x, tile_y = tx, ty
-            _combine(tile, lx, ly, gx, cy - wy0, flat, at, mean, mean_w, geo)
+            if 0 <= pgx < geo[_G_NX] and 0 <= pgy < geo[_G_NY]:  # the previous cell's mean (_set_mean)
+                mean[pgx, pgy] = np.float32(0.5 + _weighted_sum(prev, mean_w))
+            _, pr, qr, rr, tr, ca, cb, cf = at
+            prev = tile[lx, ly]
+            _blend_combine(flat[pr], flat[qr], flat[rr], flat[tr], ca, cb, cf, prev)
+            pgx, pgy = gx, cy - wy0
             done += 1
+    _set_mean(mean, prev, pgx, pgy, mean_w, geo)
     return done
 
 

@@ -94,6 +94,13 @@ def _sqrt_information(cov: F64Array) -> F64Array:
     return _upper_factor(np.asarray(np.linalg.inv(cov), dtype=np.float64))
 
 
+def _det2(covs: F64Array) -> F64Array:
+    """Determinants of the (n, 3, 3) covariances' 2x2 position blocks, ad − bc (a tenth of the time
+    ``np.linalg.det`` takes over a window, the same values within rounding)."""
+    out: F64Array = covs[:, 0, 0] * covs[:, 1, 1] - covs[:, 0, 1] * covs[:, 1, 0]
+    return out
+
+
 class _Rows:
     """Growable (n, *shape) float64 rows, oldest first (the window's per-keyframe arrays)."""
 
@@ -188,6 +195,10 @@ class TrajectorySmoother:
         self._odo_cov.append(np.eye(3))
         self._odo_l.append(np.eye(3))
         self._last = pose0  # the newest pose, composed as GTSAM composes
+        # The last odometry covariance as given, checked, and its square-root information: a vehicle's
+        # odometry covariance is most often the same from keyframe to keyframe, and checking and factoring it
+        # again cost more than the rest of add_odometry.
+        self._odo_memo: tuple[bytes, F64Array, F64Array] | None = None
         self._fixes: list[tuple[int, float, float, float]] = []  # (keyframe, east, north, sigma)
         # The prior on the window start: R Log(anchor⁻¹ x) - b (square-root information R); until the first
         # marginalisation, the initial prior (mean, covariance).
@@ -247,7 +258,7 @@ class TrajectorySmoother:
         """
         if not all(math.isfinite(v) for v in (odo.t_s, odo.dx_m, odo.dy_m, odo.dtheta_rad)):
             raise NonFiniteReading("odometry holds NaN or infinity")
-        q = _checked_cov(odo.cov, "odometry")
+        q, q_l = self._odometry_noise(odo.cov)
         k = self.num_keyframes
         try:
             delta = gtsam.Pose2(odo.dx_m, odo.dy_m, odo.dtheta_rad)
@@ -262,12 +273,27 @@ class TrajectorySmoother:
         self._covs.append(ad @ self._covs.a[-1] @ ad.T + q)
         self._odo.append((delta.x(), delta.y(), delta.theta()))
         self._odo_cov.append(q)
-        self._odo_l.append(_sqrt_information(q))
+        self._odo_l.append(q_l)
         self._last = pose
         cap = self._cfg.max_window_keyframes
         if not self._cfg.full_batch and self.window_size > cap:
             self._marginalize_before(self.num_keyframes - (cap - cap // 8))
         return k
+
+    def _odometry_noise(self, cov: npt.ArrayLike) -> tuple[F64Array, F64Array]:
+        """The checked covariance (:func:`_checked_cov`) and its square-root information, from the memo when
+        ``cov`` is bit for bit the last one given."""
+        raw = np.asarray(cov, dtype=np.float64)
+        key = raw.tobytes() if raw.shape == (3, 3) else b""
+        memo = self._odo_memo
+        if memo is not None and memo[0] == key:
+            return memo[1], memo[2]
+        q = _checked_cov(raw, "odometry")
+        q_l = _sqrt_information(q)
+        q.flags.writeable = False
+        q_l.flags.writeable = False
+        self._odo_memo = (key, q, q_l)
+        return q, q_l
 
     def add_position_fix(self, k: int, fix: PositionFix) -> None:
         """Constrain the position of keyframe ``k`` (in the window) by a GPS fix; a global update is pending.
@@ -391,8 +417,8 @@ class TrajectorySmoother:
         # entropy difference of its eq. 36, H_before − H_after = ½ ln(|Σ_before| / |Σ_after|), which is
         # scale-free. Only the 2x2 position block counts; a rotation to the world frame leaves its
         # determinant unchanged, so the body-frame block serves.
-        det_before = np.linalg.det(covs_before[:, :2, :2])
-        det_after = np.linalg.det(covs_after[:, :2, :2])
+        det_before = _det2(covs_before)
+        det_after = _det2(covs_after)
         if np.any(det_after <= 0) or np.any(det_before <= 0):
             raise EstimatorError(f"window marginals over keyframes {start_before}..{n - 1} are degenerate")
         gain = 0.5 * np.log(det_before / det_after)

@@ -354,6 +354,25 @@ def test_bad_input_raises_the_documented_errors() -> None:
     assert sm.optimize() is None
 
 
+def test_an_odometry_covariance_changed_in_place_is_checked_again() -> None:
+    """The smoother keeps the last odometry covariance's check and factor; a caller that reuses one array
+    and rewrites it must still get the rewritten matrix checked and used."""
+    sm, _ = _dead_reckoned(3)
+    cov = Q_ODO.copy()
+    sm.add_odometry(Odometry(t_s=4.0, dx_m=1.0, dy_m=0.0, dtheta_rad=0.0, cov=cov))
+    cov[0, 0] = -1e-4
+    with pytest.raises(EstimatorError):
+        sm.add_odometry(Odometry(t_s=5.0, dx_m=1.0, dy_m=0.0, dtheta_rad=0.0, cov=cov))
+    cov[0, 0] = 4.0 * Q_ODO[0, 0]
+    sm.add_odometry(Odometry(t_s=5.0, dx_m=1.0, dy_m=0.0, dtheta_rad=0.0, cov=cov))
+    # The propagated covariance used the rewritten matrix: compare a smoother given fresh arrays.
+    ref, _ = _dead_reckoned(3)
+    ref.add_odometry(Odometry(t_s=4.0, dx_m=1.0, dy_m=0.0, dtheta_rad=0.0, cov=Q_ODO.copy()))
+    ref.add_odometry(Odometry(t_s=5.0, dx_m=1.0, dy_m=0.0, dtheta_rad=0.0, cov=np.diag([4.0, 1.0, 1.0]) @ Q_ODO))
+    np.testing.assert_array_equal(sm.belief(5).cov_en_m2, ref.belief(5).cov_en_m2)
+    assert not np.array_equal(sm.belief(5).cov_en_m2, sm.belief(4).cov_en_m2)
+
+
 def test_fix_before_the_window_start_is_rejected() -> None:
     sm, truth = _dead_reckoned(300)
     sm.add_position_fix(300, _fix(np.random.default_rng(1), 300, truth[300]))
