@@ -353,22 +353,35 @@ def _sweep_segment(
     # On a straight segment yaw = y0 + f * 0 is y0 exactly: its sine and cosine once, not per cell.
     straight = dyaw == 0.0
     sy0, cy0 = math.sin(y0), math.cos(y0)
-    for cx in range(bx0, bx1 + 1):
-        ce = (cx + 0.5) * cell_m
-        r0, r1 = column_range(ce, e0, n0, a0x, a0y, e1, n1, a1x, a1y, by0, by1, cell_m)
+    # Line by line across the box's longer side: a beam line across a segment heading north spans many
+    # columns and one or two rows, so its cells are swept row by row (one range per row, not per column).
+    # Every cell is tested exactly as in column order, and no cell is swept twice by one segment, so the
+    # order changes nothing the map holds.
+    by_rows = bx1 - bx0 > by1 - by0
+    o_lo, o_hi = (by0, by1) if by_rows else (bx0, bx1)
+    for o in range(o_lo, o_hi + 1):
+        c = (o + 0.5) * cell_m
+        if by_rows:  # the same half-planes with the axes swapped
+            r0, r1 = column_range(c, n0, e0, a0y, a0x, n1, e1, a1y, a1x, bx0, bx1, cell_m)
+        else:
+            r0, r1 = column_range(c, e0, n0, a0x, a0y, e1, n1, a1x, a1y, by0, by1, cell_m)
         if r1 < r0:
             continue
-        tx = cx // t
-        lx, gx = cx - tx * t, cx - wx0
-        tx -= t0x
-        ty = r0 // t
-        ly = r0 - ty * t - 1
-        ty -= t0y
-        for cy in range(r0, r1 + 1):
-            ly += 1
-            if ly == t:
-                ly = 0
-                ty += 1
+        to = o // t  # the line's tile and place in it, and the running ones along it
+        lo_ = o - to * t
+        ti = r0 // t
+        li = r0 - ti * t - 1
+        for r in range(r0, r1 + 1):
+            li += 1
+            if li == t:
+                li = 0
+                ti += 1
+            if by_rows:
+                cx, cy, lx, ly, tx, ty = r, o, li, lo_, ti - t0x, to - t0y
+            else:
+                cx, cy, lx, ly, tx, ty = o, r, lo_, li, to - t0x, ti - t0y
+            gx = cx - wx0
+            ce = (cx + 0.5) * cell_m
             cn = (cy + 0.5) * cell_m
             u0 = a0x * (ce - e0) + a0y * (cn - n0)
             u1 = a1x * (ce - e1) + a1y * (cn - n1)

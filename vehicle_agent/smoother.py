@@ -199,6 +199,9 @@ class TrajectorySmoother:
         # odometry covariance is most often the same from keyframe to keyframe, and checking and factoring it
         # again cost more than the rest of add_odometry.
         self._odo_memo: tuple[bytes, F64Array, F64Array] | None = None
+        # The last belief asked for (keyframe, belief): the newest keyframe's is asked for several times a
+        # keyframe (guidance, coverage, telemetry). Forgotten whenever the window's estimate or rows change.
+        self._belief_memo: tuple[int, PoseBelief] | None = None
         self._fixes: list[tuple[int, float, float, float]] = []  # (keyframe, east, north, sigma)
         # The prior on the window start: R Log(anchor⁻¹ x) - b (square-root information R); until the first
         # marginalisation, the initial prior (mean, covariance).
@@ -425,6 +428,7 @@ class TrajectorySmoother:
 
         self._x.a[:] = x
         self._covs.a[:] = covs_after
+        self._belief_memo = None
         self._last = pose2(x[-1])
         self._pending = False
         track = self.track(start_before, n)
@@ -499,6 +503,7 @@ class TrajectorySmoother:
         for rows in (self._times, self._x, self._covs, self._odo, self._odo_cov, self._odo_l):
             rows.drop_front(drop)
         self._start = t_sw
+        self._belief_memo = None
 
     # ------------------------------------------------------------------------------------------ queries
 
@@ -509,6 +514,9 @@ class TrajectorySmoother:
             ValueError: ``k`` is not in the window.
         """
         i = self._check_in_window(k, "belief")
+        memo = self._belief_memo
+        if memo is not None and memo[0] == k:
+            return memo[1]
         x = self._x.a[i]
         yaw = float(x[2])
         # GTSAM's Pose2 marginal is in the body tangent frame (x = x_hat * Exp(xi)); the position part of xi
@@ -517,7 +525,9 @@ class TrajectorySmoother:
         cov_en = r @ self._covs.a[i][:2, :2] @ r.T
         cov_en = 0.5 * (cov_en + cov_en.T)
         cov_en.flags.writeable = False
-        return PoseBelief(t_s=float(self._times.a[i]), east_m=float(x[0]), north_m=float(x[1]), yaw_rad=yaw, cov_en_m2=cov_en)
+        b = PoseBelief(t_s=float(self._times.a[i]), east_m=float(x[0]), north_m=float(x[1]), yaw_rad=yaw, cov_en_m2=cov_en)
+        self._belief_memo = (k, b)
+        return b
 
     def track(self, k0: int, k1: int) -> WindowTrack:
         """Beliefs of keyframes ``k0 .. k1 - 1`` (in the window) as arrays, position covariance (east, north).
