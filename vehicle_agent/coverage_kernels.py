@@ -31,6 +31,7 @@ __all__ = [
     "restore_cells",
     "sample_segment",
     "sweep",
+    "truth_segment",
 ]
 
 Q = 65535.0
@@ -304,6 +305,22 @@ def restore_cells(
 
 
 @njit(cache=True, nogil=True)
+def _between_beams(
+    ce: float, cn: float, e0: float, n0: float, a0x: float, a0y: float, e1: float, n1: float, a1x: float,
+    a1y: float,
+) -> float:
+    """Where the cell centre (ce, cn) lies between a segment's two beam lines (through (e0, n0) and (e1, n1),
+    normals (a0x, a0y) and (a1x, a1y)): the fraction u0 / (u0 − u1) along the segment when it is ahead of
+    the first (u0 >= 0) and behind the second (u1 < 0), as :func:`vehicle_agent.swath.segment_cells` tests
+    it; else -1."""
+    u0 = a0x * (ce - e0) + a0y * (cn - n0)
+    u1 = a1x * (ce - e1) + a1y * (cn - n1)
+    if not (u0 >= 0.0 and u1 < 0.0):
+        return -1.0
+    return u0 / (u0 - u1)
+
+
+@njit(cache=True, nogil=True)
 def _segment_box(
     e: F64Array, n: F64Array, y: F64Array, cov: F64Array, i: int, max_range_m: float, cell_m: float,
     geo: I64Array,
@@ -383,11 +400,9 @@ def _sweep_segment(
             gx = cx - wx0
             ce = (cx + 0.5) * cell_m
             cn = (cy + 0.5) * cell_m
-            u0 = a0x * (ce - e0) + a0y * (cn - n0)
-            u1 = a1x * (ce - e1) + a1y * (cn - n1)
-            if not (u0 >= 0.0 and u1 < 0.0):
+            f = _between_beams(ce, cn, e0, n0, a0x, a0y, e1, n1, a1x, a1y)
+            if f < 0.0:
                 continue
-            f = u0 / (u0 - u1)
             if straight:
                 sy, cy_ = sy0, cy0
             else:
@@ -464,3 +479,69 @@ def sweep(
             mean, mean_w, geo, mode, mask, tile_mask,
         )
     return -1, done, 0, -1
+
+
+@njit(cache=True, nogil=True)
+def _interp_right(x: float, xp: F64Array, fp: F64Array, right: float) -> float:
+    """``np.interp(x, xp, fp, right=right)`` for one x >= xp[0], with NumPy's operations: the interval by
+    bisection, ``slope * (x - xp[j]) + fp[j]``, a knot's own value at the knot."""
+    last = xp.shape[0] - 1
+    if x > xp[last]:
+        return right
+    if x == xp[last]:
+        return fp[last]
+    lo, hi = 0, last  # xp[lo] <= x < xp[hi]
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if xp[mid] <= x:
+            lo = mid
+        else:
+            hi = mid
+    if x == xp[lo]:
+        return fp[lo]
+    slope = (fp[lo + 1] - fp[lo]) / (xp[lo + 1] - xp[lo])
+    v = slope * (x - xp[lo]) + fp[lo]
+    if math.isnan(v):
+        v = slope * (x - xp[lo + 1]) + fp[lo + 1]
+        if math.isnan(v) and fp[lo] == fp[lo + 1]:
+            v = fp[lo]
+    return v
+
+
+@njit(cache=True, nogil=True)
+def truth_segment(
+    e0: float, n0: float, y0: float, e1: float, n1: float, y1: float, reach_m: float, cell_m: float,
+    ix0: int, iy0: int, curve_y: F64Array, curve_c: F64Array, conf: F32Array,
+) -> int:
+    """The true confidence grid ``conf`` (nx, ny), whose cell (0, 0) is map cell (ix0, iy0), after the sonar
+    recorded between two true poses: each swept cell's value raised to P(|mu|) of the curve (``curve_y``,
+    ``curve_c``; 0.5 beyond its last knot). The cells and their mu are those of
+    :func:`vehicle_agent.swath.segment_cells` with ``reach_m`` (no sigma), with the same operations; returns
+    how many cells in the grid were swept."""
+    nx, ny = conf.shape
+    dyaw = (y1 - y0 + math.pi) % (2.0 * math.pi) - math.pi
+    a0x, a0y = math.cos(y0), math.sin(y0)
+    a1x, a1y = math.cos(y1), math.sin(y1)
+    xa, xb, xc, xd = e0 - reach_m * a0y, e0 + reach_m * a0y, e1 - reach_m * a1y, e1 + reach_m * a1y
+    ya, yb, yc, yd = n0 + reach_m * a0x, n0 - reach_m * a0x, n1 + reach_m * a1x, n1 - reach_m * a1x
+    bx0 = max(math.floor(min(min(xa, xb), min(xc, xd)) / cell_m), ix0)
+    bx1 = min(math.floor(max(max(xa, xb), max(xc, xd)) / cell_m), ix0 + nx - 1)
+    by0 = max(math.floor(min(min(ya, yb), min(yc, yd)) / cell_m), iy0)
+    by1 = min(math.floor(max(max(ya, yb), max(yc, yd)) / cell_m), iy0 + ny - 1)
+    done = 0
+    for cx in range(bx0, bx1 + 1):
+        ce = (cx + 0.5) * cell_m
+        for cy in range(by0, by1 + 1):
+            cn = (cy + 0.5) * cell_m
+            f = _between_beams(ce, cn, e0, n0, a0x, a0y, e1, n1, a1x, a1y)
+            if f < 0.0:
+                continue
+            yaw = y0 + f * dyaw
+            mu = -math.sin(yaw) * (ce - (e0 + f * (e1 - e0))) + math.cos(yaw) * (cn - (n0 + f * (n1 - n0)))
+            if abs(mu) > reach_m:
+                continue
+            v = np.float32(_interp_right(abs(mu), curve_y, curve_c, 0.5))
+            if v > conf[cx - ix0, cy - iy0]:
+                conf[cx - ix0, cy - iy0] = v
+            done += 1
+    return done
