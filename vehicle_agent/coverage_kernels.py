@@ -321,6 +321,21 @@ def _between_beams(
 
 
 @njit(cache=True, nogil=True)
+def _line_range(
+    o: int, by_rows: bool, e0: float, n0: float, a0x: float, a0y: float, e1: float, n1: float, a1x: float,
+    a1y: float, box: tuple[int, int, int, int], cell_m: float,
+) -> tuple[int, int]:
+    """The cells of row ``o`` (``by_rows``) or column ``o`` of a segment's ``box`` that may lie between its
+    beam lines (:func:`column_range`, with the axes swapped for a row). A beam line across a segment heading
+    north spans many columns and one or two rows: row by row, that is one range a row, not one a column."""
+    bx0, bx1, by0, by1 = box
+    c = (o + 0.5) * cell_m
+    if by_rows:
+        return column_range(c, n0, e0, a0y, a0x, n1, e1, a1y, a1x, bx0, bx1, cell_m)
+    return column_range(c, e0, n0, a0x, a0y, e1, n1, a1x, a1y, by0, by1, cell_m)
+
+
+@njit(cache=True, nogil=True)
 def _segment_box(
     e: F64Array, n: F64Array, y: F64Array, cov: F64Array, i: int, max_range_m: float, cell_m: float,
     geo: I64Array,
@@ -370,18 +385,12 @@ def _sweep_segment(
     # On a straight segment yaw = y0 + f * 0 is y0 exactly: its sine and cosine once, not per cell.
     straight = dyaw == 0.0
     sy0, cy0 = math.sin(y0), math.cos(y0)
-    # Line by line across the box's longer side: a beam line across a segment heading north spans many
-    # columns and one or two rows, so its cells are swept row by row (one range per row, not per column).
-    # Every cell is tested exactly as in column order, and no cell is swept twice by one segment, so the
+    # Line by line across the box's longer side (_line_range); no cell is swept twice by one segment, so the
     # order changes nothing the map holds.
     by_rows = bx1 - bx0 > by1 - by0
     o_lo, o_hi = (by0, by1) if by_rows else (bx0, bx1)
     for o in range(o_lo, o_hi + 1):
-        c = (o + 0.5) * cell_m
-        if by_rows:  # the same half-planes with the axes swapped
-            r0, r1 = column_range(c, n0, e0, a0y, a0x, n1, e1, a1y, a1x, bx0, bx1, cell_m)
-        else:
-            r0, r1 = column_range(c, e0, n0, a0x, a0y, e1, n1, a1x, a1y, by0, by1, cell_m)
+        r0, r1 = _line_range(o, by_rows, e0, n0, a0x, a0y, e1, n1, a1x, a1y, box, cell_m)
         if r1 < r0:
             continue
         to = o // t  # the line's tile and place in it, and the running ones along it
@@ -393,10 +402,8 @@ def _sweep_segment(
             if li == t:
                 li = 0
                 ti += 1
-            if by_rows:
-                cx, cy, lx, ly, tx, ty = r, o, li, lo_, ti - t0x, to - t0y
-            else:
-                cx, cy, lx, ly, tx, ty = o, r, lo_, li, to - t0x, ti - t0y
+            # (cell x, y; in its tile x, y; tile x, y in the index)
+            cx, cy, lx, ly, tx, ty = (r, o, li, lo_, ti - t0x, to - t0y) if by_rows else (o, r, lo_, li, to - t0x, ti - t0y)
             gx = cx - wx0
             ce = (cx + 0.5) * cell_m
             cn = (cy + 0.5) * cell_m
