@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
@@ -56,6 +56,9 @@ class Leg:
     end_north_m: float
     projected: bool = False
     waypoints_en_m: tuple[tuple[float, float], ...] = ()
+    # lateral_profile's arrays (read-only), made on the first call: guidance asks for them several times a
+    # keyframe, and turning a hundred vertices into arrays each time was a tenth of a mission's wall time.
+    _profile: tuple[FloatArray, FloatArray] | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def yaw_rad(self) -> float:
@@ -75,18 +78,25 @@ class Leg:
         """The vertices in the chord frame: (along_m, left_m), both (k,), along ascending from 0 to length.
 
         ``left_m`` is the signed distance of each vertex from the chord, positive to the left of travel; both
-        ends lie on the chord (left 0). A straight leg gives ``([0, length], [0, 0])``.
+        ends lie on the chord (left 0). A straight leg gives ``([0, length], [0, 0])``. The arrays are
+        read-only (made once per leg).
         """
+        if self._profile is not None:
+            return self._profile
         length = self.length_m
         if self.straight or length <= 0.0:
-            return np.array([0.0, length]), np.zeros(2)
-        de = (self.end_east_m - self.start_east_m) / length
-        dn = (self.end_north_m - self.start_north_m) / length
-        pts = np.asarray(self.waypoints_en_m, dtype=np.float64)
-        re, rn = pts[:, 0] - self.start_east_m, pts[:, 1] - self.start_north_m
-        along = de * re + dn * rn
-        left = de * rn - dn * re
-        return np.maximum.accumulate(along), left
+            along, left = np.array([0.0, length]), np.zeros(2)
+        else:
+            de = (self.end_east_m - self.start_east_m) / length
+            dn = (self.end_north_m - self.start_north_m) / length
+            pts = np.asarray(self.waypoints_en_m, dtype=np.float64)
+            re, rn = pts[:, 0] - self.start_east_m, pts[:, 1] - self.start_north_m
+            along = np.maximum.accumulate(de * re + dn * rn)
+            left = de * rn - dn * re
+        along.flags.writeable = False
+        left.flags.writeable = False
+        object.__setattr__(self, "_profile", (along, left))
+        return along, left
 
 
 class TrackFrame:
