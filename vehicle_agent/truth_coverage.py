@@ -48,3 +48,17 @@ class TruthCoverage:
     def mean_confidence(self) -> float:
         m = self.workspace.mask
         return float(self.confidence[m].astype(np.float64).mean())
+
+
+def _load_kernel() -> None:
+    """Run the kernel once on a small grid, so that a process loads its compiled code (about a second) when
+    it imports this module, not at its first segment: a simulator that stalls a second at the start of the
+    mission steps the vehicles on without their agents' setpoints."""
+    from vehicle_agent.sensor_curve import SensorCurve
+
+    curve = SensorCurve(y_m=np.array([0.0, 2.0, 6.0]), confidence=np.array([0.9, 0.99, 0.5]), name="load")
+    ws = Workspace.from_polygon(((0.0, 0.0), (16.0, 0.0), (16.0, 16.0), (0.0, 16.0)), 1.0)
+    TruthCoverage(curve, ws, 0.95).record_segment(8.0, 6.0, 1.5, 8.0, 7.0, 1.5)
+
+
+_load_kernel()
