@@ -348,15 +348,27 @@ def _segment_box(
     c01 = 0.5 * (cov[i, 1] + cov[i + 1, 1])
     c11 = 0.5 * (cov[i, 2] + cov[i + 1, 2])
     reach = max_range_m + 5.0 * max(cross_track_sigma_nb(c00, c01, c11, y0), 0.0) + 1.0
+    bx0, bx1, by0, by1 = _reach_box(e0, n0, y0, e1, n1, y1, reach, cell_m, (lo0, hi0, lo1, hi1))
+    return c00, c01, c11, reach, bx0, bx1, by0, by1
+
+
+@njit(cache=True, nogil=True)
+def _reach_box(
+    e0: float, n0: float, y0: float, e1: float, n1: float, y1: float, reach: float, cell_m: float,
+    clip: tuple[int, int, int, int],
+) -> tuple[int, int, int, int]:
+    """The cells (bx0, bx1, by0, by1) of the bounding box of the quadrilateral between a segment's two beam
+    lines, out to ``reach`` on both sides (as :func:`vehicle_agent.swath.segment_cells`), clipped to the
+    cells ``clip`` = (x lo, x hi, y lo, y hi), inclusive; empty when bx1 < bx0 or by1 < by0."""
     a0x, a0y = math.cos(y0), math.sin(y0)
     a1x, a1y = math.cos(y1), math.sin(y1)
     xa, xb, xc, xd = e0 - reach * a0y, e0 + reach * a0y, e1 - reach * a1y, e1 + reach * a1y
     ya, yb, yc, yd = n0 + reach * a0x, n0 - reach * a0x, n1 + reach * a1x, n1 - reach * a1x
-    bx0 = max(math.floor(min(min(xa, xb), min(xc, xd)) / cell_m), lo0)
-    bx1 = min(math.floor(max(max(xa, xb), max(xc, xd)) / cell_m), hi0)
-    by0 = max(math.floor(min(min(ya, yb), min(yc, yd)) / cell_m), lo1)
-    by1 = min(math.floor(max(max(ya, yb), max(yc, yd)) / cell_m), hi1)
-    return c00, c01, c11, reach, bx0, bx1, by0, by1
+    bx0 = max(math.floor(min(min(xa, xb), min(xc, xd)) / cell_m), clip[0])
+    bx1 = min(math.floor(max(max(xa, xb), max(xc, xd)) / cell_m), clip[1])
+    by0 = max(math.floor(min(min(ya, yb), min(yc, yd)) / cell_m), clip[2])
+    by1 = min(math.floor(max(max(ya, yb), max(yc, yd)) / cell_m), clip[3])
+    return bx0, bx1, by0, by1
 
 
 @njit(cache=True, nogil=True)
@@ -529,12 +541,7 @@ def truth_segment(
     dyaw = (y1 - y0 + math.pi) % (2.0 * math.pi) - math.pi
     a0x, a0y = math.cos(y0), math.sin(y0)
     a1x, a1y = math.cos(y1), math.sin(y1)
-    xa, xb, xc, xd = e0 - reach_m * a0y, e0 + reach_m * a0y, e1 - reach_m * a1y, e1 + reach_m * a1y
-    ya, yb, yc, yd = n0 + reach_m * a0x, n0 - reach_m * a0x, n1 + reach_m * a1x, n1 - reach_m * a1x
-    bx0 = max(math.floor(min(min(xa, xb), min(xc, xd)) / cell_m), ix0)
-    bx1 = min(math.floor(max(max(xa, xb), max(xc, xd)) / cell_m), ix0 + nx - 1)
-    by0 = max(math.floor(min(min(ya, yb), min(yc, yd)) / cell_m), iy0)
-    by1 = min(math.floor(max(max(ya, yb), max(yc, yd)) / cell_m), iy0 + ny - 1)
+    bx0, bx1, by0, by1 = _reach_box(e0, n0, y0, e1, n1, y1, reach_m, cell_m, (ix0, ix0 + nx - 1, iy0, iy0 + ny - 1))
     done = 0
     for cx in range(bx0, bx1 + 1):
         ce = (cx + 0.5) * cell_m

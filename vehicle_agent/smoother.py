@@ -95,7 +95,7 @@ def _sqrt_information(cov: F64Array) -> F64Array:
 
 
 def _det2(covs: F64Array) -> F64Array:
-    """Determinants of the (n, 3, 3) covariances' 2x2 position blocks, ad − bc (a tenth of the time
+    """Determinants of the (n, 3, 3) covariances' 2x2 position blocks, ad − bc (a fifteenth of the time
     ``np.linalg.det`` takes over a window, the same values within rounding)."""
     out: F64Array = covs[:, 0, 0] * covs[:, 1, 1] - covs[:, 0, 1] * covs[:, 1, 0]
     return out

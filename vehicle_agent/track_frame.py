@@ -57,7 +57,7 @@ class Leg:
     projected: bool = False
     waypoints_en_m: tuple[tuple[float, float], ...] = ()
     # lateral_profile's arrays (read-only), made on the first call: guidance asks for them several times a
-    # keyframe, and turning a hundred vertices into arrays each time was a tenth of a mission's wall time.
+    # keyframe, and turning a hundred vertices into arrays each time was 3 % of a mission's wall time.
     _profile: tuple[FloatArray, FloatArray] | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
