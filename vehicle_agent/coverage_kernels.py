@@ -379,9 +379,8 @@ def _sweep_segment(
     nfree: I64Array, mean: F32Array, mean_w: F64Array,
     geo: I64Array, mode: int, mask: U8Array, tile_mask: U8Array,
 ) -> int:
-    """The cells of segment i's swath (as :func:`vehicle_agent.swath.segment_cells`), line by line (rows or
-    columns, :func:`_line_range`): combined into the tiles, or marked (``mode``, see :func:`sweep`). Returns
-    the cells updated or marked."""
+    """Segment i's swath cells (as :func:`vehicle_agent.swath.segment_cells`) line by line (:func:`_line_range`):
+    combined into the tiles, or marked (``mode``, see :func:`sweep`). Returns the cells updated or marked."""
     done = 0
     t = geo[_G_TILE]
     lo0, lo1 = geo[_G_LO0], geo[_G_LO1]
