@@ -16,7 +16,12 @@ edge), then follows the line with integral line-of-sight guidance (Børhaug et a
 a steady cross current instead of keeping a standing offset). It does not leave the approach point while
 surfacing, nor while heading against the leg: it circles the point instead, so a leg always starts
 submerged and on a clean run-in. The sonar records while on the leg with the estimated yaw within
-``heading_tolerance_deg`` of the commanded yaw (not turning; crabbing is fine).
+``heading_tolerance_deg`` of the commanded yaw (not turning; crabbing is fine). Once it records on a leg,
+the command stays within that tolerance of the current yaw: a global update that moves the estimate a metre
+or two across track (an acoustic range, every TDMA cycle) asks for a line-of-sight correction of 10-15
+degrees, and stopping the sonar for that one keyframe left a strip one segment long unrecorded, which the next
+leg then had to sag over (its slope is limited to 0.1). The correction is flown out at the tolerance instead,
+as a turn no sharper than the ones the sonar already records through.
 
 The planner is asked for feedback every ``update_interval_s``: in ``transit`` (from the end of any
 surfacing, whose GPS fixes have by then improved the map, to the leg start) to revise the leg before it
@@ -51,6 +56,7 @@ _Stage = Literal["approach", "line"]
 
 _CAPTURE_TURN_RADII: Final = 1.2  # approach point captured within this many minimum turn radii
 _CAPTURE_ALIGN_RAD: Final = math.radians(150.0)  # never leave the approach point heading against the leg
+_HOLD_FRACTION: Final = 1.0 - 1e-9  # a held correction stays just inside the heading tolerance
 _ILOS_KAPPA: Final = 0.2  # integral LOS gain (dimensionless, Borhaug et al. 2008)
 _ILOS_MAX_CRAB_RAD: Final = math.radians(30.0)  # anti-windup: the integral term never asks for more crab
 _ILOS_ACTIVE_M: Final = 5.0  # integrate only this close to the line (no windup in turn-ins)
@@ -115,6 +121,10 @@ def los_yaw(east_m: float, north_m: float, leg: Leg, lookahead_m: float, *, inte
         cross = left - float(here)
         path_rad = math.atan2(float(there - here), lookahead_m)
     return wrap_angle(leg.yaw_rad + path_rad + math.atan2(-(cross + integral_m), lookahead_m))
+
+
+def _clip(x: float, limit: float) -> float:
+    return min(max(x, -limit), limit)
 
 
 def _path_lateral(along_m: npt.NDArray[np.float64], s: npt.NDArray[np.float64], lat: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
@@ -244,6 +254,10 @@ class SurveyGuidance:
                 self._pc.lookahead_m,
                 integral_m=_ILOS_KAPPA * self._e_int_m,
             )
+            if self._phase == "leg" and self._recording:
+                # Recording on this leg already: a correction (a global update moved the estimate across
+                # track) is flown out within the tolerance, not as a turn that would stop the sonar.
+                yaw = belief.yaw_rad + _clip(wrap_angle(yaw - belief.yaw_rad), self._tol_rad * _HOLD_FRACTION)
         else:
             ae, an = self._approach_point(leg)
             yaw = math.atan2(an - belief.north_m, ae - belief.east_m)

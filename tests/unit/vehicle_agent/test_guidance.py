@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -31,16 +32,23 @@ class NoMap:
 
 
 def run(
-    guidance: SurveyGuidance, vehicle: VehicleConfig, *, dt_s: float = 0.5, t_max_s: float = 3000.0
+    guidance: SurveyGuidance,
+    vehicle: VehicleConfig,
+    *,
+    dt_s: float = 0.5,
+    t_max_s: float = 3000.0,
+    estimate_offset: Callable[[float], tuple[float, float]] | None = None,
 ) -> list[GuidanceOutput]:
-    """Unicycle with perfect pose: the yaw follows the command at up to the turn-rate limit."""
+    """Unicycle, the yaw following the command at up to the turn-rate limit; the pose known exactly, or off
+    by ``estimate_offset(t)`` (east, north) as an estimate a global update moves."""
     e, n = vehicle.start_east_m, vehicle.start_north_m
     yaw = math.radians(90.0 - vehicle.start_heading_deg)
     max_dyaw = math.radians(vehicle.max_turn_rate_dps) * dt_s
     out: list[GuidanceOutput] = []
     for k in itertools.count():
         t = k * dt_s
-        cmd = guidance.step(t, PoseBelief(t, e, n, yaw, np.zeros((2, 2))))
+        de, dn = estimate_offset(t) if estimate_offset is not None else (0.0, 0.0)
+        cmd = guidance.step(t, PoseBelief(t, e + de, n + dn, yaw, np.zeros((2, 2))))
         out.append(cmd)
         if cmd.phase == "done" or t > t_max_s:
             break
@@ -326,6 +334,28 @@ def test_a_polyline_leg_is_followed_and_recorded_like_a_straight_one() -> None:
     assert all(o.recording for o in inside)  # no dropout through the vertex
     assert max(abs(o.cross_track_m) for o in inside) < 1.0
     assert sum(o.pass_ended for o in outs) == 1
+
+
+@pytest.mark.parametrize("jump_m", [2.0, -3.0, 6.0])
+def test_an_estimate_jump_on_the_leg_is_flown_out_without_stopping_the_sonar(jump_m: float) -> None:
+    # Mid-leg, a global update moves the estimate across track by a few metres (an acoustic range does, every
+    # TDMA cycle): line of sight alone would ask for a turn of 14-37 degrees, beyond the heading tolerance.
+    frame = TrackFrame(RECT.polygon, 0.0, -10.0, -10.0)
+    leg = frame.make_polyline_leg(0, np.array([-15.0, 115.0]), np.array([20.0, 20.0]), 1, 20.0)
+    pc = PlannerConfig(surface_every_tracks=0)
+    t_jump = 60.0
+    guidance = SurveyGuidance(SequencePlanner([leg]), NoMap(), planner_cfg=pc, vehicle_cfg=RECT)  # type: ignore[arg-type]
+    outs = run(guidance, RECT, estimate_offset=lambda t: (jump_m if t >= t_jump else 0.0, 0.0))
+    assert math.degrees(math.atan2(abs(jump_m), pc.lookahead_m)) > 10.0  # what plain LOS would ask
+    on = [o for o in outs if o.phase == "leg"]
+    assert outs[-1].phase == "done" and any(o.t_s >= t_jump for o in on)
+    after = [o for o in on if o.t_s >= t_jump]
+    assert all(o.recording for o in after)  # one pass, no hole at the jump
+    assert sum(o.pass_ended for o in outs) == 1
+    # The correction is flown out: back on the (estimated) line within 60 m of the jump (10 degrees closes
+    # 6 m in 34 m).
+    settled = [o for o in after if o.along_track_m >= after[0].along_track_m + 60.0]
+    assert settled and max(abs(o.cross_track_m) for o in settled) < 0.5
 
 
 def test_run_in_is_clean_when_the_next_start_lies_behind_the_vehicle() -> None:
