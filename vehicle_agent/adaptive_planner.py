@@ -90,6 +90,13 @@ counting the side ahead of it, for ``planner.single_pass_p2`` (default 0.9: Theo
 two nadir bands overlap: at the sigma where the spacing has shrunk so far, no single pass reaches 0.9.
 ``single_pass_p2`` at or below P2 gives the paper's rule.
 
+The far edge is the third such place. Once the last leg lies within a nadir gap of it, behind-only credit
+leaves the cells between that leg's nadir band and the edge to a leg of their own, the full length of the
+workspace, though the leg before covered them with its side ahead. When they are all the planning state
+leaves (within the nadir gap at ``single_pass_p2`` of the last leg), and the map (every pass, both
+sides) has them at ``single_pass_p2`` or more, but for a tenth of what the criterion allows uncovered, the
+boustrophedon ends there; completion legs follow if the map is not complete.
+
 What this credit leaves unused. Each pass is credited at its own absolute cross-track sigma, as if its error
 were independent of its neighbour's, and the coverage map does the same. But adjacent passes carry mostly
 the same dead-reckoned drift, and whether a cell between two passes is seen depends on their relative
@@ -555,6 +562,8 @@ class AdaptivePlanner:
         else:
             p, unc, tgt = self._planning_state(coverage_map, index, smoothed=smoothed)
             vstar = self.rule.offsets(rows.v_m, p, unc, rows.start, sig_rows, target=tgt)
+            if self._only_last_nadir_left(coverage_map, unc):
+                vstar = np.full(rows.n_rows, np.nan)
         if not np.any(np.isfinite(vstar)):
             if index < len(self._legs):
                 del self._legs[index:]  # a revision found nothing left: the leg is not flown
@@ -587,6 +596,33 @@ class AdaptivePlanner:
             self._legs.append(leg)
         self._cur = leg
         return leg
+
+    def _only_last_nadir_left(self, coverage_map: CoverageView, unc: BoolArray) -> bool:
+        """Whether all the planning state leaves uncovered lies in the last flown leg's nadir band, where the
+        map has it at ``planner.single_pass_p2`` or more: the boustrophedon is over.
+
+        Behind-only credit never counts a leg's side ahead, so once the last leg is within a nadir gap of the
+        far edge, the cells between its nadir band and the edge would ask for one more leg of the full
+        length. The leg before covered them with its side ahead, and the map (every pass, both sides)
+        says so; they are then held to the standard of the near edge's cells, which only one pass reaches:
+        the band is the one that standard leaves (the nadir gap at ``single_pass_p2``), and the map must
+        have them at ``single_pass_p2``, but for a tenth of what the criterion allows uncovered (as a
+        finishing leg may leave). Anywhere but at the far edge the cells ahead of the last leg's nadir band
+        are left too, and this is False.
+        """
+        b = self._last
+        p_single = self._pc.single_pass_p2
+        if b is None or not np.any(unc) or p_single <= self._cc.p2:
+            return False
+        rows = self._rows
+        r = rows.row[unc]
+        gaps = self.rule.nadir_gaps_m(b.sigma_used_m[r], p_single)
+        band = np.abs(rows.v_m[unc] - b.v_used_m[r]) <= gaps + self.rule.cell_m
+        if not np.all(band):  # NaN offsets (rows the leg did not cross) are not in its band
+            return False
+        grid = np.asarray(coverage_map.prob_covered_grid)
+        short = int(np.count_nonzero(grid.ravel()[rows.flat[unc]] < p_single - COVERED_TOL))
+        return short <= 0.1 * (1.0 - self._cc.p1) * rows.v_m.size
 
     def _paper_offsets(
         self, coverage_map: CoverageView, sig_rows: FloatArray, row_mask: BoolArray | None

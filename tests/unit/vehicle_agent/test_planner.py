@@ -635,6 +635,33 @@ def test_the_single_pass_target_widens_the_nadir_band_a_pass_leaves_to_the_next(
         assert RULE.nadir_gap_m(sigma, 0.3) == RULE.nadir_gap_m(sigma)  # never below P2
 
 
+def _survey_of_width(width_m: int, sigma: float, *, end_rule: bool) -> tuple[list[float], CoverageMap]:
+    vehicle = VehicleConfig(workspace=f"0,0:{width_m},0:{width_m},80:0,80", start_east_m=-5.0, start_north_m=-5.0)
+    planner = adaptive(vehicle, single_pass_p2=0.9)
+    if not end_rule:
+        planner._only_last_nadir_left = lambda *_: False  # type: ignore[method-assign]
+    return run_adaptive(planner, vehicle, sigma)
+
+
+def test_the_survey_ends_when_only_the_last_legs_nadir_band_is_left_and_the_map_has_it() -> None:
+    saved = 0
+    for width, sigma in itertools.product((100, 109, 112, 118, 127), (2.0, 4.0)):
+        with_rule, cmap = _survey_of_width(width, sigma, end_rule=True)
+        without, _ = _survey_of_width(width, sigma, end_rule=False)
+        assert len(with_rule) <= len(without)
+        saved += len(with_rule) < len(without)
+        # Every cell still at P2, and the cells the last legs' planning credit left at 0.9 by the map.
+        p = np.asarray(cmap.prob_covered_grid)
+        assert cmap.metrics().fraction_covered == 1.0
+        if len(with_rule) < len(without):
+            last = with_rule[-1]
+            x = np.arange(width) + 0.5
+            strip = x >= last - RULE.nadir_gap_m(sigma) - RULE.cell_m
+            assert np.all(p[strip] >= 0.9 - 1e-6)
+            assert last > width - RULE.nadir_gap_m(sigma) - RULE.reach_m  # the last leg is at the far edge
+    assert saved >= 5  # one leg fewer in half the cases (the cells one nadir gap from the edge)
+
+
 # ---------------------------------------------------------------------------------------------- surfacing on demand
 
 
