@@ -622,7 +622,11 @@ class AdaptivePlanner:
             return False
         grid = np.asarray(coverage_map.prob_covered_grid)
         short = int(np.count_nonzero(grid.ravel()[rows.flat[unc]] < p_single - COVERED_TOL))
-        return short <= 0.1 * (1.0 - self._cc.p1) * rows.v_m.size
+        return short <= self._finishing_allowance()
+
+    def _finishing_allowance(self) -> float:
+        """How many cells the survey's last leg may leave short: a tenth of what the criterion allows."""
+        return 0.1 * (1.0 - self._cc.p1) * self._rows.v_m.size
 
     def _paper_offsets(
         self, coverage_map: CoverageView, sig_rows: FloatArray, row_mask: BoolArray | None
@@ -668,8 +672,7 @@ class AdaptivePlanner:
         )
         # It may leave a tenth of what the criterion allows uncovered; the rest is kept for what smoothing
         # may still move.
-        allowed = 0.1 * (1.0 - self._cc.p1) * rows.v_m.size
-        if plan is None or n_unc - plan.n_covered > allowed:
+        if plan is None or n_unc - plan.n_covered > self._finishing_allowance():
             return None
         return plan
 

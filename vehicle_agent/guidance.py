@@ -289,7 +289,7 @@ class SurveyGuidance:
             (cross_m + _ILOS_KAPPA * self._e_int_m) ** 2 + lookahead**2
         )
         limit = lookahead * math.tan(_ILOS_MAX_CRAB_RAD) / _ILOS_KAPPA
-        self._e_int_m = min(max(ei, -limit), limit)
+        self._e_int_m = _clip(ei, limit)
 
     def _advance_transit(self, t_s: float, belief: PoseBelief, leg: Leg) -> None:
         """Approach-point pursuit, then the line, then the leg once past its start (not while surfacing)."""
