@@ -49,10 +49,12 @@ SMALL = [
 # at 5x). The kill test
 # keeps the mean current and calms its fluctuation, so what it measures is the resumption, not the sea.
 CALM = ["current.sigma_mps=0.05"]
-# The kill test's workspace: 60 m x 80 m (about 620 mission seconds, 560 m each).
+# The kill test's workspace: 68 m x 80 m (four legs, about 580 m each). At 56-62 m the last leg is a near
+# call (the far-edge rule ends the survey a leg early in process, and a resumed run may not): here both
+# vehicles fly four legs either way, so the path compares the resumed run with the in-process one.
 KILL_SMALL = [
-    'vehicles.auv1.workspace="50,-60:110,-60:110,-140:50,-140"',
-    'vehicles.auv2.workspace="250,-60:310,-60:310,-140:250,-140"',
+    'vehicles.auv1.workspace="50,-60:118,-60:118,-140:50,-140"',
+    'vehicles.auv2.workspace="250,-60:318,-60:318,-140:250,-140"',
     "planner.turn_margin_m=15.0",
     "journal.checkpoint_every_s=60.0",
 ]
